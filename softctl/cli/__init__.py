@@ -1,0 +1,1 @@
+"""The ``softctl`` command line (typer). Entry point: :func:`softctl.cli.main.main`."""

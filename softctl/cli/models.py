@@ -1,0 +1,123 @@
+"""Model commands: ``softctl models``, ``softctl pose``, ``softctl workspace``."""
+from __future__ import annotations
+
+from typing import List, Optional
+
+import numpy as np
+import typer
+
+from .common import emit_json, load_model, parse_floats
+
+
+def register(app: typer.Typer) -> None:
+    app.command("models")(models_cmd)
+    app.command("pose")(pose_cmd)
+    app.command("workspace")(workspace_cmd)
+
+
+def models_cmd(json: bool = typer.Option(False, "--json", help="one JSON object per model")):
+    """List the models and their default parameters with units."""
+    from ..models import MODELS, model_class
+
+    for name in MODELS:
+        cls = model_class(name)
+        p = cls.default_params()
+        doc = (cls.__doc__ or "").strip().splitlines()[0]
+        if json:
+            emit_json({"model": name, "description": doc, "params": p.describe()})
+        else:
+            typer.echo(f"{name}: {doc}")
+            for row in p.describe():
+                typer.echo(f"    {row['name']:<16} = {row['value']!s:<24} {row['unit']:<6} {row['doc']}")
+
+
+def pose_cmd(
+    model: str = typer.Argument(..., help="extensa, foldable or manipulator"),
+    pressures: Optional[str] = typer.Option(None, "--pressures", help="comma-separated, one per channel"),
+    input: Optional[str] = typer.Option(None, "--input", help="CSV file, one row of pressures per line"),
+    unit: str = typer.Option("Pa", "--unit", help="Pa, kPa, bar, mbar or MPa"),
+    payload: float = typer.Option(0.0, "--payload", help="payload at the end plate, kg (extensa)"),
+    payload_model: str = typer.Option("exact", "--payload-model", help="exact (eq. 19) or approx (eqs. 20-21)"),
+    param: Optional[List[str]] = typer.Option(None, "--param", help="NAME=VALUE (SI), repeatable"),
+    params: Optional[str] = typer.Option(None, "--params", help="parameter file (TOML)"),
+    json: bool = typer.Option(False, "--json", help="one JSON object per line"),
+):
+    """Pose and tip for given channel pressures (SI output)."""
+    from ..errors import InputError, ParameterError
+    from ..io import read_numeric_csv
+    from ..units import pressure_scale
+
+    m = load_model(model, param, params)
+    scale = pressure_scale(unit)
+    if (pressures is None) == (input is None):
+        raise InputError("give exactly one of --pressures or --input")
+    if pressures is not None:
+        P = parse_floats(pressures, "--pressures")[None, :]
+        if P.shape[1] != m.n_inputs:
+            raise InputError(f"--pressures has {P.shape[1]} values; {model} has {m.n_inputs} channels "
+                             f"({', '.join(m.input_names)})")
+    else:
+        P, _ = read_numeric_csv(input, n_cols=m.n_inputs)
+    P = P * scale
+    if payload and not m.supports_payload:
+        raise ParameterError(f"--payload is modelled only for extensa, not {model}")
+    kw = {"payload": payload, "payload_model": payload_model} if m.supports_payload else {}
+    for rec in m.pose_records(P, **kw):
+        if json:
+            emit_json(rec)
+        else:
+            typer.echo(_human(rec))
+
+
+def _human(rec: dict) -> str:
+    parts = []
+    for k, v in rec.items():
+        if k == "backbone":
+            parts.append(f"backbone={len(v)} points")
+        elif k == "segments":
+            parts.append("segments=[" + "; ".join(
+                f"l={s['length']:.4f} m kappa={s['kappa']:.3f} 1/m phi={np.degrees(s['phi']):.1f} deg"
+                for s in v) + "]")
+        elif isinstance(v, list):
+            parts.append(f"{k}=[{', '.join(f'{x:.4f}' for x in v)}]")
+        elif isinstance(v, bool):
+            parts.append(f"{k}={v}")
+        elif k in ("alpha", "beta", "bend_direction"):
+            parts.append(f"{k}={v:.4f} rad ({np.degrees(v):.2f} deg)")
+        else:
+            parts.append(f"{k}={v:.4f}")
+    return "  ".join(parts)
+
+
+def workspace_cmd(
+    model: str = typer.Argument(..., help="extensa, foldable or manipulator"),
+    samples: int = typer.Option(2000, "--samples", help="random pressure samples"),
+    seed: int = typer.Option(0, "--seed", help="random seed"),
+    plot: Optional[str] = typer.Option(None, "--plot", help="write a PNG (3-D view and x-y projection)"),
+    param: Optional[List[str]] = typer.Option(None, "--param", help="NAME=VALUE (SI), repeatable"),
+    params: Optional[str] = typer.Option(None, "--params", help="parameter file (TOML)"),
+    json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
+):
+    """Sampled tip workspace: bounding box, reach, and a plot."""
+    m = load_model(model, param, params)
+    ws = m.sample_workspace(samples, seed=seed)
+    if plot:
+        overlay = getattr(m, "workspace_overlay", None)
+        if overlay is not None:
+            xy, label = overlay()
+            ws.plot(plot, overlay_xy=xy, overlay_label=label)
+        else:
+            ws.plot(plot)
+    s = ws.summary()
+    if plot:
+        s["plot"] = plot
+    if json:
+        emit_json(s)
+    else:
+        lo, hi = s["bbox"]["min"], s["bbox"]["max"]
+        typer.echo(f"{model}: {s['samples']} samples")
+        for i, ax in enumerate("xyz"):
+            typer.echo(f"  {ax}: [{lo[i]:+.4f}, {hi[i]:+.4f}] m")
+        typer.echo(f"  max reach {s['max_reach_m']:.4f} m, max lateral {s['max_lateral_m']:.4f} m")
+        if plot:
+            typer.echo(f"  plot written to {plot}")

@@ -1,0 +1,359 @@
+"""Extensible bellows arm (ExtenSA, paper 003), generalised to N >= 3 evenly spaced bellows.
+
+Force balance of N bellows between two plates (eqs. 1-18 of the paper, with the
+errata of MODELS.md). Bellows ``i = 0 .. N-1`` sits at angle ``theta_i = 2 pi i / N``
+from +x, so the first pressure column is the bellows on the +x axis (decision:
+MODELS.md leaves the index origin open; the paper counts from 1, which only
+rotates the labels).
+
+Unloaded (eq. 18), written with the bend vector ``b = alpha (cos beta, sin beta)``
+that is smooth through the straight pose:
+
+    b = -(Phi_c, Phi_s) / C1,    l_m = A Phi_p / (N k) + l0,    C1 = N k R / (2 A)
+
+so pressurising one bellows bends the arm away from it. Payload ``m`` hanging from
+the end plate (the paper's inverted mount, gravity along +z of the base frame):
+
+* ``payload_model="approx"``: eqs. 20-21, ``alpha' = 2ARC1/(2ARC1 + m g l_m) alpha``,
+  ``l' = l_m + m g cos(alpha)/(N k)``;
+* ``payload_model="exact"`` (default): eq. 19 solved exactly, ``alpha' = s alpha`` with
+  ``s [C1 + (m g / (A R)) l'(s) (1 - cos s alpha)/(s alpha)^2] = C1`` and
+  ``l'(s) = l_m + m g cos(s alpha)/(N k)``, by Newton iterations unrolled in the
+  expression (six from the eq. 20 start reach machine precision for payloads up to
+  the 20 kg of Table I; the residual is checked by the tests). The same code gives
+  floats and CasADi, so the MPC differentiates the exact loaded equilibrium.
+
+The arm's own weight is neglected, as in the paper. :func:`solve_wrench` is the
+corrected eq. 17 for a general external wrench, and :func:`equilibrium` solves the
+full force balance with per-bellows area, spring rate and rest length (numpy);
+the simulated rig uses it as its physics, the tests use it as an independent check.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import kinematics as kin
+from ..backend import NUMPY
+from ..errors import GeometryError, InputError, ParameterError
+from .base import (ArmModel, Params, as_batch, check_pressure_limits, param, require_order,
+                   require_positive)
+
+GRAVITY = 9.81
+PAYLOAD_MODELS = ("exact", "approx", "none")
+_NEWTON_STEPS = 6
+
+
+@dataclass(frozen=True)
+class BellowsArmParams(Params):
+    """Parameters of a bellows arm (defaults: ExtenSA, MODELS.md). SI units."""
+
+    n_bellows: int = param(6, "-", "number of bellows, evenly spaced on a circle (>= 3)")
+    radius: float = param(0.11, "m", "installation radius R of the bellows axes")
+    area: float = param(2.8e-3, "m^2", "effective area A of one bellows")
+    stiffness: float = param(1900.0, "N/m", "axial spring rate k of one bellows")
+    rest_length: float = param(0.25, "m", "rest length l0 at zero gauge pressure")
+    p_min: float = param(-100e3, "Pa", "lowest gauge pressure of every bellows")
+    p_max: float = param(200e3, "Pa", "highest gauge pressure of every bellows")
+    length_min: float = param(0.10, "m", "shortest centreline length (mechanical limit)")
+    length_max: float = param(0.50, "m", "longest centreline length (mechanical limit)")
+    alpha_max: float = param(math.radians(100.0), "rad", "largest bending angle")
+    arm_mass: float = param(0.8, "kg", "mass of the arm (design estimates; not in the equilibrium)")
+    gravity: float = param(GRAVITY, "m/s^2", "gravitational acceleration")
+
+    def __post_init__(self):
+        if isinstance(self.n_bellows, bool) or not isinstance(self.n_bellows, int):
+            raise GeometryError(f"n_bellows = {self.n_bellows!r} must be an integer >= 3")
+        if self.n_bellows < 3:
+            raise GeometryError(
+                f"n_bellows = {self.n_bellows} is below 3: the force-balance model needs N >= 3 "
+                "evenly spaced bellows (the identities sum cos = 0, sum cos^2 = N/2 fail otherwise)")
+        for name, unit in (("radius", "m"), ("area", "m^2"), ("stiffness", "N/m"),
+                           ("rest_length", "m"), ("alpha_max", "rad"), ("gravity", "m/s^2")):
+            require_positive(name, getattr(self, name), unit)
+        require_order("p_min", self.p_min, "p_max", self.p_max)
+        require_order("length_min", self.length_min, "length_max", self.length_max)
+
+
+def bellows_angles(n: int) -> np.ndarray:
+    """Installation angles ``2 pi i / n`` (rad), i = 0 .. n-1."""
+    return 2 * np.pi * np.arange(n) / n
+
+
+def _phi(pressures, n):
+    th = bellows_angles(n)
+    phi_c = sum(p * float(math.cos(t)) for p, t in zip(pressures, th))
+    phi_s = sum(p * float(math.sin(t)) for p, t in zip(pressures, th))
+    phi_p = sum(pressures)
+    return phi_c, phi_s, phi_p
+
+
+def _exact_scale(ops, c1, kload, l_free, a2, wl):
+    """Solve eq. 19 for ``s = alpha'/alpha`` by unrolled Newton (smooth in alpha**2).
+
+    ``c1``: C1; ``kload = m g / (A R)``; ``l_free``: unloaded length; ``a2``: alpha**2;
+    ``wl = m g / (N k)``.
+    """
+    s = c1 / (c1 + 0.5 * kload * l_free)            # eq. 20 as the start
+    for _ in range(_NEWTON_STEPS):
+        y = s * s * a2
+        f = kin.cosc_sq(ops, y)
+        df = kin.dcosc_sq(ops, y)
+        lp = l_free + wl * kin.cos_sq(ops, y)
+        dlp = -wl * (f + y * df) * 2 * s * a2          # d cos_sq/dy = -(cosc + y dcosc)
+        g = s * (c1 + kload * lp * f) - c1
+        dg = c1 + kload * lp * f + s * kload * (dlp * f + lp * df * 2 * s * a2)
+        s = s - g / dg
+    return s
+
+
+def extensa_equations(ops, pressures, p, payload=0.0, payload_model="exact"):
+    """The ExtenSA model written once (see module docstring). Returns a dict of outputs.
+
+    Outputs: ``bend`` [bx, by] (rad), ``alpha`` (rad; a cone at 0, not differentiable
+    there: use ``bend`` in optimisation), ``beta`` (rad, [0, 2 pi)), ``length`` (m),
+    ``tip`` [x, y, z] (m, base frame), ``bellows_lengths`` (m, each bellows axis),
+    ``phi`` [Phi_c, Phi_s, Phi_p] (Pa).
+    """
+    if payload_model not in PAYLOAD_MODELS:
+        raise ParameterError(
+            f"payload_model = {payload_model!r}; allowed: {', '.join(PAYLOAD_MODELS)}")
+    n = p.n_bellows
+    phi_c, phi_s, phi_p = _phi(pressures, n)
+    c1 = n * p.stiffness * p.radius / (2 * p.area)
+    bx0, by0 = -phi_c / c1, -phi_s / c1
+    l_free = p.area * phi_p / (n * p.stiffness) + p.rest_length
+    a2 = bx0 * bx0 + by0 * by0
+    w = payload * p.gravity
+    if payload_model == "none":
+        s, length = 1.0, l_free
+    elif payload_model == "approx":
+        kload = w / (p.area * p.radius)
+        s = c1 / (c1 + 0.5 * kload * l_free)
+        length = l_free + w * kin.cos_sq(ops, a2) / (n * p.stiffness)
+    else:
+        kload = w / (p.area * p.radius)
+        wl = w / (n * p.stiffness)
+        s = _exact_scale(ops, c1, kload, l_free, a2, wl)
+        length = l_free + wl * kin.cos_sq(ops, s * s * a2)
+    bx, by = s * bx0, s * by0
+    alpha = ops.sqrt(bx * bx + by * by)
+    beta = ops.atan2(by, bx)
+    beta = ops.if_else(beta < 0, beta + 2 * math.pi, beta)
+    beta = ops.if_else(bx * bx + by * by > 0, beta, 0.0)   # straight arm: report 0, not -0 -> pi
+    th = bellows_angles(n)
+    lengths = [length - p.radius * (bx * float(math.cos(t)) + by * float(math.sin(t))) for t in th]
+    return {
+        "bend": [bx, by],
+        "alpha": alpha,
+        "beta": beta,
+        "length": length,
+        "tip": kin.cc_tip(ops, length, bx, by),
+        "bellows_lengths": lengths,
+        "phi": [phi_c, phi_s, phi_p],
+    }
+
+
+@dataclass(frozen=True)
+class BellowsArmPose:
+    """Pose of the bellows arm; arrays have a leading batch axis when the input had one.
+
+    Attributes
+    ----------
+    alpha, beta : bending angle and bending-plane angle (rad), beta in [0, 2 pi)
+    length : centreline length l_m (m)
+    tip : tip position (m), shape (..., 3), base frame
+    bend : bend vector alpha (cos beta, sin beta) (rad), shape (..., 2)
+    within_limits : bool, length and bending inside the arm's limits
+    violations : for each sample, the limits it breaks (empty when within limits)
+    """
+
+    alpha: np.ndarray
+    beta: np.ndarray
+    length: np.ndarray
+    tip: np.ndarray
+    bend: np.ndarray
+    within_limits: np.ndarray
+    violations: list
+
+    def as_dicts(self) -> list[dict]:
+        a, b, l, t, w = (np.atleast_1d(self.alpha), np.atleast_1d(self.beta),
+                         np.atleast_1d(self.length), np.atleast_2d(self.tip),
+                         np.atleast_1d(self.within_limits))
+        return [{"alpha": float(a[i]), "beta": float(b[i]), "length": float(l[i]),
+                 "tip": [float(x) for x in t[i]], "within_limits": bool(w[i])}
+                for i in range(a.shape[0])]
+
+
+class BellowsArm(ArmModel):
+    """ExtenSA-type bellows arm. See the module docstring for the equations."""
+
+    name = "extensa"
+    casadi_scalar_inputs = ("payload",)
+    supports_payload = True
+
+    @classmethod
+    def default_params(cls):
+        return BellowsArmParams()
+
+    @property
+    def n_inputs(self) -> int:
+        return self.params.n_bellows
+
+    @property
+    def input_names(self) -> list[str]:
+        return [f"P{i + 1}" for i in range(self.n_inputs)]
+
+    def pressure_limits(self):
+        n = self.n_inputs
+        return np.full(n, self.params.p_min), np.full(n, self.params.p_max)
+
+    def equations(self, ops, pressures, p, payload=0.0, payload_model="exact"):
+        return extensa_equations(ops, pressures, p, payload=payload, payload_model=payload_model)
+
+    def evaluate(self, pressures, payload: float = 0.0, payload_model: str = "exact",
+                 check_pressures: bool = True) -> BellowsArmPose:
+        """Pose for pressures of shape (N,) or (batch, N), Pa gauge; payload in kg.
+
+        Pressures outside ``[p_min, p_max]`` raise :class:`~softctl.errors.LimitError`
+        (unless ``check_pressures=False``); a pose outside the length or bending limits
+        is returned with ``within_limits=False`` and the broken limits named in
+        ``violations`` (never clipped).
+        """
+        arr, single = as_batch(pressures, self.n_inputs)
+        _check_payload(payload)
+        if check_pressures:
+            lo, hi = self.pressure_limits()
+            check_pressure_limits(arr, lo, hi)
+        r = self.raw(arr, payload=payload, payload_model=payload_model)
+        p = self.params
+        alpha, length = r["alpha"], r["length"]
+        viol = []
+        for a, l in zip(alpha, length):
+            v = []
+            if l < p.length_min:
+                v.append(f"length {l:.4g} m < length_min {p.length_min:.4g} m")
+            if l > p.length_max:
+                v.append(f"length {l:.4g} m > length_max {p.length_max:.4g} m")
+            if a > p.alpha_max:
+                v.append(f"alpha {math.degrees(a):.4g} deg > alpha_max {math.degrees(p.alpha_max):.4g} deg")
+            viol.append(v)
+        ok = np.array([not v for v in viol])
+        pick = (lambda x: x[0]) if single else (lambda x: x)
+        return BellowsArmPose(alpha=pick(alpha), beta=pick(r["beta"]), length=pick(length),
+                              tip=pick(r["tip"]), bend=pick(r["bend"]), within_limits=pick(ok),
+                              violations=viol[0] if single else viol)
+
+
+    def pose_records(self, pressures, payload: float = 0.0, payload_model: str = "exact"):
+        """JSON-ready dicts, one per pressure row: alpha, beta, length, tip, within_limits."""
+        arr, _ = as_batch(pressures, self.n_inputs)
+        return self.evaluate(arr, payload, payload_model).as_dicts()
+
+
+def _check_payload(payload):
+    try:
+        m = float(payload)
+    except (TypeError, ValueError):
+        raise InputError(f"payload = {payload!r} must be a number (kg)") from None
+    if not math.isfinite(m) or m < 0:
+        raise InputError(f"payload = {payload!r} kg must be finite and >= 0")
+
+
+def solve_wrench(ops, phi_c, phi_s, phi_p, p, torque_alpha=0.0, torque_beta=0.0, force=0.0):
+    """Corrected eq. 17: pose under an external wrench (MODELS.md errata).
+
+    With ``tau_a = T_alpha/(A R)``, ``tau_b = T_beta/(A R)``:
+    ``C1 alpha = tau_a + sqrt(Phi_c^2 + Phi_s^2 - tau_b^2)``,
+    ``beta = atan2(Phi_s, Phi_c) - atan2(tau_b, -sqrt(Phi_c^2 + Phi_s^2 - tau_b^2))``,
+    ``l_m = (A Phi_p - F)/(N k) + l0``. Returns ``(alpha, beta, l_m)``; beta wrapped to
+    [0, 2 pi). At zero wrench this is eq. 18. ``torque_*`` in N m, ``force`` in N
+    (positive = compressive, as in eq. 4).
+    """
+    n = p.n_bellows
+    c1 = n * p.stiffness * p.radius / (2 * p.area)
+    ta = torque_alpha / (p.area * p.radius)
+    tb = torque_beta / (p.area * p.radius)
+    root = ops.sqrt(phi_c * phi_c + phi_s * phi_s - tb * tb)
+    alpha = (ta + root) / c1
+    beta = ops.atan2(phi_s, phi_c) - ops.atan2(tb, -root)
+    beta = beta - 2 * math.pi * ops.if_else(beta >= 2 * math.pi, 1.0, 0.0)
+    beta = beta + 2 * math.pi * ops.if_else(beta < 0, 1.0, 0.0)
+    length = (p.area * phi_p - force) / (n * p.stiffness) + p.rest_length
+    return alpha, beta, length
+
+
+def equilibrium(params: BellowsArmParams, pressures, payload: float = 0.0,
+                area=None, stiffness=None, rest_length=None, tol: float = 1e-12,
+                max_iter: int = 50):
+    """Full force balance with per-bellows area, spring rate and rest length (numpy).
+
+    Solves, for ``u = (l_m, bx, by)``, with bellows lengths
+    ``l_i = l_m - R (bx cos theta_i + by sin theta_i)`` (eq. 2) and forces
+    ``F_i = P_i A_i - k_i (l_i - l0_i)`` (eq. 1):
+
+    ``sum F_i + m g cos(alpha) = 0`` and
+    ``sum F_i R (cos, sin)(theta_i) + m g l_m (1 - cos alpha)/alpha^2 (bx, by) = 0``,
+
+    the hanging payload's pull and moment (exact eq. 19 in vector form). Without
+    offsets it has the closed form of :func:`extensa_equations`; it is solved here by
+    Newton's method with the analytic Jacobian, batched.
+
+    Parameters
+    ----------
+    pressures : array (N,) or (batch, N), Pa
+    area, stiffness, rest_length : arrays (N,) or None (use the uniform parameter)
+
+    Returns
+    -------
+    dict with ``length`` (batch,), ``bend`` (batch, 2), ``alpha``, ``beta``, ``tip`` (batch, 3),
+    ``residual`` (batch,) the largest force residual (N).
+    """
+    n = params.n_bellows
+    P, single = as_batch(pressures, n)
+    A = np.broadcast_to(params.area if area is None else np.asarray(area, float), (n,))
+    k = np.broadcast_to(params.stiffness if stiffness is None else np.asarray(stiffness, float), (n,))
+    l0 = np.broadcast_to(params.rest_length if rest_length is None
+                         else np.asarray(rest_length, float), (n,))
+    R = params.radius
+    th = bellows_angles(n)
+    wvec = np.stack([np.ones(n), R * np.cos(th), R * np.sin(th)])      # (3, n)
+    # F_i = P_i A_i + k_i l0_i - k_i [1, -R c_i, -R s_i] . u
+    G = np.stack([np.ones(n), -R * np.cos(th), -R * np.sin(th)], axis=1)  # (n, 3)
+    M = -(wvec * k) @ G                                                   # (3, 3)
+    b0 = (P * A + k * l0) @ wvec.T                                         # (batch, 3)
+    mg = payload * params.gravity
+    u = np.linalg.solve(M, -b0.T).T                                        # unloaded start
+    ops = NUMPY
+    for _ in range(max_iter):
+        l, bx, by = u[:, 0], u[:, 1], u[:, 2]
+        y = bx * bx + by * by
+        f = kin.cosc_sq(ops, y)
+        df = kin.dcosc_sq(ops, y)
+        ext = np.stack([mg * kin.cos_sq(ops, y), mg * l * f * bx, mg * l * f * by], axis=1)
+        res = b0 + u @ M.T + ext
+        J = np.broadcast_to(M, (u.shape[0], 3, 3)).copy()
+        dcos = -(f + y * df)                 # d cos_sq / dy
+        J[:, 0, 1] += mg * dcos * 2 * bx
+        J[:, 0, 2] += mg * dcos * 2 * by
+        J[:, 1, 0] += mg * f * bx
+        J[:, 2, 0] += mg * f * by
+        J[:, 1, 1] += mg * l * (f + bx * df * 2 * bx)
+        J[:, 1, 2] += mg * l * bx * df * 2 * by
+        J[:, 2, 1] += mg * l * by * df * 2 * bx
+        J[:, 2, 2] += mg * l * (f + by * df * 2 * by)
+        step = np.linalg.solve(J, res[..., None])[..., 0]
+        u = u - step
+        if np.max(np.abs(res)) < tol * max(1.0, float(np.max(np.abs(b0)))):
+            break
+    l, bx, by = u[:, 0], u[:, 1], u[:, 2]
+    alpha = np.hypot(bx, by)
+    beta = np.mod(np.arctan2(by, bx), 2 * np.pi)
+    tip = np.stack(kin.cc_tip(ops, l, bx, by), axis=1)
+    out = {"length": l, "bend": np.stack([bx, by], axis=1), "alpha": alpha, "beta": beta,
+           "tip": tip, "residual": np.max(np.abs(res), axis=1)}
+    if single:
+        out = {key: v[0] for key, v in out.items()}
+    return out
