@@ -12,6 +12,8 @@ differentiate at a straight arm, the most common state.
 """
 from __future__ import annotations
 
+import math
+
 #: Below this value of theta**2 the series are used (their truncation error there
 #: is below 1e-18, far under double precision).
 SERIES_THRESHOLD = 1e-3
@@ -34,7 +36,8 @@ def cosc_sq(ops, y):
     """``(1 - cos x)/x**2`` as a function of ``y = x**2`` (smooth at 0, value 1/2)."""
     small, ys = _safe(ops, y)
     series = 0.5 - y / 24 + y**2 / 720 - y**3 / 40320 + y**4 / 3628800
-    return ops.if_else(small, series, (1 - ops.cos(ops.sqrt(ys))) / ys)
+    half = ops.sin(0.5 * ops.sqrt(ys))
+    return ops.if_else(small, series, 2 * half * half / ys)   # 2 sin^2(x/2): no cancellation
 
 
 def dcosc_sq(ops, y):
@@ -48,6 +51,27 @@ def dcosc_sq(ops, y):
 def cos_sq(ops, y):
     """``cos(x)`` as a function of ``y = x**2`` (``1 - y cosc``: smooth, no sqrt at 0)."""
     return 1 - y * cosc_sq(ops, y)
+
+
+def wrap_angle(ops, a):
+    """Wrap an angle from ``atan2`` (in [-pi, pi]) to [0, 2 pi).
+
+    ``-1e-17 + 2 pi`` rounds to ``2 pi``, hence the second fold.
+    """
+    two_pi = 2 * math.pi
+    a = ops.if_else(a < 0, a + two_pi, a)
+    return ops.if_else(a >= two_pi, a - two_pi, a)
+
+
+def bend_angles(ops, bx, by):
+    """``(theta, phi)`` of a bend vector; phi in [0, 2 pi), 0 for a straight segment.
+
+    ``theta = |b|`` is a cone at zero (not differentiable there): optimise on the bend
+    vector, report these.
+    """
+    y = bx * bx + by * by
+    phi = wrap_angle(ops, ops.atan2(by, bx))
+    return ops.sqrt(y), ops.if_else(y > 0, phi, 0.0)
 
 
 def cc_tip(ops, length, bx, by):

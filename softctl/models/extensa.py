@@ -139,10 +139,7 @@ def extensa_equations(ops, pressures, p, payload=0.0, payload_model="exact"):
         s = _exact_scale(ops, c1, kload, l_free, a2, wl)
         length = l_free + wl * kin.cos_sq(ops, s * s * a2)
     bx, by = s * bx0, s * by0
-    alpha = ops.sqrt(bx * bx + by * by)
-    beta = ops.atan2(by, bx)
-    beta = ops.if_else(beta < 0, beta + 2 * math.pi, beta)
-    beta = ops.if_else(bx * bx + by * by > 0, beta, 0.0)   # straight arm: report 0, not -0 -> pi
+    alpha, beta = kin.bend_angles(ops, bx, by)
     th = bellows_angles(n)
     lengths = [length - p.radius * (bx * float(math.cos(t)) + by * float(math.sin(t))) for t in th]
     return {
@@ -278,9 +275,8 @@ def solve_wrench(ops, phi_c, phi_s, phi_p, p, torque_alpha=0.0, torque_beta=0.0,
     tb = torque_beta / (p.area * p.radius)
     root = ops.sqrt(phi_c * phi_c + phi_s * phi_s - tb * tb)
     alpha = (ta + root) / c1
-    beta = ops.atan2(phi_s, phi_c) - ops.atan2(tb, -root)
-    beta = beta - 2 * math.pi * ops.if_else(beta >= 2 * math.pi, 1.0, 0.0)
-    beta = beta + 2 * math.pi * ops.if_else(beta < 0, 1.0, 0.0)
+    beta = ops.atan2(phi_s, phi_c) - ops.atan2(tb, -root)     # in (-2 pi, 2 pi)
+    beta = kin.wrap_angle(ops, ops.if_else(beta <= -math.pi, beta + 2 * math.pi, beta))
     length = (p.area * phi_p - force) / (n * p.stiffness) + p.rest_length
     return alpha, beta, length
 
@@ -349,8 +345,7 @@ def equilibrium(params: BellowsArmParams, pressures, payload: float = 0.0,
         if np.max(np.abs(res)) < tol * max(1.0, float(np.max(np.abs(b0)))):
             break
     l, bx, by = u[:, 0], u[:, 1], u[:, 2]
-    alpha = np.hypot(bx, by)
-    beta = np.mod(np.arctan2(by, bx), 2 * np.pi)
+    alpha, beta = kin.bend_angles(ops, bx, by)
     tip = np.stack(kin.cc_tip(ops, l, bx, by), axis=1)
     out = {"length": l, "bend": np.stack([bx, by], axis=1), "alpha": alpha, "beta": beta,
            "tip": tip, "residual": np.max(np.abs(res), axis=1)}
