@@ -1,0 +1,503 @@
+"""Extended Kalman filter for the loaded bellows arm: pressures, payload, rest-length drift.
+
+State ``x = [P_1 .. P_N, m, (dl0)]``:
+
+* ``P_i`` (Pa): bellows pressures, a first-order lag toward the commanded pressure,
+  ``P+ = a P + (1 - a) u`` with ``a = exp(-dt/tau)`` (exact discretisation), the
+  command delayed by ``dead_time`` (rounded to whole steps). Process noise
+  ``pressure_process_noise`` (Pa/sqrt(s)) absorbs what the lag does not describe.
+  Without a command (``set_command`` never called) the pressures are a random walk.
+* ``m`` (kg): payload at the end plate, a random walk (``payload_process_noise``
+  kg/sqrt(s)), so that added or removed weights are tracked.
+* ``dl0`` (m, only with ``estimate_rest_length=True``): slow drift of the rest length,
+  a random walk. With a length encoder alone it is told apart from the payload only
+  through the payload's ``cos(alpha)`` dependence, i.e. when the arm bends; at a fixed
+  pose the two are not separately observable (see :mod:`.observability`).
+
+The transition is linear in this state, so ``F`` is the constant diagonal matrix of
+the lag; the measurement model is nonlinear: the length and bend vector of the
+*exact* loaded equilibrium (eq. 19, ``payload_model="exact"``) of the one ExtenSA
+model definition, evaluated together with its Jacobian by a CasADi function that is
+built and compiled once (no finite differences).
+
+Measurements (chosen by :attr:`EKFConfig.sensors`; any subset):
+
+* ``"pressures"``: the bellows pressure sensors (optionally a subset of channels,
+  :attr:`EKFConfig.pressure_channels`), ``z_i = P_i``;
+* ``"length"``: the rope encoder, ``z = l_m'`` (m); its noise variance is
+  ``resolution^2/12 + length_noise^2`` (quantisation as uniform noise, valid when the
+  noise dithers the quantiser, i.e. ``length_noise`` >~ resolution / 2);
+* ``"imu"``: ``alpha``, ``beta`` (rad), converted to the bend vector
+  ``alpha (cos beta, sin beta)`` for the update, because beta is undefined when the
+  arm is straight; its covariance is ``sigma_alpha^2`` radially and
+  ``max(alpha sigma_beta, sigma_alpha)^2`` tangentially (isotropic at the straight pose).
+
+A measurement that is missing from :class:`~softctl.interfaces.Measurement` (key
+absent, or ``pressures`` empty) is skipped, never fed as zero. A value that is stale
+(its timestamp ``sensors["<key>_t"]`` equals the previous one, or is older than
+``max_age``) is skipped and counted. NaN/inf and out-of-range values (outside
+``pressure_range``, ``length_range``, ``0 <= alpha <= pi``) are rejected and counted
+in :attr:`PayloadEKF.rejected`.
+
+Constraint ``m >= 0``: after each update a negative payload mean is projected onto
+``m = 0`` in the metric of ``P^-1`` (estimate projection, Simon & Chia 2002):
+``x' = x - P e_m x_m / P_mm``; the covariance is kept (conservative). The Estimate's
+payload is therefore never negative.
+
+The class derives from filterpy's ``ExtendedKalmanFilter``: ``predict_x`` is
+overridden with the lag model (filterpy's default is linear ``F x + B u``), and
+``predict``/``update`` have a lean implementation of the same equations for speed
+(the tests check it against filterpy's methods and against the functional twin
+:mod:`softctl.estimation.functional`). ``backend="filterpy"`` makes every step call
+filterpy's own ``predict`` and ``update``.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter, deque
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from ..errors import InputError, ParameterError, ShapeError
+from ..interfaces import Estimate, Measurement
+from . import functional as fn
+
+#: measurement groups the EKF understands
+SENSORS = ("pressures", "length", "imu")
+
+
+@dataclass(frozen=True)
+class EKFConfig:
+    """Configuration of :class:`PayloadEKF` (SI units).
+
+    The defaults describe the ExtenSA rig of paper 003 at a 50 Hz loop: pressure
+    sensors on all bellows, the 1 mm rope encoder, no IMU.
+    """
+
+    dt: float = 0.02                       #: s, filter step (the loop period)
+    tau: float = 0.1                       #: s, time constant of the pressure lag
+    dead_time: float = 0.0                 #: s, delay of the command (rounded to steps)
+    sensors: tuple = ("pressures", "length")   #: any subset of :data:`SENSORS`
+    pressure_channels: tuple | None = None  #: indices of the channels with a sensor (None: all)
+    pressure_noise: float = 500.0          #: Pa, std of a pressure sensor
+    length_resolution: float = 1e-3        #: m, length encoder quantisation step
+    length_noise: float = 0.5e-3           #: m, std of the encoder noise before quantisation
+    alpha_noise: float = math.radians(1.0)  #: rad, IMU bending angle std
+    beta_noise: float = math.radians(2.0)   #: rad, IMU bending-plane angle std
+    pressure_process_noise: float = 5e3    #: Pa/sqrt(s), pressure model error
+    payload_process_noise: float = 0.05    #: kg/sqrt(s), payload random walk
+    payload_init: float = 0.0              #: kg, initial payload estimate
+    payload_init_std: float = 1.0          #: kg, its standard deviation
+    pressure_init_std: float = 10e3        #: Pa, std of the initial pressures
+    estimate_rest_length: bool = False     #: add the rest-length drift dl0 to the state
+    rest_length_process_noise: float = 2e-5  #: m/sqrt(s), drift rate of dl0
+    rest_length_init_std: float = 2e-3     #: m, initial std of dl0
+    pressure_range: tuple = (-100e3, 300e3)  #: Pa, valid pressure sensor readings
+    length_range: tuple = (0.05, 0.60)     #: m, valid length readings
+    max_age: float | None = None           #: s, older sensor values are stale (needs ``<key>_t``)
+    payload_model: str = "exact"           #: model of the payload: exact (eq. 19) or approx
+
+    def __post_init__(self):
+        for name in ("dt", "tau", "pressure_noise", "length_resolution", "alpha_noise",
+                     "beta_noise", "payload_init_std", "pressure_init_std",
+                     "rest_length_init_std"):
+            _positive(name, getattr(self, name))
+        for name in ("dead_time", "length_noise", "pressure_process_noise",
+                     "payload_process_noise", "rest_length_process_noise", "payload_init"):
+            v = getattr(self, name)
+            if not _finite(v) or v < 0:
+                raise ParameterError(f"EKFConfig.{name} = {v!r} must be finite and >= 0")
+        bad = [s for s in self.sensors if s not in SENSORS]
+        if bad or not self.sensors:
+            raise ParameterError(
+                f"EKFConfig.sensors = {self.sensors!r}; choose a non-empty subset of {', '.join(SENSORS)}")
+        for name in ("pressure_range", "length_range"):
+            lo, hi = getattr(self, name)
+            if not (_finite(lo) and _finite(hi) and lo < hi):
+                raise ParameterError(f"EKFConfig.{name} = {(lo, hi)!r} must be (low, high), low < high")
+        if self.max_age is not None and not (_finite(self.max_age) and self.max_age > 0):
+            raise ParameterError(f"EKFConfig.max_age = {self.max_age!r} must be > 0 s or None")
+
+    def replace(self, **changes) -> "EKFConfig":
+        names = {f.name for f in fields(self)}
+        bad = sorted(set(changes) - names)
+        if bad:
+            raise ParameterError(f"unknown EKF option {bad[0]!r}; known: {', '.join(sorted(names))}")
+        import dataclasses
+
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def length_variance(self) -> float:
+        """m^2: quantisation (``q^2/12``) plus noise variance of the length encoder."""
+        return self.length_resolution ** 2 / 12.0 + self.length_noise ** 2
+
+    @property
+    def dead_steps(self) -> int:
+        return int(round(self.dead_time / self.dt))
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _positive(name, v):
+    if not _finite(v) or v <= 0:
+        raise ParameterError(f"EKFConfig.{name} = {v!r} must be finite and > 0")
+
+
+@dataclass
+class EKFStats:
+    """Counters of a :class:`PayloadEKF` run.
+
+    Attributes
+    ----------
+    steps : number of ``make_step`` calls
+    updates : steps with at least one measurement used
+    used : per sensor group, measurements used
+    rejected : per ``"<sensor>:<reason>"`` (reason ``nan`` or ``range``), values rejected
+    stale : per sensor key, values skipped as stale
+    nis : normalised innovation squared of each update (when ``record_nis``)
+    dof : its degrees of freedom (measurement dimension)
+    """
+
+    steps: int = 0
+    updates: int = 0
+    used: Counter = field(default_factory=Counter)
+    rejected: Counter = field(default_factory=Counter)
+    stale: Counter = field(default_factory=Counter)
+    nis: list = field(default_factory=list)
+    dof: list = field(default_factory=list)
+
+
+class PayloadEKF(ExtendedKalmanFilter):
+    """EKF for pressures and payload of a bellows arm (see the module docstring).
+
+    Parameters
+    ----------
+    model : :class:`~softctl.models.extensa.BellowsArm` (its parameters are the filter's
+        model; calibrate them first, :mod:`softctl.calibration`)
+    config : :class:`EKFConfig`
+    backend : ``"lean"`` (default, fast) or ``"filterpy"`` (filterpy's predict/update)
+    record_nis : keep the NIS of every update in :attr:`stats`
+
+    Use ``x = ekf.make_step(y, u)`` with the command ``u`` (Pa, (N,)) sent before ``y``
+    was measured, or ``ekf.set_command(u)`` then ``ekf.make_step(y)``.
+    """
+
+    def __init__(self, model, config: EKFConfig | None = None, backend: str = "lean",
+                 record_nis: bool = False):
+        if not getattr(model, "supports_payload", False):
+            raise ParameterError(f"the payload EKF needs a model with a payload; "
+                                 f"{getattr(model, 'name', model)!r} has none")
+        if backend not in ("lean", "filterpy"):
+            raise ParameterError(f"backend = {backend!r}; allowed: lean, filterpy")
+        self.model = model
+        self.config = cfg = config if config is not None else EKFConfig()
+        self.backend = backend
+        self.record_nis = record_nis
+        N = self.n_pressures = model.n_inputs
+        self.i_payload = N
+        self.i_rest = N + 1 if cfg.estimate_rest_length else None
+        n = N + 1 + (1 if cfg.estimate_rest_length else 0)
+        chans = tuple(range(N)) if cfg.pressure_channels is None else tuple(cfg.pressure_channels)
+        if any((not isinstance(c, (int, np.integer))) or c < 0 or c >= N for c in chans) or \
+                len(set(chans)) != len(chans):
+            raise ParameterError(f"EKFConfig.pressure_channels = {cfg.pressure_channels!r}: "
+                                 f"distinct channel indices in 0..{N - 1}")
+        self.pressure_channels = np.array(chans if "pressures" in cfg.sensors else (), dtype=int)
+        dim_z = len(self.pressure_channels) + ("length" in cfg.sensors) + 2 * ("imu" in cfg.sensors)
+        super().__init__(dim_x=n, dim_z=max(dim_z, 1))
+        self.a = fn.lag_factor(cfg.dt, cfg.tau)
+        self._F_driven = fn.transition_matrix(n, N, self.a, True)
+        self._F_free = np.eye(n)
+        self._f_driven = np.diag(self._F_driven).copy()
+        q = np.empty(n)
+        q[:N] = cfg.pressure_process_noise ** 2 * cfg.dt
+        q[N] = cfg.payload_process_noise ** 2 * cfg.dt
+        if self.i_rest is not None:
+            q[self.i_rest] = cfg.rest_length_process_noise ** 2 * cfg.dt
+        self.Q = np.diag(q)
+        self._qdiag = q
+        self.F = self._F_driven
+        self.x = np.zeros(n)
+        self.x[N] = cfg.payload_init
+        p0 = np.empty(n)
+        p0[:N] = cfg.pressure_init_std ** 2
+        p0[N] = cfg.payload_init_std ** 2
+        if self.i_rest is not None:
+            p0[self.i_rest] = cfg.rest_length_init_std ** 2
+        self.P = np.diag(p0)
+        self._initialised = False
+        self._command = None
+        self._queue: deque = deque()
+        self._last_stamp: dict[str, float] = {}
+        self.stats = EKFStats()
+        self._build_measurement_model()
+
+    # -- model -------------------------------------------------------------------------
+    def _build_measurement_model(self):
+        """CasADi function x -> (h = [length, bx, by], dh/dx), built once, called via buffers."""
+        import casadi as ca
+
+        cfg, N, n = self.config, self.n_pressures, self.dim_x
+        sym = ["rest_length"] if self.i_rest is not None else []
+        f = self.model.casadi_function(["length", "bend"], symbolic=sym,
+                                       payload_model=cfg.payload_model)
+        X = ca.SX.sym("x", n)
+        args = [X[:N], X[N]]
+        if self.i_rest is not None:
+            args.append(self.model.params.rest_length + X[self.i_rest])
+        length, bend = f(*args)
+        h = ca.vertcat(length, bend)
+        self.h_function = ca.Function("payload_ekf_h", [X], [h, ca.densify(ca.jacobian(h, X))],
+                                      ["x"], ["h", "H"])
+        # Preallocated buffers: a casadi Function call through numpy costs ~20 us, the buffer
+        # interface ~2 us, which is what keeps predict + update under 50 us.
+        self._xbuf = np.zeros(n)
+        self._hbuf = np.zeros(3)
+        self._Hbuf = np.zeros((n, 3))         # casadi writes column-major (3 x n)
+        self._buf, self._eval = self.h_function.buffer()
+        self._buf.set_arg(0, memoryview(self._xbuf))
+        self._buf.set_res(0, memoryview(self._hbuf))
+        self._buf.set_res(1, memoryview(self._Hbuf))
+
+    def model_outputs(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """``h(x) = [length (m), bx, by (rad)]`` (3,) and its Jacobian (3, n) at state ``x``."""
+        self._xbuf[:] = x
+        self._eval()
+        return self._hbuf.copy(), self._Hbuf.T.copy()
+
+    # -- commands ----------------------------------------------------------------------
+    def set_command(self, u) -> None:
+        """Command (Pa, (N,)) sent to the valves for the coming step."""
+        u = np.asarray(u, dtype=float)
+        if u.shape != (self.n_pressures,):
+            raise ShapeError(f"command must have shape ({self.n_pressures},); got {u.shape}")
+        if not np.all(np.isfinite(u)):
+            raise InputError(f"command {u.tolist()} is not finite")
+        self._queue.append(u.copy())
+        d = self.config.dead_steps
+        # The command in effect is the one sent d steps ago; before that, the oldest known.
+        while len(self._queue) > d + 1:
+            self._queue.popleft()
+        self._command = self._queue[0]
+
+    # -- filterpy overrides ------------------------------------------------------------
+    def predict_x(self, u=0):
+        """Nonlinear-model state prediction (filterpy's default is ``F x + B u``)."""
+        self.x = fn.transition(self.x, self._command, self.n_pressures, self.a)
+
+    def predict(self, u=0):
+        """``x = f(x, u)``, ``P = F P F^T + Q`` (lean: F is diagonal)."""
+        self.F = self._F_driven if self._command is not None else self._F_free
+        if self.backend == "filterpy":
+            return ExtendedKalmanFilter.predict(self)
+        N = self.n_pressures
+        if self._command is not None:
+            x = self.x
+            x[:N] = self.a * x[:N] + (1.0 - self.a) * self._command
+            f = self._f_driven
+            self.P = self.P * np.multiply.outer(f, f)
+        self.P[np.diag_indices_from(self.P)] += self._qdiag
+        self.x_prior = self.x.copy()
+        self.P_prior = self.P.copy()
+
+    def _lean_update(self, z, hx, H, R):
+        PHt = self.P @ H.T
+        S = H @ PHt + R
+        Si = np.linalg.inv(S)
+        K = PHt @ Si
+        y = z - hx
+        self.x = self.x + K @ y
+        # (I - K H) P written as P - K (P H^T)^T, symmetrised: equal to filterpy's Joseph form
+        # for the optimal gain (checked in the tests), at half the cost.
+        P = self.P - K @ PHt.T
+        self.P = 0.5 * (P + P.T)
+        self.y, self.S, self.SI, self.K = y, S, Si, K
+        return float(y @ Si @ y)
+
+    # -- the step interface ------------------------------------------------------------
+    def make_step(self, y: Measurement, u=None) -> Estimate:
+        """Predict with the command, update with the fresh, valid measurements of ``y``.
+
+        Parameters
+        ----------
+        y : :class:`~softctl.interfaces.Measurement` (pressures Pa (N,) or empty; sensors
+            ``length`` m, ``alpha``/``beta`` rad, optional ``<key>_t`` timestamps s)
+        u : command (Pa, (N,)) sent before ``y`` was measured; or use :meth:`set_command`
+
+        Returns
+        -------
+        :class:`~softctl.interfaces.Estimate` with pressures (Pa), payload (kg, >= 0),
+        payload_std (kg); ``extra`` holds ``nis`` and, if estimated, ``rest_length_offset``
+        and ``rest_length_offset_std`` (m).
+        """
+        if u is not None:
+            self.set_command(u)
+        self.stats.steps += 1
+        if not self._initialised:
+            self._initialise(y)
+        else:
+            self.predict()
+        z, hx, H, R, groups = self._collect(y)
+        nis = math.nan
+        if z is not None:
+            if self.backend == "filterpy":
+                nis = fn.nis(z, hx, H, self.P, R)
+                ExtendedKalmanFilter.update(self, z, lambda x: H, lambda x: hx, R=R)
+            else:
+                nis = self._lean_update(z, hx, H, R)
+            self.x = fn.project_nonnegative(self.x, self.P, self.i_payload)
+            self.stats.updates += 1
+            for g in groups:
+                self.stats.used[g] += 1
+            if self.record_nis:
+                self.stats.nis.append(nis)
+                self.stats.dof.append(len(z))
+        return self.estimate(y, nis)
+
+    def estimate(self, y: Measurement | None = None, nis: float = math.nan) -> Estimate:
+        """The current estimate as an :class:`~softctl.interfaces.Estimate`."""
+        N = self.n_pressures
+        extra = {"nis": nis}
+        if self.i_rest is not None:
+            extra["rest_length_offset"] = float(self.x[self.i_rest])
+            extra["rest_length_offset_std"] = float(math.sqrt(self.P[self.i_rest, self.i_rest]))
+        return Estimate(t=float(y.t) if y is not None else math.nan,
+                        pressures=self.x[:N].copy(),
+                        payload=float(max(self.x[N], 0.0)),
+                        payload_std=float(math.sqrt(max(self.P[N, N], 0.0))),
+                        sensors=dict(y.sensors) if y is not None else {},
+                        extra=extra)
+
+    @property
+    def rejected(self) -> Counter:
+        """Rejected values per ``"<sensor>:<reason>"`` (reason ``nan`` or ``range``)."""
+        return self.stats.rejected
+
+    # -- internals -----------------------------------------------------------------------
+    def _initialise(self, y: Measurement):
+        """Start the pressures at the first valid readings (else the command, else 0)."""
+        N = self.n_pressures
+        p0 = self._command.copy() if self._command is not None else np.zeros(N)
+        meas = _pressures_of(y, N)
+        if meas is not None and len(self.pressure_channels):
+            lo, hi = self.config.pressure_range
+            for c in self.pressure_channels:
+                v = meas[c]
+                if math.isfinite(v) and lo <= v <= hi:
+                    p0[c] = v
+        self.x[:N] = p0
+        self._initialised = True
+
+    def _fresh(self, y: Measurement, key: str) -> bool:
+        stamp = y.sensors.get(f"{key}_t")
+        if stamp is None:
+            return True
+        stamp = float(stamp)
+        age_bad = self.config.max_age is not None and y.t - stamp > self.config.max_age
+        if age_bad or self._last_stamp.get(key) == stamp:
+            self.stats.stale[key] += 1
+            return False
+        self._last_stamp[key] = stamp
+        return True
+
+    def _collect(self, y: Measurement):
+        cfg, N, st = self.config, self.n_pressures, self.stats
+        zs, hs, Hs, Rs, groups = [], [], [], [], []
+        if len(self.pressure_channels):
+            meas = _pressures_of(y, N)
+            if meas is not None:
+                lo, hi = cfg.pressure_range
+                ok = []
+                for c in self.pressure_channels:
+                    v = meas[c]
+                    if not math.isfinite(v):
+                        st.rejected["pressure:nan"] += 1
+                    elif not lo <= v <= hi:
+                        st.rejected["pressure:range"] += 1
+                    else:
+                        ok.append(c)
+                if ok:
+                    ok = np.array(ok)
+                    zs.append(meas[ok])
+                    hs.append(self.x[ok])
+                    Hp = np.zeros((len(ok), self.dim_x))
+                    Hp[np.arange(len(ok)), ok] = 1.0
+                    Hs.append(Hp)
+                    Rs.append(np.full(len(ok), cfg.pressure_noise ** 2))
+                    groups.append("pressures")
+        want_len = "length" in cfg.sensors and "length" in y.sensors
+        want_imu = "imu" in cfg.sensors and "alpha" in y.sensors and "beta" in y.sensors
+        zl = zb = None
+        if want_len and self._fresh(y, "length"):
+            v = _as_float(y.sensors["length"])
+            lo, hi = cfg.length_range
+            if not math.isfinite(v):
+                st.rejected["length:nan"] += 1
+            elif not lo <= v <= hi:
+                st.rejected["length:range"] += 1
+            else:
+                zl = v
+        if want_imu and self._fresh(y, "alpha"):
+            a, b = _as_float(y.sensors["alpha"]), _as_float(y.sensors["beta"])
+            if not (math.isfinite(a) and math.isfinite(b)):
+                st.rejected["imu:nan"] += 1
+            elif not 0.0 <= a <= math.pi:
+                st.rejected["imu:range"] += 1
+            else:
+                zb = (a, b)
+        Rblock = None
+        if zl is not None or zb is not None:
+            h, H = self.model_outputs(self.x)
+            if zl is not None:
+                zs.append(np.array([zl]))
+                hs.append(h[:1])
+                Hs.append(H[:1])
+                Rs.append(np.array([cfg.length_variance]))
+                groups.append("length")
+            if zb is not None:
+                a, b = zb
+                c, s = math.cos(b), math.sin(b)
+                zs.append(np.array([a * c, a * s]))
+                hs.append(h[1:])
+                Hs.append(H[1:])
+                sr2 = cfg.alpha_noise ** 2
+                st2 = max(a * cfg.beta_noise, cfg.alpha_noise) ** 2
+                Rblock = np.array([[sr2 * c * c + st2 * s * s, (sr2 - st2) * c * s],
+                                   [(sr2 - st2) * c * s, sr2 * s * s + st2 * c * c]])
+                groups.append("imu")
+        if not zs:
+            return None, None, None, None, groups
+        z = np.concatenate(zs)
+        hx = np.concatenate(hs)
+        H = np.vstack(Hs)
+        d = len(z)
+        R = np.zeros((d, d))
+        diag = np.concatenate(Rs + ([np.zeros(2)] if Rblock is not None else []))
+        R[np.diag_indices(d)] = diag
+        if Rblock is not None:
+            R[d - 2:, d - 2:] = Rblock
+        return z, hx, H, R, groups
+
+
+def _as_float(v) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _pressures_of(y: Measurement, n: int):
+    p = y.pressures
+    if p is None:
+        return None
+    p = np.asarray(p, dtype=float).reshape(-1)
+    if p.size == 0:
+        return None
+    if p.size != n:
+        raise ShapeError(f"Measurement.pressures has {p.size} values; the model has {n} channels")
+    return p
