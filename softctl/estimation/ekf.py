@@ -182,13 +182,15 @@ class PayloadEKF(ExtendedKalmanFilter):
     config : :class:`EKFConfig`
     backend : ``"lean"`` (default, fast) or ``"filterpy"`` (filterpy's predict/update)
     record_nis : keep the NIS of every update in :attr:`stats`
+    compile : compile the measurement model to C (needs a C compiler; cached on disk,
+        :mod:`.codegen`): ~3x faster steps, for real-time loops
 
     Use ``x = ekf.make_step(y, u)`` with the command ``u`` (Pa, (N,)) sent before ``y``
     was measured, or ``ekf.set_command(u)`` then ``ekf.make_step(y)``.
     """
 
     def __init__(self, model, config: EKFConfig | None = None, backend: str = "lean",
-                 record_nis: bool = False):
+                 record_nis: bool = False, compile: bool = False):
         if not getattr(model, "supports_payload", False):
             raise ParameterError(f"the payload EKF needs a model with a payload; "
                                  f"{getattr(model, 'name', model)!r} has none")
@@ -207,7 +209,8 @@ class PayloadEKF(ExtendedKalmanFilter):
                 len(set(chans)) != len(chans):
             raise ParameterError(f"EKFConfig.pressure_channels = {cfg.pressure_channels!r}: "
                                  f"distinct channel indices in 0..{N - 1}")
-        self.pressure_channels = np.array(chans if "pressures" in cfg.sensors else (), dtype=int)
+        self._n_state = n
+        self.pressure_channels = chans if "pressures" in cfg.sensors else ()
         dim_z = len(self.pressure_channels) + ("length" in cfg.sensors) + 2 * ("imu" in cfg.sensors)
         super().__init__(dim_x=n, dim_z=max(dim_z, 1))
         self.a = fn.lag_factor(cfg.dt, cfg.tau)
@@ -222,6 +225,8 @@ class PayloadEKF(ExtendedKalmanFilter):
         self.Q = np.diag(q)
         self._qdiag = q
         self.F = self._F_driven
+        self._FF = np.multiply.outer(self._f_driven, self._f_driven)
+        self._diag = np.diag_indices(n)
         self.x = np.zeros(n)
         self.x[N] = cfg.payload_init
         p0 = np.empty(n)
@@ -235,10 +240,26 @@ class PayloadEKF(ExtendedKalmanFilter):
         self._queue: deque = deque()
         self._last_stamp: dict[str, float] = {}
         self.stats = EKFStats()
-        self._build_measurement_model()
+        self._Rl = np.array([cfg.length_variance])
+        self._use_length = "length" in cfg.sensors
+        self._use_imu = "imu" in cfg.sensors
+        self._build_measurement_model(compile)
+
+    @property
+    def pressure_channels(self) -> np.ndarray:
+        """Indices of the pressure channels whose sensors are used (settable, e.g. when one fails)."""
+        return self._channels
+
+    @pressure_channels.setter
+    def pressure_channels(self, chans):
+        chans = np.array(chans, dtype=int).reshape(-1)
+        self._channels = chans
+        self._Hp = np.zeros((len(chans), self._n_state))
+        self._Hp[np.arange(len(chans)), chans] = 1.0
+        self._Rp = np.full(len(chans), self.config.pressure_noise ** 2)
 
     # -- model -------------------------------------------------------------------------
-    def _build_measurement_model(self):
+    def _build_measurement_model(self, compile: bool = False):
         """CasADi function x -> (h = [length, bx, by], dh/dx), built once, called via buffers."""
         import casadi as ca
 
@@ -254,6 +275,11 @@ class PayloadEKF(ExtendedKalmanFilter):
         h = ca.vertcat(length, bend)
         self.h_function = ca.Function("payload_ekf_h", [X], [h, ca.densify(ca.jacobian(h, X))],
                                       ["x"], ["h", "H"])
+        self.compiled = bool(compile)
+        if compile:
+            from .codegen import compile_function
+
+            self.h_function = compile_function(self.h_function)
         # Preallocated buffers: a casadi Function call through numpy costs ~20 us, the buffer
         # interface ~2 us, which is what keeps predict + update under 50 us.
         self._xbuf = np.zeros(n)
@@ -270,15 +296,21 @@ class PayloadEKF(ExtendedKalmanFilter):
         self._eval()
         return self._hbuf.copy(), self._Hbuf.T.copy()
 
+    def _model_rows(self, x, rows):
+        """``h[rows]`` and ``H[rows]`` without the full copies (hot path)."""
+        self._xbuf[:] = x
+        self._eval()
+        return self._hbuf[rows], self._Hbuf.T[rows]
+
     # -- commands ----------------------------------------------------------------------
     def set_command(self, u) -> None:
         """Command (Pa, (N,)) sent to the valves for the coming step."""
-        u = np.asarray(u, dtype=float)
+        u = np.array(u, dtype=float)
         if u.shape != (self.n_pressures,):
             raise ShapeError(f"command must have shape ({self.n_pressures},); got {u.shape}")
-        if not np.all(np.isfinite(u)):
+        if not math.isfinite(u.sum()):
             raise InputError(f"command {u.tolist()} is not finite")
-        self._queue.append(u.copy())
+        self._queue.append(u)
         d = self.config.dead_steps
         # The command in effect is the one sent d steps ago; before that, the oldest known.
         while len(self._queue) > d + 1:
@@ -299,15 +331,15 @@ class PayloadEKF(ExtendedKalmanFilter):
         if self._command is not None:
             x = self.x
             x[:N] = self.a * x[:N] + (1.0 - self.a) * self._command
-            f = self._f_driven
-            self.P = self.P * np.multiply.outer(f, f)
-        self.P[np.diag_indices_from(self.P)] += self._qdiag
-        self.x_prior = self.x.copy()
-        self.P_prior = self.P.copy()
+            self.P *= self._FF                     # F P F^T for diagonal F
+        self.P[self._diag] += self._qdiag
+        self.x_prior = self.x
+        self.P_prior = self.P
 
     def _lean_update(self, z, hx, H, R):
         PHt = self.P @ H.T
-        S = H @ PHt + R
+        S = H @ PHt
+        S += R
         Si = np.linalg.inv(S)
         K = PHt @ Si
         y = z - hx
@@ -350,7 +382,8 @@ class PayloadEKF(ExtendedKalmanFilter):
                 ExtendedKalmanFilter.update(self, z, lambda x: H, lambda x: hx, R=R)
             else:
                 nis = self._lean_update(z, hx, H, R)
-            self.x = fn.project_nonnegative(self.x, self.P, self.i_payload)
+            if self.x[self.i_payload] < 0:
+                self.x = fn.project_nonnegative(self.x, self.P, self.i_payload)
             self.stats.updates += 1
             for g in groups:
                 self.stats.used[g] += 1
@@ -394,10 +427,7 @@ class PayloadEKF(ExtendedKalmanFilter):
         self._initialised = True
 
     def _fresh(self, y: Measurement, key: str) -> bool:
-        stamp = y.sensors.get(f"{key}_t")
-        if stamp is None:
-            return True
-        stamp = float(stamp)
+        stamp = _as_float(y.sensors[f"{key}_t"])
         age_bad = self.config.max_age is not None and y.t - stamp > self.config.max_age
         if age_bad or self._last_stamp.get(key) == stamp:
             self.stats.stale[key] += 1
@@ -412,29 +442,28 @@ class PayloadEKF(ExtendedKalmanFilter):
             meas = _pressures_of(y, N)
             if meas is not None:
                 lo, hi = cfg.pressure_range
-                ok = []
-                for c in self.pressure_channels:
-                    v = meas[c]
-                    if not math.isfinite(v):
-                        st.rejected["pressure:nan"] += 1
-                    elif not lo <= v <= hi:
-                        st.rejected["pressure:range"] += 1
-                    else:
-                        ok.append(c)
-                if ok:
-                    ok = np.array(ok)
-                    zs.append(meas[ok])
-                    hs.append(self.x[ok])
-                    Hp = np.zeros((len(ok), self.dim_x))
-                    Hp[np.arange(len(ok)), ok] = 1.0
+                idx = self.pressure_channels
+                vals = meas[idx]
+                ok = (vals >= lo) & (vals <= hi)          # False for NaN as well
+                Hp, Rp = self._Hp, self._Rp
+                if not ok.all():
+                    nan = np.isnan(vals)
+                    if nan.any():
+                        st.rejected["pressure:nan"] += int(nan.sum())
+                    if (~ok & ~nan).any():
+                        st.rejected["pressure:range"] += int((~ok & ~nan).sum())
+                    idx, vals, Hp, Rp = idx[ok], vals[ok], Hp[ok], Rp[ok]
+                if len(idx):
+                    zs.append(vals)
+                    hs.append(self.x[idx])
                     Hs.append(Hp)
-                    Rs.append(np.full(len(ok), cfg.pressure_noise ** 2))
+                    Rs.append(Rp)
                     groups.append("pressures")
-        want_len = "length" in cfg.sensors and "length" in y.sensors
-        want_imu = "imu" in cfg.sensors and "alpha" in y.sensors and "beta" in y.sensors
+        sensors = y.sensors
         zl = zb = None
-        if want_len and self._fresh(y, "length"):
-            v = _as_float(y.sensors["length"])
+        if self._use_length and "length" in sensors and (
+                "length_t" not in sensors or self._fresh(y, "length")):
+            v = _as_float(sensors["length"])
             lo, hi = cfg.length_range
             if not math.isfinite(v):
                 st.rejected["length:nan"] += 1
@@ -442,8 +471,9 @@ class PayloadEKF(ExtendedKalmanFilter):
                 st.rejected["length:range"] += 1
             else:
                 zl = v
-        if want_imu and self._fresh(y, "alpha"):
-            a, b = _as_float(y.sensors["alpha"]), _as_float(y.sensors["beta"])
+        if self._use_imu and "alpha" in sensors and "beta" in sensors and (
+                "alpha_t" not in sensors or self._fresh(y, "alpha")):
+            a, b = _as_float(sensors["alpha"]), _as_float(sensors["beta"])
             if not (math.isfinite(a) and math.isfinite(b)):
                 st.rejected["imu:nan"] += 1
             elif not 0.0 <= a <= math.pi:
@@ -452,12 +482,12 @@ class PayloadEKF(ExtendedKalmanFilter):
                 zb = (a, b)
         Rblock = None
         if zl is not None or zb is not None:
-            h, H = self.model_outputs(self.x)
+            h, H = self.model_outputs(self.x) if zb is not None else self._model_rows(self.x, slice(0, 1))
             if zl is not None:
                 zs.append(np.array([zl]))
                 hs.append(h[:1])
                 Hs.append(H[:1])
-                Rs.append(np.array([cfg.length_variance]))
+                Rs.append(self._Rl)
                 groups.append("length")
             if zb is not None:
                 a, b = zb
@@ -472,14 +502,17 @@ class PayloadEKF(ExtendedKalmanFilter):
                 groups.append("imu")
         if not zs:
             return None, None, None, None, groups
-        z = np.concatenate(zs)
-        hx = np.concatenate(hs)
-        H = np.vstack(Hs)
-        d = len(z)
-        R = np.zeros((d, d))
-        diag = np.concatenate(Rs + ([np.zeros(2)] if Rblock is not None else []))
-        R[np.diag_indices(d)] = diag
-        if Rblock is not None:
+        if len(zs) == 1:
+            z, hx, H, rdiag = zs[0], hs[0], Hs[0], Rs[0] if Rs else np.zeros(0)
+        else:
+            z, hx, H = np.concatenate(zs), np.concatenate(hs), np.vstack(Hs)
+            rdiag = np.concatenate(Rs) if Rs else np.zeros(0)
+        if Rblock is None:
+            R = np.diag(rdiag)
+        else:
+            d = len(z)
+            R = np.zeros((d, d))
+            R[np.diag_indices(d - 2)] = rdiag
             R[d - 2:, d - 2:] = Rblock
         return z, hx, H, R, groups
 
@@ -495,7 +528,8 @@ def _pressures_of(y: Measurement, n: int):
     p = y.pressures
     if p is None:
         return None
-    p = np.asarray(p, dtype=float).reshape(-1)
+    if not (isinstance(p, np.ndarray) and p.dtype == np.float64 and p.ndim == 1):
+        p = np.asarray(p, dtype=float).reshape(-1)
     if p.size == 0:
         return None
     if p.size != n:
