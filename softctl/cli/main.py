@@ -23,6 +23,7 @@ def _register() -> None:
     from . import models as _models
 
     _models.register(app)
+    from . import calibrate as _calibrate; _calibrate.register(app)
 
 
 _register()

@@ -1,0 +1,357 @@
+"""Calibrate model parameters from a logged run by nonlinear least squares.
+
+A log is a CSV file with a header (SI units unless ``pressure_unit`` says otherwise).
+Columns, with the aliases accepted for each (case-sensitive; ``i`` = 1..N):
+
+=====================  ==================================================================
+quantity               column names
+=====================  ==================================================================
+measured pressure i    ``P{i}`` (the model's input names), ``p{i}``, ``p_meas_{i}``,
+                       ``p{i}_meas``, ``meas_P{i}``, ``pressure_{i}``, ``p_{i}``
+                       (Pa, or 0-based ``p_meas_{i-1}`` / ``meas_p{i-1}`` as written by
+                       the run loop log: see :data:`ZERO_BASED`)
+commanded pressure i   ``u{i}``, ``cmd{i}``, ``p_cmd_{i}``, ``p{i}_cmd``, ``cmd_P{i}``, ``u_{i}``
+length                 ``length``, ``length_m``, ``l_m``, ``sensor_length``
+bending angle          ``alpha``, ``alpha_rad``, ``sensor_alpha`` (needs beta too)
+bending-plane angle    ``beta``, ``beta_rad``, ``sensor_beta``
+tip position           ``tip_x``, ``tip_y``, ``tip_z`` (all three)
+payload (known)        ``payload``, ``payload_kg``, ``true_payload`` (kg; else ``payload=``)
+time                   ``t``, ``time`` (ignored by the fit)
+=====================  ==================================================================
+
+Any other column is ignored. Pressures: ``pressures="auto"`` uses the measured ones
+if the log has all N, else the commanded ones. The angles are compared as the bend
+vector ``alpha (cos beta, sin beta)`` (beta is undefined when straight).
+
+Residuals are weighted by ``length_std`` (m), ``angle_std`` (rad) and ``tip_std`` (m)
+and minimised with ``scipy.optimize.least_squares`` (trust region reflective, bounds
+> 0 for positive parameters), with the exact Jacobian w.r.t. the fitted parameters
+from the CasADi model (``casadi_function(..., symbolic=[names])``). Standard errors:
+``sqrt(diag(s^2 (J^T J)^-1))`` with ``s^2`` the weighted residual variance at the
+optimum (so they follow the actual noise of the log, not the assumed std).
+
+Identifiability (ExtenSA): without a payload, area A and spring rate k enter the
+unloaded model only as ``A/k`` (eq. 18), so they cannot both be fitted from an
+unloaded run; a log with a known payload separates them through ``m g/(N k)``
+(eq. 21). A rank-deficient fit raises :class:`~softctl.errors.ParameterError` naming
+the parameters involved.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import FileFormatError, InputError, ParameterError
+
+#: short names accepted by ``--fit`` for parameter fields
+ALIASES = {"A": "area", "k": "stiffness", "l0": "rest_length", "R": "radius", "g": "gravity"}
+#: run-loop logs name channels from 0: these prefixes are read as ``{prefix}{i-1}``
+ZERO_BASED = ("p_meas_", "meas_p", "p_cmd_", "cmd_p")
+
+_MEASURED = ("P{i}", "p{i}", "p_meas_{i}", "p{i}_meas", "meas_P{i}", "pressure_{i}", "p_{i}")
+_COMMANDED = ("u{i}", "cmd{i}", "p_cmd_{i}", "p{i}_cmd", "cmd_P{i}", "u_{i}")
+_COLUMNS = {
+    "length": ("length", "length_m", "l_m", "sensor_length"),
+    "alpha": ("alpha", "alpha_rad", "sensor_alpha"),
+    "beta": ("beta", "beta_rad", "sensor_beta"),
+    "tip_x": ("tip_x",), "tip_y": ("tip_y",), "tip_z": ("tip_z",),
+    "payload": ("payload", "payload_kg", "true_payload"),
+}
+
+
+def resolve_names(model, names) -> list[str]:
+    """Parameter field names for ``names`` (field names or :data:`ALIASES`); float fields only."""
+    p = model.params
+    fields = {f.name for f in dataclasses.fields(p)}
+    floats = set(p.float_fields())
+    out = []
+    for raw in names:
+        n = raw.strip()
+        if not n:
+            continue
+        n = ALIASES.get(n, n)
+        if n not in fields:
+            raise ParameterError(
+                f"unknown parameter {raw.strip()!r} for {model.name}; known: {', '.join(sorted(fields))} "
+                f"(aliases: {', '.join(f'{a}={b}' for a, b in ALIASES.items())})")
+        if n not in floats:
+            raise ParameterError(f"parameter {n!r} of {model.name} is not a real number and cannot be fitted")
+        if n in out:
+            raise ParameterError(f"parameter {n!r} is given twice in --fit")
+        out.append(n)
+    if not out:
+        raise ParameterError("--fit names no parameter")
+    return out
+
+
+@dataclass
+class RunLog:
+    """A logged run, columns resolved (SI). Arrays over the N samples.
+
+    Attributes
+    ----------
+    pressures : (n, N) Pa; pressure_source : "measured" or "commanded"
+    payload : (n,) kg
+    measured : dict name -> (n,) array, names among length, alpha, beta, tip_x/y/z
+    columns : which log column each quantity came from
+    """
+
+    pressures: np.ndarray
+    pressure_source: str
+    payload: np.ndarray
+    measured: dict
+    columns: dict = field(default_factory=dict)
+    path: str = ""
+
+
+def _find(header, candidates, i=None):
+    for c in candidates:
+        name = c.format(i=i) if i is not None else c
+        if name in header:
+            return name
+    return None
+
+
+def _pressure_columns(header, patterns, n):
+    """Column of each channel 1..n (None where missing).
+
+    A prefix of :data:`ZERO_BASED` whose channel 0 is in the header (``p_meas_0``, as the
+    run loop writes) is read 0-based; everything else is 1-based like the model's
+    input names ``P1..PN``.
+    """
+    zero = ZERO_BASED[:2] if patterns is _MEASURED else ZERO_BASED[2:]
+    for pre in zero:
+        if f"{pre}0" in header:
+            return [f"{pre}{i}" if f"{pre}{i}" in header else None for i in range(n)]
+    return [_find(header, patterns, i) for i in range(1, n + 1)]
+
+
+def read_log(path, model, pressures: str = "auto", pressure_unit: str = "Pa",
+             payload: float | None = None) -> RunLog:
+    """Read a run log for ``model`` (see the module docstring for the columns).
+
+    Raises :class:`~softctl.errors.FileFormatError` naming the missing column.
+    """
+    from .io import read_numeric_csv
+    from .units import pressure_scale
+
+    if pressures not in ("auto", "measured", "commanded"):
+        raise InputError(f"pressures = {pressures!r}; allowed: auto, measured, commanded")
+    data, header = read_numeric_csv(path)
+    if header is None:
+        raise FileFormatError(f"{path} line 1: the log needs a header row naming its columns")
+    n = model.n_inputs
+    col = {h: data[:, j] for j, h in enumerate(header)}
+    meas = _pressure_columns(header, _MEASURED, n)
+    cmd = _pressure_columns(header, _COMMANDED, n)
+    if pressures == "auto":
+        use = "commanded" if (not all(meas) and all(cmd)) else "measured"
+    else:
+        use = pressures
+    cols = meas if use == "measured" else cmd
+    if not all(cols):
+        i = cols.index(None) + 1
+        want = (_MEASURED if use == "measured" else _COMMANDED)[0].format(i=i)
+        other = f" (or commanded {_COMMANDED[0].format(i=i)!r})" if pressures == "auto" else ""
+        raise FileFormatError(
+            f"{path} line 1: missing {use} pressure column {want!r}{other} for model {model.name} "
+            f"with {n} channels; have {', '.join(header)}")
+    P = np.stack([col[c] for c in cols], axis=1) * pressure_scale(pressure_unit)
+    found = {}
+    used = {f"pressure_{i + 1}": c for i, c in enumerate(cols)}
+    for q, cands in _COLUMNS.items():
+        c = _find(header, cands)
+        if c is not None:
+            found[q] = col[c]
+            used[q] = c
+    if ("alpha" in found) != ("beta" in found):
+        miss = "beta" if "alpha" in found else "alpha"
+        raise FileFormatError(f"{path} line 1: missing column {miss!r} (the angles are used as a pair)")
+    tips = [q for q in ("tip_x", "tip_y", "tip_z") if q in found]
+    if tips and len(tips) < 3:
+        miss = [q for q in ("tip_x", "tip_y", "tip_z") if q not in found][0]
+        raise FileFormatError(f"{path} line 1: missing column {miss!r} (tip positions need x, y and z)")
+    measured = {q: found[q] for q in ("length", "alpha", "beta", "tip_x", "tip_y", "tip_z") if q in found}
+    if not measured:
+        raise FileFormatError(
+            f"{path} line 1: missing measured column 'length' (or 'alpha' + 'beta', or tip_x/tip_y/tip_z); "
+            f"have {', '.join(header)}")
+    if "payload" in found:
+        m = found["payload"]
+        if payload is not None:
+            raise InputError("the log has a payload column; do not also give payload=")
+    else:
+        m = np.full(len(P), 0.0 if payload is None else float(payload))
+    if np.any(m < 0):
+        raise FileFormatError(f"{path}: payload column has negative values")
+    if m.any() and not getattr(model, "supports_payload", False):
+        raise InputError(f"model {model.name} has no payload; the log's payload must be 0")
+    return RunLog(pressures=P, pressure_source=use, payload=m, measured=measured, columns=used,
+                  path=str(path))
+
+
+@dataclass
+class CalibrationResult:
+    """Result of :func:`calibrate`.
+
+    Attributes
+    ----------
+    model : model name; names : fitted parameter names
+    initial, estimate, std_error : arrays (len(names),), SI units of each parameter
+    units : unit of each parameter
+    rms_before, rms_after : dict output -> RMS residual (``length`` m, ``bend`` rad, ``tip`` m)
+    samples : rows used; params : the calibrated parameter dataclass
+    pressure_source : "measured" or "commanded"
+    """
+
+    model: str
+    names: list
+    initial: np.ndarray
+    estimate: np.ndarray
+    std_error: np.ndarray
+    units: list
+    rms_before: dict
+    rms_after: dict
+    samples: int
+    params: object
+    pressure_source: str
+    correlation: np.ndarray
+
+    def save(self, path) -> None:
+        """Write a parameter file (``--params FILE.toml``) with the calibrated values."""
+        from .params import save_params
+
+        lines = [f"calibrated by softctl calibrate from {self.samples} samples "
+                 f"({self.pressure_source} pressures)"]
+        for n, e, s, u in zip(self.names, self.estimate, self.std_error, self.units):
+            lines.append(f"{n} = {e:.6g} +- {s:.2g} {u}")
+        save_params(path, self.params, self.model, comment="\n".join(lines))
+
+    def as_dict(self) -> dict:
+        return {"model": self.model, "samples": self.samples, "pressure_source": self.pressure_source,
+                "params": [{"name": n, "initial": float(i), "estimate": float(e), "std_error": float(s),
+                            "unit": u} for n, i, e, s, u in zip(self.names, self.initial, self.estimate,
+                                                                 self.std_error, self.units)],
+                "rms_before": self.rms_before, "rms_after": self.rms_after}
+
+
+def _outputs_for(log: RunLog, model):
+    outs, blocks = [], []
+    if "length" in log.measured:
+        outs.append("length")
+        blocks.append(("length", log.measured["length"][:, None]))
+    if "alpha" in log.measured:
+        a, b = log.measured["alpha"], log.measured["beta"]
+        outs.append("bend")
+        blocks.append(("bend", np.stack([a * np.cos(b), a * np.sin(b)], axis=1)))
+    if "tip_x" in log.measured:
+        outs.append("tip")
+        blocks.append(("tip", np.stack([log.measured[q] for q in ("tip_x", "tip_y", "tip_z")], axis=1)))
+    return outs, blocks
+
+
+def calibrate(model, log: RunLog, fit=("area", "stiffness", "rest_length"),
+              length_std: float = 1e-3, angle_std: float = math.radians(1.0),
+              tip_std: float = 2e-3, payload_model: str = "exact") -> CalibrationResult:
+    """Fit the parameters ``fit`` of ``model`` to ``log`` (see the module docstring).
+
+    Parameters
+    ----------
+    model : an arm model (its parameters are the starting point)
+    log : :class:`RunLog` from :func:`read_log`
+    fit : parameter names (field names or aliases A, k, l0, R)
+    length_std, angle_std, tip_std : weights of the residuals (m, rad, m)
+    """
+    import casadi as ca
+    from scipy.optimize import least_squares
+
+    names = resolve_names(model, fit)
+    for nm, v in (("length_std", length_std), ("angle_std", angle_std), ("tip_std", tip_std)):
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"{nm} = {v!r} must be > 0")
+    outs, blocks = _outputs_for(log, model)
+    f = model.casadi_function(outs, symbolic=names, **_eq_kwargs(model, payload_model))
+    has_payload = "payload" in model.casadi_scalar_inputs
+    n = log.pressures.shape[0]
+    N = model.n_inputs
+    Pm = ca.SX.sym("p", N)
+    th = ca.SX.sym("theta", len(names))
+    args = [Pm] + ([ca.SX.sym("m")] if has_payload else []) + [th]
+    y = ca.vertcat(*f(*args)) if len(outs) > 1 else f(*args)
+    fj = ca.Function("calib", args, [y, ca.jacobian(y, th)])
+    fmap = fj.map(n)
+    weights = {"length": [1 / length_std], "bend": [1 / angle_std] * 2, "tip": [1 / tip_std] * 3}
+    w = np.concatenate([weights[o] for o in outs])                     # (d,)
+    target = np.hstack([b for _, b in blocks])                         # (n, d)
+    d = target.shape[1]
+    mapped_in = [log.pressures.T] + ([log.payload[None, :]] if has_payload else [])
+
+    def evaluate(theta):
+        res = fmap(*mapped_in, np.tile(np.asarray(theta, float)[:, None], (1, n)))
+        ypred = np.asarray(res[0]).T                                   # (n, d)
+        J = np.asarray(res[1]).reshape(d, n, len(names))    # d x (n*p), sample-major -> (d, n, p)
+        return ypred, np.transpose(J, (1, 0, 2))                       # (n, d, p)
+
+    def resid(theta):
+        ypred, _ = evaluate(theta)
+        return ((ypred - target) * w).ravel()
+
+    def jac(theta):
+        _, J = evaluate(theta)
+        return (J * w[None, :, None]).reshape(n * d, len(names))
+
+    theta0 = np.array([float(getattr(model.params, nm)) for nm in names])
+    if n * d <= len(names):
+        raise InputError(f"{n} samples x {d} measured values cannot determine {len(names)} parameters")
+    lower = np.where(theta0 > 0, 0.0, -np.inf)
+    sol = least_squares(resid, theta0, jac=jac, bounds=(lower, np.inf), x_scale=np.abs(theta0) + 1e-12,
+                        method="trf", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
+    J = jac(sol.x)
+    scale = np.abs(sol.x) + 1e-300
+    Js = J * scale
+    sv = np.linalg.svd(Js, compute_uv=False)
+    if sv[-1] < 1e-8 * sv[0]:
+        _, _, vt = np.linalg.svd(Js)
+        comb = [names[i] for i in np.argsort(-np.abs(vt[-1]))[:2]]
+        hint = (" (without a payload, area and stiffness enter only as area/stiffness: fit one of them, "
+                "or log a run with a known payload)" if {"area", "stiffness"} <= set(comb) else "")
+        raise ParameterError(f"parameters {', '.join(comb)} are not separately identifiable from this "
+                             f"log{hint}")
+    r = sol.fun
+    dof = max(len(r) - len(names), 1)
+    s2 = float(r @ r) / dof
+    cov = s2 * np.linalg.inv(J.T @ J)
+    se = np.sqrt(np.diag(cov))
+    corr = cov / np.outer(se, se)
+    params = model.params.replace(**{nm: float(v) for nm, v in zip(names, sol.x)})
+
+    def rms(theta):
+        ypred, _ = evaluate(theta)
+        e = ypred - target
+        out, j = {}, 0
+        for o in outs:
+            k = {"length": 1, "bend": 2, "tip": 3}[o]
+            out[o] = float(np.sqrt(np.mean(np.sum(e[:, j:j + k] ** 2, axis=1))))
+            j += k
+        return out
+
+    units = [next(fl.metadata.get("unit", "") for fl in dataclasses.fields(model.params) if fl.name == nm)
+             for nm in names]
+    return CalibrationResult(model=model.name, names=names, initial=theta0, estimate=sol.x,
+                             std_error=se, units=units, rms_before=rms(theta0), rms_after=rms(sol.x),
+                             samples=n, params=params, pressure_source=log.pressure_source,
+                             correlation=corr)
+
+
+def _eq_kwargs(model, payload_model):
+    return {"payload_model": payload_model} if getattr(model, "supports_payload", False) else {}
+
+
+def calibrate_file(model, path, fit=("area", "stiffness", "rest_length"), pressures="auto",
+                   pressure_unit="Pa", payload=None, **kw) -> CalibrationResult:
+    """:func:`read_log` + :func:`calibrate`."""
+    return calibrate(model, read_log(Path(path), model, pressures, pressure_unit, payload), fit, **kw)

@@ -1,0 +1,149 @@
+"""Calibration from logged runs: parameters recovered within their standard errors,
+identifiability, log-format errors, the ``softctl calibrate`` command."""
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from softctl.calibration import calibrate, read_log, resolve_names
+from softctl.cli.main import main
+from softctl.errors import FileFormatError, ParameterError
+from softctl.models.extensa import BellowsArm, BellowsArmParams, equilibrium
+from softctl.params import load_params
+
+TRUE = BellowsArmParams(area=2.95e-3, stiffness=1830.0, rest_length=0.2565)
+
+
+def write_log(path, seed=0, n=250, payloads=(0.0, 0.51, 0.9, 2.0), imu=True, columns=None,
+              pressure_noise=300.0, scale=1.0, names=None):
+    """A simulated noisy log: the numpy force balance (not the CasADi model the fit uses),
+    1 mm quantised length with 0.5 mm noise, IMU angles with 1 / 2 deg noise."""
+    rng = np.random.default_rng(seed)
+    P = rng.uniform(-60e3, 160e3, (n, 6))
+    m = rng.choice(payloads, n)
+    rows = []
+    for k in range(n):
+        e = equilibrium(TRUE, P[k], payload=m[k])
+        length = 1e-3 * np.round((e["length"] + 0.5e-3 * rng.standard_normal()) / 1e-3)
+        row = {"t": 0.02 * k}
+        pn = P[k] + pressure_noise * rng.standard_normal(6)
+        for i in range(6):
+            row[(names or "P{i}").format(i=i + 1, i0=i)] = pn[i] / scale
+        row["length"] = length
+        if imu:
+            row["alpha"] = abs(e["alpha"] + math.radians(1) * rng.standard_normal())
+            row["beta"] = e["beta"] + math.radians(2) * rng.standard_normal()
+        if len(payloads) > 1 or payloads[0]:
+            row["payload"] = m[k]
+        rows.append(row)
+    cols = columns or list(rows[0])
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for r in rows:
+            w.writerow([r[c] for c in cols])
+    return path
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_parameters_recovered_within_three_standard_errors(tmp_path, seed):
+    path = write_log(tmp_path / "run.csv", seed=seed)
+    res = calibrate(BellowsArm(), read_log(path, BellowsArm()), ["A", "k", "l0"])
+    true = np.array([TRUE.area, TRUE.stiffness, TRUE.rest_length])
+    z = (res.estimate - true) / res.std_error
+    assert np.all(np.abs(z) < 3), z
+    # the standard errors are meaningful: small against the parameters, not inflated
+    assert np.all(res.std_error / true < [0.15, 0.15, 0.005])
+    assert res.rms_after["length"] < 0.8e-3 < res.rms_before["length"]
+    assert res.rms_after["bend"] < res.rms_before["bend"]
+
+
+def test_rest_length_from_an_unloaded_run_with_commanded_pressures(tmp_path):
+    path = write_log(tmp_path / "run.csv", payloads=(0.0,), imu=False, pressure_noise=0.0,
+                     names="u{i}")
+    log = read_log(path, BellowsArm())
+    assert log.pressure_source == "commanded"
+    start = BellowsArm(BellowsArmParams(area=TRUE.area, stiffness=TRUE.stiffness))
+    res = calibrate(start, log, ["rest_length"])
+    assert abs(res.estimate[0] - TRUE.rest_length) < 3 * res.std_error[0]
+    # 1 mm quantisation + 0.5 mm noise over 250 samples: se ~ 0.58 mm / sqrt(250)
+    assert res.std_error[0] == pytest.approx(math.sqrt(1 / 12 + 0.25) * 1e-3 / math.sqrt(250), rel=0.15)
+
+
+def test_area_and_stiffness_are_not_separable_without_a_payload(tmp_path):
+    path = write_log(tmp_path / "run.csv", payloads=(0.0,))
+    with pytest.raises(ParameterError, match="area/stiffness"):
+        calibrate(BellowsArm(), read_log(path, BellowsArm()), ["area", "stiffness", "l0"])
+
+
+def test_zero_based_run_loop_names_and_kpa(tmp_path):
+    path = write_log(tmp_path / "run.csv", names="p_meas_{i0}", scale=1e3)
+    from softctl.calibration import calibrate_file
+
+    res = calibrate_file(BellowsArm(), path, ["A", "k", "l0"], pressure_unit="kPa")
+    assert abs(res.estimate[2] - TRUE.rest_length) < 3 * res.std_error[2]
+
+
+def test_missing_columns_are_named(tmp_path):
+    full = write_log(tmp_path / "full.csv")
+    with open(full) as f:
+        header = f.readline().strip().split(",")
+    for drop, word in [("P3", "'P3'"), ("beta", "'beta'")]:
+        cols = [c for c in header if c != drop]
+        p = write_log(tmp_path / f"no_{drop}.csv", columns=cols)
+        with pytest.raises(FileFormatError, match=word):
+            read_log(p, BellowsArm())
+    cols = [c for c in header if c not in ("length", "alpha", "beta")]
+    p = write_log(tmp_path / "no_meas.csv", columns=cols)
+    with pytest.raises(FileFormatError, match="missing measured column 'length'"):
+        read_log(p, BellowsArm())
+    noheader = tmp_path / "noheader.csv"
+    noheader.write_text("1,2,3,4,5,6,0.3\n")
+    with pytest.raises(FileFormatError, match="header"):
+        read_log(noheader, BellowsArm())
+
+
+def test_parameter_names_and_aliases():
+    m = BellowsArm()
+    assert resolve_names(m, ["A", "stiffness", "l0", "R"]) == ["area", "stiffness", "rest_length", "radius"]
+    with pytest.raises(ParameterError, match="aliases"):
+        resolve_names(m, ["spring"])
+    with pytest.raises(ParameterError, match="twice"):
+        resolve_names(m, ["k", "stiffness"])
+
+
+def test_cli_fits_writes_a_parameter_file_and_reports(tmp_path, capsys):
+    path = write_log(tmp_path / "run.csv")
+    out = tmp_path / "cal.toml"
+    with pytest.raises(SystemExit) as e:
+        main(["calibrate", "extensa", str(path), "--fit", "area,k,rest_length", "--out", str(out), "--json"])
+    assert e.value.code == 0
+    d = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    est = {p["name"]: p for p in d["params"]}
+    assert abs(est["stiffness"]["estimate"] - TRUE.stiffness) < 3 * est["stiffness"]["std_error"]
+    assert d["rms_after"]["length"] < d["rms_before"]["length"]
+    p = load_params(out, BellowsArmParams(), "extensa")
+    assert p.stiffness == pytest.approx(est["stiffness"]["estimate"], rel=1e-6)
+    with pytest.raises(SystemExit) as e:
+        main(["pose", "extensa", "--pressures", "0,0,0,0,0,0", "--params", str(out), "--json"])
+    assert e.value.code == 0
+    assert json.loads(capsys.readouterr().out)["length"] == pytest.approx(p.rest_length, rel=1e-9)
+    # human-readable output names each parameter with its standard error
+    with pytest.raises(SystemExit):
+        main(["calibrate", "extensa", str(path)])
+    text = capsys.readouterr().out
+    assert "stiffness" in text and "+-" in text and "residual RMS length" in text
+
+
+def test_cli_missing_column_is_one_line_exit_2(tmp_path, capsys):
+    full = write_log(tmp_path / "full.csv")
+    with open(full) as f:
+        header = f.readline().strip().split(",")
+    p = write_log(tmp_path / "bad.csv", columns=[c for c in header if c != "P5"])
+    with pytest.raises(SystemExit) as e:
+        main(["calibrate", "extensa", str(p)])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("softctl: error:") and "'P5'" in err
