@@ -67,11 +67,12 @@ def bend_angles(ops, bx, by):
     """``(theta, phi)`` of a bend vector; phi in [0, 2 pi), 0 for a straight segment.
 
     ``theta = |b|`` is a cone at zero (not differentiable there): optimise on the bend
-    vector, report these.
+    vector, report these. Below ``theta = 1e-12`` rad (rounding noise of sums such as
+    ``sum cos(2 pi i / N)``) phi is reported as 0.
     """
     y = bx * bx + by * by
     phi = wrap_angle(ops, ops.atan2(by, bx))
-    return ops.sqrt(y), ops.if_else(y > 0, phi, 0.0)
+    return ops.sqrt(y), ops.if_else(y > 1e-24, phi, 0.0)
 
 
 def cc_tip(ops, length, bx, by):

@@ -127,6 +127,8 @@ def extensa_equations(ops, pressures, p, payload=0.0, payload_model="exact"):
     l_free = p.area * phi_p / (n * p.stiffness) + p.rest_length
     a2 = bx0 * bx0 + by0 * by0
     w = payload * p.gravity
+    if isinstance(payload, (int, float)) and payload == 0:
+        payload_model = "none"          # identical result (s = 1 exactly), without the Newton work
     if payload_model == "none":
         s, length = 1.0, l_free
     elif payload_model == "approx":

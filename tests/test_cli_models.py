@@ -1,0 +1,104 @@
+"""CLI: models / pose / workspace, JSON output and one-line errors with exit status 2."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from softctl.cli.main import main
+from softctl.models.extensa import BellowsArm
+
+
+def run(capsys, *args):
+    with pytest.raises(SystemExit) as e:
+        main(list(args))
+    out, err = capsys.readouterr()
+    return e.value.code, out, err
+
+
+def test_models_json_lists_extensa_with_units(capsys):
+    code, out, err = run(capsys, "models", "--json")
+    assert code == 0
+    recs = [json.loads(line) for line in out.splitlines()]
+    ext = next(r for r in recs if r["model"] == "extensa")
+    radius = next(p for p in ext["params"] if p["name"] == "radius")
+    assert radius["value"] == 0.11 and radius["unit"] == "m"
+
+
+def test_pose_json_matches_model(capsys):
+    code, out, _ = run(capsys, "pose", "extensa", "--pressures", "100,0,0,0,0,50", "--unit", "kPa", "--json")
+    assert code == 0
+    rec = json.loads(out)
+    ref = BellowsArm().evaluate(np.array([100e3, 0, 0, 0, 0, 50e3]))
+    assert set(rec) == {"alpha", "beta", "length", "tip", "within_limits"}
+    assert rec["alpha"] == pytest.approx(ref.alpha, rel=1e-12)
+    assert rec["tip"] == pytest.approx(list(ref.tip), rel=1e-12)
+
+
+def test_pose_payload_and_param(capsys):
+    code, out, _ = run(capsys, "pose", "extensa", "--pressures", "1,0,0,0,0,0", "--unit", "bar",
+                       "--payload", "0.9", "--param", "radius=0.09", "--json")
+    assert code == 0
+    arm = BellowsArm(BellowsArm.default_params().replace(radius=0.09))
+    ref = arm.evaluate(np.array([1e5, 0, 0, 0, 0, 0]), payload=0.9)
+    assert json.loads(out)["length"] == pytest.approx(float(ref.length), rel=1e-12)
+
+
+def test_pose_csv_with_and_without_header(capsys, tmp_path):
+    f = tmp_path / "p.csv"
+    f.write_text("P1,P2,P3,P4,P5,P6\n0,0,0,0,0,0\n50,0,0,0,0,0\n")
+    code, out, _ = run(capsys, "pose", "extensa", "--input", str(f), "--unit", "kPa", "--json")
+    assert code == 0 and len(out.splitlines()) == 2
+    g = tmp_path / "q.csv"
+    g.write_text("0,0,0,0,0,0\n50,0,0,0,0,0\n\n10,10,10,10,10,10\n")
+    code, out, _ = run(capsys, "pose", "extensa", "--input", str(g), "--unit", "kPa", "--json")
+    lines = [json.loads(x) for x in out.splitlines()]
+    assert code == 0 and len(lines) == 3
+    assert lines[2]["length"] == pytest.approx(0.25 + 2.8e-3 * 60e3 / (6 * 1900), rel=1e-12)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["pose", "extensa", "--pressures", "1,2,3"], "has 3 values; extensa has 6 channels"),
+    (["pose", "extensa", "--pressures", "0,0,nan,0,0,0"], "item 3: 'nan' is not finite"),
+    (["pose", "extensa", "--pressures", "0,0,x,0,0,0"], "item 3: 'x' is not a number"),
+    (["pose", "extensa", "--pressures", "300,0,0,0,0,0", "--unit", "kPa"], "outside the limits"),
+    (["pose", "extensa", "--pressures", "0,0,0,0,0,0", "--param", "radiuss=1"], "unknown parameter 'radiuss'"),
+    (["pose", "extensa", "--pressures", "0,0", "--param", "n_bellows=2"], "n_bellows = 2 is below 3"),
+    (["pose", "nosuch", "--pressures", "0"], "unknown model 'nosuch'"),
+    (["pose", "extensa", "--pressures", "0,0,0,0,0,0", "--unit", "psi"], "unknown pressure unit 'psi'"),
+    (["pose", "extensa"], "exactly one of --pressures or --input"),
+    (["pose", "extensa", "--input", "/nonexistent.csv"], "cannot read /nonexistent.csv"),
+    (["workspace", "extensa", "--samples", "0"], "samples = 0"),
+    (["pose", "extensa", "--nosuchoption"], "No such option"),
+])
+def test_bad_input_one_line_exit_2(capsys, args, message):
+    code, out, err = run(capsys, *args)
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("softctl: error: ")
+    assert message in err
+
+
+def test_bad_csv_cell_names_line_and_column(capsys, tmp_path):
+    f = tmp_path / "bad.csv"
+    f.write_text("P1,P2,P3,P4,P5,P6\n0,0,0,0,0,0\n0,0,0,abc,0,0\n")
+    code, _, err = run(capsys, "pose", "extensa", "--input", str(f))
+    assert code == 2 and "line 3, column 4: 'abc' is not a number" in err
+
+
+def test_workspace_json_and_plot(capsys, tmp_path):
+    png = tmp_path / "ws.png"
+    code, out, _ = run(capsys, "workspace", "extensa", "--samples", "300", "--plot", str(png), "--json")
+    assert code == 0
+    s = json.loads(out)
+    assert s["samples"] == 300 + 2 ** 6
+    # the longest reach is the straight arm at full pressure: A 6 p_max / (6 k) + l0
+    assert s["bbox"]["max"][2] == pytest.approx(2.8e-3 * 200e3 / 1900 + 0.25, rel=1e-12)
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_console_script_prints_no_traceback():
+    r = subprocess.run([sys.executable, "-m", "softctl.cli.main", "pose", "extensa", "--pressures", "1"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr and r.stderr.startswith("softctl: error:")
