@@ -245,6 +245,13 @@ def test_single_slice_against_direct_solve(P):
     u_closed = (p.side - math.sqrt(p.side ** 2 - big_d)) / math.sqrt(big_d)
     assert u == pytest.approx(u_closed, rel=1e-9)
     assert r["slice_tilt"][0] == pytest.approx(1.5 * u, rel=1e-9)
+    # documented note: the plane through A', B', C' (eq. 10) tilts by about 2 u, not 1.5 u
+    cs, sn, a = math.cos(al), math.sin(al), p.side
+    A = np.array([u * L[0] * cs + SQ3 / 2 * a, u * L[0] * sn - a / 2, L[0]])
+    B = np.array([u * L[1] * cs, u * L[1] * sn, L[1]])
+    C = np.array([u * L[2] * cs + SQ3 / 2 * a, u * L[2] * sn + a / 2, L[2]])
+    nrm = np.cross(A - B, C - B)
+    assert math.acos(nrm[2] / np.linalg.norm(nrm)) / u == pytest.approx(2.0, abs=2e-3)
     # top-plate centroid: corner-B shift (eq. 18) + tilted centroid offset (scipy rotation)
     rot = Rotation.from_rotvec(1.5 * u * np.array([-math.sin(al), math.cos(al), 0.0]))
     t = np.array([u * L[1] * math.cos(al), u * L[1] * math.sin(al), L[1]])
@@ -431,3 +438,10 @@ def test_cli_pose_and_geometry_error(capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert err.startswith("softctl: error:") and "a^2 = 2.5e-05" in err and "\n" == err[-1]
+
+
+def test_pose_plot_writes_png(model, tmp_path):
+    P = np.array([[0.1, 0, 0], [0.1, 0.1, 0], [0.05, 0.05, 0.05]]) * MPA
+    out = tmp_path / "pose.png"
+    model.evaluate(P).plot(out)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -35,14 +35,22 @@ that tilts the plate normal by ``theta`` toward ``alpha`` (eq. 15,
 ``M3(-alpha) M2(theta) M3(alpha)``; :func:`softctl.kinematics.bend_rotation`) and
 ``t = B0B1 = (v2 cos alpha, v2 sin alpha, L2)`` (eq. 18), the shift of corner B, expressed
 in the frame of the slice's lower plate whose origin is its corner B. The actuator is
-that transform applied ``N`` times (eq. 19, the same slice repeated).
+that transform applied ``N`` times (eq. 19, the same slice repeated): in the paper's
+frame, corner B of plate ``j`` is ``p_j = sum_{k<j} R^k t`` and its centroid is
+``p_j + R^j c`` (reported as ``p_j + R^j c - c``). Eq. 19's powers run to ``N - 1``; they
+are indexed here as in eq. 20, so that plate ``N`` is the top of ``N`` slices.
 
 Straight arm (eq. 20). Decision (MODELS.md): the arm of length ``L_S`` leaves the
-*centroid* of the top plate along the top-plate normal. Eq. 20 attaches it at corner B
-(``r_TS = (H^T)^N (0, 0, L_S) + ...`` sums only the corner-B shifts); the centroid is the
-physical attachment point, which moves the tip by ``R^N c - c`` relative to eq. 20.
-``L_S`` is the parameter ``arm_length``: ``L_full`` (deployed, the default) or
-``L_empty`` (folded), see :meth:`FoldableParams.deployed`, :meth:`FoldableParams.folded`.
+*centroid* of the top plate along the top-plate normal, tip ``p_N + R^N (c + L_S e_z)``.
+Eq. 20 attaches it at corner B, ``p_N + R^N L_S e_z``; the centroid is where the arm is
+mounted, and the difference is the tilted centroid offset ``R^N c`` (``|c| = a/sqrt(3)``,
+58 mm for Table 1). ``L_S`` is the parameter ``arm_length``: ``L_full`` (deployed, the
+default) or ``L_empty`` (folded), see :meth:`FoldableParams.deployed` and
+:meth:`FoldableParams.folded`; ``arm_length = 0`` gives the actuator alone (Figure 5).
+
+Note: the tilt ``theta = 1.5 u`` comes from the beam model (eq. 8), as MODELS.md
+prescribes; it is not the tilt of the plane through the corners A', B', C' of eq. 10
+(that plane tilts by ``2 u`` to first order). The model uses the paper's value.
 
 Because every slice turns about the same horizontal axis ``(-sin alpha, cos alpha, 0)``,
 the whole backbone (plate centroids and arm tip, relative to the base centroid) lies in
@@ -50,9 +58,9 @@ the vertical plane through the base centroid at azimuth ``alpha``: its x-y proje
 straight ray, as in the paper's Figures 3b and 4b.
 
 Mirror symmetry (section 3.2, "almost symmetric about the Y-axis"). One bellows at
-pressure ``p`` and the two *other* bellows at ``p`` give the same ``D`` and the mirrored
-direction ``alpha -> pi - alpha`` (pairs: 1 alone <-> 1+2, 2 alone <-> 1+3, 3 alone <->
-2+3). So the bend vectors, tilts, plate normals and the direction of the tip's x-y
+pressure ``p`` and a pair of bellows at ``p`` give the same ``D``; the pairing
+1 alone <-> 1+2, 2 alone <-> 1+3, 3 alone <-> 2+3 gives the mirrored direction
+``alpha -> pi - alpha`` (120 <-> 60, 0 <-> 180, 240 <-> 300 deg). So the bend vectors, tilts, plate normals and the direction of the tip's x-y
 projection are exact mirror images about the y axis through the base centroid. The
 distances along those rays are *not* equal: the two-bellows state has twice the mean
 elongation, a different corner-B length ``L2`` and the opposite centroid offset along the
@@ -329,6 +337,11 @@ class FoldablePose:
                 axis.plot(b[:-1, i], b[:-1, j], "b.-", ms=3)
                 axis.plot(b[-2:, i], b[-2:, j], "r-")
         ax.set_xlabel("x [mm]"); ax.set_ylabel("y [mm]"); ax.set_zlabel("z [mm]")
+        pts = bb.reshape(-1, 3)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        mid, half = (lo + hi) / 2, max(float(np.max(hi - lo)) / 2, 1.0)
+        ax.set_xlim(mid[0] - half, mid[0] + half); ax.set_ylim(mid[1] - half, mid[1] + half)
+        ax.set_zlim(mid[2] - half, mid[2] + half)
         for axis, lab in ((ax2, "x"), (ax3, "y")):
             axis.set_xlabel(f"{lab} [mm]"); axis.set_ylabel("z [mm]")
             axis.set_aspect("equal"); axis.grid(True, alpha=0.3)
