@@ -445,3 +445,17 @@ def test_pose_plot_writes_png(model, tmp_path):
     out = tmp_path / "pose.png"
     model.evaluate(P).plot(out)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_batched_parameters_match_one_by_one(model):
+    """Design sweeps: a float parameter given as a (batch,) array, one design per row."""
+    sides = np.array([0.08, 0.1, 0.12])
+    ks = np.array([20e3, 23e3, 26e3])
+    P = np.array([0.1, 0.02, 0.05]) * MPA
+    r = model.raw(P, params_view=model.params.view(side=sides, stiffness=ks))
+    for i in range(3):
+        one = FoldableModule(FoldableParams(side=float(sides[i]), stiffness=float(ks[i]))).raw(P)
+        np.testing.assert_array_equal(r["tip"][i], one["tip"][0])
+        np.testing.assert_array_equal(r["margin"][i], one["margin"][0])
+    with pytest.raises(GeometryError, match=r"sample 1\): D = .* > a\^2 = 2\.5e-05"):
+        model.raw(P, params_view=model.params.view(side=np.array([0.1, 0.005])))
