@@ -71,7 +71,7 @@ class Workspace:
         ax2.set_xlabel("x [mm]"); ax2.set_ylabel("y [mm]")
         ax2.set_title("x-y projection")
         ax2.grid(True, alpha=0.3)
-        ax2.legend(loc="best", fontsize=8)
+        ax2.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, fontsize=8)
         fig.suptitle(title or f"{self.model}: {t.shape[0]} samples")
         fig.tight_layout()
         if path is not None:
