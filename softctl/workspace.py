@@ -75,6 +75,6 @@ class Workspace:
         fig.suptitle(title or f"{self.model}: {t.shape[0]} samples")
         fig.tight_layout()
         if path is not None:
-            fig.savefig(path, dpi=120)
+            fig.savefig(path, dpi=120, bbox_inches="tight")
             plt.close(fig)
         return fig
