@@ -19,6 +19,7 @@ MODELS: dict[str, tuple[str, str]] = {
     "extensa": ("softctl.models.extensa", "BellowsArm"),
     "foldable": ("softctl.models.foldable", "FoldableModule"),
     "manipulator": ("softctl.models.multidof", "Manipulator"),
+    "module": ("softctl.models.multidof", "Module"),
 }
 
 
