@@ -571,7 +571,7 @@ class ManipulatorPose:
             matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig = plt.figure(figsize=(13, 5))
+        fig = plt.figure(figsize=(15, 5.5))
         ax3 = fig.add_subplot(1, 3, 1, projection="3d")
         axes2 = [fig.add_subplot(1, 3, 2), fig.add_subplot(1, 3, 3)]
         colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -591,12 +591,15 @@ class ManipulatorPose:
             for f in fingers:
                 ax3.plot(f[:, 0], f[:, 1], f[:, 2], color=c, lw=1)
         ax3.set_xlabel("x [mm]"); ax3.set_ylabel("y [mm]"); ax3.set_zlabel("z [mm]")
+        pts = self.backbone.reshape(-1, 3) * 1e3
+        span = np.maximum(np.ptp(pts, axis=0), 1.0)
+        ax3.set_box_aspect(tuple(span / span.max()))
         for ax, (a, bname) in zip(axes2, (("x", "z"), ("y", "z"))):
             ax.set_xlabel(f"{a} [mm]"); ax.set_ylabel(f"{bname} [mm]")
             ax.set_aspect("equal"); ax.grid(True, alpha=0.3)
         axes2[0].legend(loc="best", fontsize=8)
         fig.suptitle(title or "multi-DOF manipulator backbones (eq. 17)")
-        fig.tight_layout()
+        fig.tight_layout(w_pad=3.0)
         if path is not None:
             fig.savefig(path, dpi=120)
             plt.close(fig)
