@@ -38,9 +38,11 @@ With ``u_j = P_j / P_REF`` (``P_REF`` = 10 kPa), the strain of channel ``j`` is:
 
 * ``a u exp(c u)``: nonlinear per-channel elongation. A thin Ecoflex wall balloons as
   it approaches its limit point, so the strain grows faster than the pressure; the
-  exponential is the smallest smooth (analytic at 0, slope ``a`` there) law with that
-  behaviour. This is what makes two adjacent channels at 9.32 kPa bend *less* than
-  one channel at 10.19 kPa despite the sqrt(2) of superposition.
+  exponential is a simple smooth law with that behaviour (analytic at 0, slope ``a``
+  there, one coefficient more than a linear law). This is what makes two adjacent
+  channels at 9.32 kPa bend *less* than one channel at 10.19 kPa despite the sqrt(2)
+  of superposition (adjacent channels are not coupled: at equal pressures two of them
+  bend exactly sqrt(2) times one).
 * ``1 / (1 + s Q)``: antagonistic stiffening. Pressurising two *opposing* channels
   pre-stretches the whole section (Ecoflex stiffens under stretch, Yeoh model) and
   the module resists bending and elongation more; ``Q`` counts co-pressurised
@@ -50,7 +52,8 @@ With ``u_j = P_j / P_REF`` (``P_REF`` = 10 kPa), the strain of channel ``j`` is:
   the all-channel elongation to 14.75 mm.
 
 Strain (not elongation) is fitted so that the law transfers to modules of other
-lengths (123 mm and 78 mm in the manipulator). The law is smooth at zero pressure,
+lengths (123 mm and 78 mm in the manipulator); both manipulator modules use the same
+coefficients (same channel section and material). The law is smooth at zero pressure,
 and ``1 + s Q >= 1`` for the admissible (non-negative) pressures.
 
 Fit (:func:`fit_pressure_law`, scipy ``least_squares`` on the relative residuals of
@@ -93,7 +96,9 @@ Decisions (the paper is silent or ambiguous)
 * Channels of the manipulator: the paper says "eight independent channels", the gripper
   is driven "through a single channel", and the pick-and-place sequence uses Ch4 of
   module 1 and Ch1 of module 2. Hence 4 + 3 + 1: module 1 (123 mm) has four channels,
-  module 2 (78 mm) three at 120 deg, the eighth input is the gripper. Input order:
+  module 2 (78 mm) three at 120 deg, the eighth input is the gripper (module 2's
+  channel count is inferred from that count; the paper describes only the
+  four-channel module). Input order:
   ``m1.ch1 .. m1.ch4, m2.ch1 .. m2.ch3, gripper``. ``channels_2 = 4`` gives the
   4 + 4 + gripper variant (nine inputs) with the same equations.
 * Channel distance ``b``: from the section of section 2.1 (47 mm wide, 3 mm walls),
@@ -187,11 +192,6 @@ def channel_geometry(width: float = 0.047, wall: float = 0.003) -> ChannelGeomet
 
 
 DEFAULT_OFFSET = channel_geometry().offset
-
-
-def channel_angles(n: int) -> list[float]:
-    """Channel angles ``phi_j = 2 pi (j-1)/n`` (rad), j = 1 .. n."""
-    return [2 * math.pi * j / n for j in range(n)]
 
 
 def _snap(v: float) -> float:
@@ -638,11 +638,12 @@ def _backbone(segments, points: int) -> np.ndarray:
     """Backbone points (B, K, 3) m along the chain, from per-row ``(l, bx, by, dead)`` arrays."""
     ops = NUMPY
     pts = [np.zeros((segments[0][0].shape[0], 3))]
-    for i, (l, bx, by, dead) in enumerate(segments):
-        before = [(s[0], s[1], s[2], s[3]) for s in segments[:i]]
+    for i, (l, bx, by, _) in enumerate(segments):
+        before = list(segments[:i])
         for f in np.linspace(0.0, 1.0, points)[1:]:
-            frames = chain_transforms(ops, before + [(f * l, f * bx, f * by, 0.0 * dead)])
-            pts.append(np.stack(frames[-1][1], axis=1))
+            # a CC arc cut at fraction f is the CC segment of length f l and bend f (bx, by)
+            frames = chain_transforms(ops, before + [(f * l, f * bx, f * by, 0.0)])
+            pts.append(np.stack(frames[-2][1], axis=1))
         frames = chain_transforms(ops, segments[:i + 1])
         pts.append(np.stack(frames[-1][1], axis=1))
     return np.stack(pts, axis=1)
