@@ -513,7 +513,7 @@ class ManipulatorPose:
     lengths, theta, kappa, phi : (B, M) m, rad, 1/m, rad (phi in [0, 2 pi))
     bend : (B, M, 2) rad, bend vectors theta (cos phi, sin phi)
     channel_lengths : (B, sum of channels) m
-    joints : (B, 2M, 3) m, ends of every bending and dead section
+    joints : (B, 2M, 3) m, ends of every bending and dead section ((B, 1, 3) for one module)
     grasp_point : (B, 3) m, or None for a single module
     gripper_pressure, gripper_closure : (B,) Pa, -; None for a single module
     backbone : (B, K, 3) m, points along the chain (base first), for plots
