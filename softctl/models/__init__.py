@@ -6,6 +6,7 @@ name             class                                          paper
 ``extensa``      :class:`softctl.models.extensa.BellowsArm`       003, ExtenSA bellows arm
 ``foldable``     :class:`softctl.models.foldable.FoldableModule`  000, foldable module
 ``manipulator``  :class:`softctl.models.multidof.Manipulator`     001, two-module manipulator
+``module``       :class:`softctl.models.multidof.Module`          001, one characterised module
 ===============  =============================================  ==============================
 """
 from __future__ import annotations

@@ -183,8 +183,11 @@ class ArmModel:
     def equations(self, ops, pressures, p, **options) -> dict:  # pragma: no cover
         raise TypeError("equations not defined")
 
-    def pressure_limits(self) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
-        raise TypeError("pressure_limits not defined")
+    def pressure_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo, hi)`` arrays of shape (n_inputs,), Pa: by default every channel gets the
+        parameters' ``p_min`` and ``p_max``; models with per-channel limits override this."""
+        n = self.n_inputs
+        return np.full(n, float(self.params.p_min)), np.full(n, float(self.params.p_max))
 
     # -- numeric ---------------------------------------------------------------------
     def raw(self, pressures, params_view=None, **options) -> dict[str, np.ndarray]:

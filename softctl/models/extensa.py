@@ -205,10 +205,6 @@ class BellowsArm(ArmModel):
     def input_names(self) -> list[str]:
         return [f"P{i + 1}" for i in range(self.n_inputs)]
 
-    def pressure_limits(self):
-        n = self.n_inputs
-        return np.full(n, self.params.p_min), np.full(n, self.params.p_max)
-
     def equations(self, ops, pressures, p, payload=0.0, payload_model="exact"):
         return extensa_equations(ops, pressures, p, payload=payload, payload_model=payload_model)
 

@@ -370,10 +370,6 @@ class FoldableModule(ArmModel):
     def input_names(self) -> list[str]:
         return ["P1", "P2", "P3"]
 
-    def pressure_limits(self):
-        """Per-bellows pressure limits ``(lo (3,), hi (3,))``, Pa: default [0, 0.1 MPa]."""
-        return np.full(3, self.params.p_min), np.full(3, self.params.p_max)
-
     def workspace_limits(self):
         """Pressure box of the workspace study (section 3.3), Pa: default [0.01, 0.1] MPa."""
         return np.full(3, self.params.work_p_min), np.full(3, self.params.work_p_max)

@@ -666,10 +666,6 @@ class Module(ArmModel):
     def input_names(self) -> list[str]:
         return [f"ch{j + 1}" for j in range(self.n_inputs)]
 
-    def pressure_limits(self):
-        n = self.n_inputs
-        return np.full(n, self.params.p_min), np.full(n, self.params.p_max)
-
     def equations(self, ops, pressures, p):
         return module_equations(ops, pressures, p)
 
