@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from .errors import FileFormatError, ParameterError
+from .errors import FileFormatError, InputError
 from .io import read_toml
 
 
@@ -52,7 +52,7 @@ def load_params(path, base, model_name: str | None = None):
         changes[k] = v
     try:
         out = base.replace(**changes)
-    except ParameterError as e:
+    except InputError as e:                 # unknown name or invalid geometry
         raise FileFormatError(f"{path}: {e}") from None
     if model is not None and not isinstance(model, str):
         raise FileFormatError(f"{path}: model = {model!r} must be a string")
