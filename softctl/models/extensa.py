@@ -127,6 +127,8 @@ def extensa_equations(ops, pressures, p, payload=0.0, payload_model="exact"):
     l_free = p.area * phi_p / (n * p.stiffness) + p.rest_length
     a2 = bx0 * bx0 + by0 * by0
     w = payload * p.gravity
+    if isinstance(payload, (int, float)) and payload == 0:
+        payload_model = "none"          # identical result (s = 1 exactly), without the Newton work
     if payload_model == "none":
         s, length = 1.0, l_free
     elif payload_model == "approx":
@@ -202,10 +204,6 @@ class BellowsArm(ArmModel):
     @property
     def input_names(self) -> list[str]:
         return [f"P{i + 1}" for i in range(self.n_inputs)]
-
-    def pressure_limits(self):
-        n = self.n_inputs
-        return np.full(n, self.params.p_min), np.full(n, self.params.p_max)
 
     def equations(self, ops, pressures, p, payload=0.0, payload_model="exact"):
         return extensa_equations(ops, pressures, p, payload=payload, payload_model=payload_model)
