@@ -7,19 +7,22 @@ Columns, with the aliases accepted for each (case-sensitive; ``i`` = 1..N):
 quantity               column names
 =====================  ==================================================================
 measured pressure i    ``P{i}`` (the model's input names), ``p{i}``, ``p_meas_{i}``,
-                       ``p{i}_meas``, ``meas_P{i}``, ``pressure_{i}``, ``p_{i}``
-                       (Pa, or 0-based ``p_meas_{i-1}`` / ``meas_p{i-1}`` as written by
-                       the run loop log: see :data:`ZERO_BASED`)
-commanded pressure i   ``u{i}``, ``cmd{i}``, ``p_cmd_{i}``, ``p{i}_cmd``, ``cmd_P{i}``, ``u_{i}``
-length                 ``length``, ``length_m``, ``l_m``, ``sensor_length``
-bending angle          ``alpha``, ``alpha_rad``, ``sensor_alpha`` (needs beta too)
-bending-plane angle    ``beta``, ``beta_rad``, ``sensor_beta``
-tip position           ``tip_x``, ``tip_y``, ``tip_z`` (all three)
+                       ``p{i}_meas``, ``meas_P{i}``, ``pressure_{i}``, ``p_{i}`` (1-based), or
+                       the run loop's 0-based ``meas_{i-1}`` (also ``p_meas_{i-1}``), Pa
+commanded pressure i   ``u{i}``, ``cmd{i}``, ``p_cmd_{i}``, ``p{i}_cmd``, ``cmd_P{i}``, ``u_{i}``,
+                       or the run loop's 0-based ``sent_{i-1}`` (after the safety layer),
+                       ``cmd_{i-1}``
+length                 ``length``, ``length_m``, ``l_m``, ``sens_length`` (run loop)
+bending angle          ``alpha``, ``alpha_rad``, ``sens_alpha`` (needs beta too)
+bending-plane angle    ``beta``, ``beta_rad``, ``sens_beta``
+tip position           ``tip_x``, ``tip_y``, ``tip_z`` or ``sens_x``, ``sens_y``, ``sens_z``
 payload (known)        ``payload``, ``payload_kg``, ``true_payload`` (kg; else ``payload=``)
-time                   ``t``, ``time`` (ignored by the fit)
 =====================  ==================================================================
 
-Any other column is ignored. Pressures: ``pressures="auto"`` uses the measured ones
+So a CSV log of :func:`softctl.loop.run_loop` is read as it is. Any other column
+(time, text columns such as ``fault``) is ignored. A row whose used cells are empty
+or NaN (a sensor that had no fresh value at that step) is left out; a used cell that
+is not a number is a :class:`~softctl.errors.FileFormatError` naming line and column. Pressures: ``pressures="auto"`` uses the measured ones
 if the log has all N, else the commanded ones. The angles are compared as the bend
 vector ``alpha (cos beta, sin beta)`` (beta is undefined when straight).
 
@@ -49,16 +52,17 @@ from .errors import FileFormatError, InputError, ParameterError
 
 #: short names accepted by ``--fit`` for parameter fields
 ALIASES = {"A": "area", "k": "stiffness", "l0": "rest_length", "R": "radius", "g": "gravity"}
-#: run-loop logs name channels from 0: these prefixes are read as ``{prefix}{i-1}``
-ZERO_BASED = ("p_meas_", "meas_p", "p_cmd_", "cmd_p")
+#: 0-based channel prefixes (the run loop's log): measured, then commanded
+ZERO_BASED_MEASURED = ("meas_", "p_meas_")
+ZERO_BASED_COMMANDED = ("sent_", "cmd_", "p_cmd_")
 
 _MEASURED = ("P{i}", "p{i}", "p_meas_{i}", "p{i}_meas", "meas_P{i}", "pressure_{i}", "p_{i}")
 _COMMANDED = ("u{i}", "cmd{i}", "p_cmd_{i}", "p{i}_cmd", "cmd_P{i}", "u_{i}")
 _COLUMNS = {
-    "length": ("length", "length_m", "l_m", "sensor_length"),
-    "alpha": ("alpha", "alpha_rad", "sensor_alpha"),
-    "beta": ("beta", "beta_rad", "sensor_beta"),
-    "tip_x": ("tip_x",), "tip_y": ("tip_y",), "tip_z": ("tip_z",),
+    "length": ("length", "length_m", "l_m", "sens_length"),
+    "alpha": ("alpha", "alpha_rad", "sens_alpha"),
+    "beta": ("beta", "beta_rad", "sens_beta"),
+    "tip_x": ("tip_x", "sens_x"), "tip_y": ("tip_y", "sens_y"), "tip_z": ("tip_z", "sens_z"),
     "payload": ("payload", "payload_kg", "true_payload"),
 }
 
@@ -119,11 +123,11 @@ def _find(header, candidates, i=None):
 def _pressure_columns(header, patterns, n):
     """Column of each channel 1..n (None where missing).
 
-    A prefix of :data:`ZERO_BASED` whose channel 0 is in the header (``p_meas_0``, as the
-    run loop writes) is read 0-based; everything else is 1-based like the model's
-    input names ``P1..PN``.
+    A 0-based prefix whose channel 0 is in the header (``meas_0``, as the run loop
+    writes) is read 0-based; everything else is 1-based like the model's input names
+    ``P1..PN``.
     """
-    zero = ZERO_BASED[:2] if patterns is _MEASURED else ZERO_BASED[2:]
+    zero = ZERO_BASED_MEASURED if patterns is _MEASURED else ZERO_BASED_COMMANDED
     for pre in zero:
         if f"{pre}0" in header:
             return [f"{pre}{i}" if f"{pre}{i}" in header else None for i in range(n)]
@@ -136,16 +140,12 @@ def read_log(path, model, pressures: str = "auto", pressure_unit: str = "Pa",
 
     Raises :class:`~softctl.errors.FileFormatError` naming the missing column.
     """
-    from .io import read_numeric_csv
     from .units import pressure_scale
 
     if pressures not in ("auto", "measured", "commanded"):
         raise InputError(f"pressures = {pressures!r}; allowed: auto, measured, commanded")
-    data, header = read_numeric_csv(path)
-    if header is None:
-        raise FileFormatError(f"{path} line 1: the log needs a header row naming its columns")
+    header, col = _read_columns(path)
     n = model.n_inputs
-    col = {h: data[:, j] for j, h in enumerate(header)}
     meas = _pressure_columns(header, _MEASURED, n)
     cmd = _pressure_columns(header, _COMMANDED, n)
     if pressures == "auto":
@@ -160,7 +160,7 @@ def read_log(path, model, pressures: str = "auto", pressure_unit: str = "Pa",
         raise FileFormatError(
             f"{path} line 1: missing {use} pressure column {want!r}{other} for model {model.name} "
             f"with {n} channels; have {', '.join(header)}")
-    P = np.stack([col[c] for c in cols], axis=1) * pressure_scale(pressure_unit)
+    scale = pressure_scale(pressure_unit)
     found = {}
     used = {f"pressure_{i + 1}": c for i, c in enumerate(cols)}
     for q, cands in _COLUMNS.items():
@@ -175,13 +175,21 @@ def read_log(path, model, pressures: str = "auto", pressure_unit: str = "Pa",
     if tips and len(tips) < 3:
         miss = [q for q in ("tip_x", "tip_y", "tip_z") if q not in found][0]
         raise FileFormatError(f"{path} line 1: missing column {miss!r} (tip positions need x, y and z)")
-    measured = {q: found[q] for q in ("length", "alpha", "beta", "tip_x", "tip_y", "tip_z") if q in found}
-    if not measured:
+    names = ("length", "alpha", "beta", "tip_x", "tip_y", "tip_z")
+    if not any(q in found for q in names):
         raise FileFormatError(
             f"{path} line 1: missing measured column 'length' (or 'alpha' + 'beta', or tip_x/tip_y/tip_z); "
             f"have {', '.join(header)}")
+    # numbers only in the used columns; rows with an empty / NaN used cell are left out
+    used_cols = list(cols) + [used[q] for q in found]
+    values = {c: _numbers(path, header, col, c) for c in used_cols}
+    keep = np.all([np.isfinite(values[c]) for c in used_cols], axis=0)
+    if not keep.any():
+        raise FileFormatError(f"{path}: no row has all of {', '.join(used_cols)}")
+    P = np.stack([values[c][keep] for c in cols], axis=1) * scale
+    measured = {q: values[used[q]][keep] for q in names if q in found}
     if "payload" in found:
-        m = found["payload"]
+        m = values[used["payload"]][keep]
         if payload is not None:
             raise InputError("the log has a payload column; do not also give payload=")
     else:
@@ -192,6 +200,52 @@ def read_log(path, model, pressures: str = "auto", pressure_unit: str = "Pa",
         raise InputError(f"model {model.name} has no payload; the log's payload must be 0")
     return RunLog(pressures=P, pressure_source=use, payload=m, measured=measured, columns=used,
                   path=str(path))
+
+
+def _read_columns(path):
+    """Header and raw cells per column (strings) of a CSV log."""
+    import csv
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise FileFormatError(f"cannot read {path}: {e.strerror}") from None
+    rows = [r for r in csv.reader(text.splitlines())]
+    rows = [(i + 1, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
+    if not rows:
+        raise FileFormatError(f"{path}: no data rows")
+    header = [c.strip() for c in rows[0][1]]
+    if any(_is_number(c) for c in header):
+        raise FileFormatError(f"{path} line 1: the log needs a header row naming its columns")
+    body = rows[1:]
+    if not body:
+        raise FileFormatError(f"{path}: no data rows after the header")
+    col = {h: ([r[j].strip() if j < len(r) else "" for _, r in body], [ln for ln, _ in body], j)
+           for j, h in enumerate(header)}
+    return header, col
+
+
+def _is_number(s):
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def _numbers(path, header, col, name):
+    cells, lines, j = col[name]
+    out = np.empty(len(cells))
+    for k, (c, ln) in enumerate(zip(cells, lines)):
+        if c == "":
+            out[k] = np.nan
+            continue
+        try:
+            out[k] = float(c)
+        except ValueError:
+            raise FileFormatError(f"{path} line {ln}, column {j + 1} ({name}): {c!r} is not a number") from None
+    return out
 
 
 @dataclass

@@ -78,12 +78,31 @@ def test_area_and_stiffness_are_not_separable_without_a_payload(tmp_path):
         calibrate(BellowsArm(), read_log(path, BellowsArm()), ["area", "stiffness", "l0"])
 
 
-def test_zero_based_run_loop_names_and_kpa(tmp_path):
-    path = write_log(tmp_path / "run.csv", names="p_meas_{i0}", scale=1e3)
+def test_run_loop_log_names_text_columns_and_empty_cells(tmp_path):
+    """The run loop writes meas_0.., sens_length, sens_alpha, true_payload, text columns
+    (fault, extra) and empty cells when a sensor had nothing fresh."""
+    src = write_log(tmp_path / "src.csv", names="meas_{i0}", scale=1e3)
+    lines = src.read_text().splitlines()
+    hdr = lines[0].replace("length", "sens_length").replace("alpha", "sens_alpha") \
+        .replace("beta", "sens_beta").replace("payload", "true_payload") + ",fault,extra"
+    body = []
+    for k, ln in enumerate(lines[1:]):
+        cells = ln.split(",")
+        if k % 7 == 3:
+            cells[hdr.split(",").index("sens_length")] = ""     # encoder had no fresh value
+        body.append(",".join(cells) + ',,"{""a"": 1}"')
+    path = tmp_path / "loop.csv"
+    path.write_text("\n".join([hdr] + body) + "\n")
     from softctl.calibration import calibrate_file
 
     res = calibrate_file(BellowsArm(), path, ["A", "k", "l0"], pressure_unit="kPa")
+    assert res.samples == 250 - len(range(3, 250, 7))
     assert abs(res.estimate[2] - TRUE.rest_length) < 3 * res.std_error[2]
+    bad = tmp_path / "bad.csv"
+    body[4] = body[4].replace(body[4].split(",")[2], "oops", 1)
+    bad.write_text("\n".join([hdr] + body) + "\n")
+    with pytest.raises(FileFormatError, match=r"line 6, column 3 \(meas_1\): 'oops'"):
+        read_log(bad, BellowsArm(), pressure_unit="kPa")
 
 
 def test_missing_columns_are_named(tmp_path):

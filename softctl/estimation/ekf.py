@@ -184,13 +184,18 @@ class PayloadEKF(ExtendedKalmanFilter):
     record_nis : keep the NIS of every update in :attr:`stats`
     compile : compile the measurement model to C (needs a C compiler; cached on disk,
         :mod:`.codegen`): ~3x faster steps, for real-time loops
+    command_source : optional callable returning the command (Pa, (N,)) last sent to the
+        valves, or None; polled before every predict. In :func:`softctl.loop.run_loop`
+        (estimate, control, then plant) use ``lambda: plant.safe.last_command``: it is
+        the command sent before the measurement, after the safety layer's clamps.
 
     Use ``x = ekf.make_step(y, u)`` with the command ``u`` (Pa, (N,)) sent before ``y``
-    was measured, or ``ekf.set_command(u)`` then ``ekf.make_step(y)``.
+    was measured, or ``ekf.set_command(u)`` then ``ekf.make_step(y)``, or a
+    ``command_source``.
     """
 
     def __init__(self, model, config: EKFConfig | None = None, backend: str = "lean",
-                 record_nis: bool = False, compile: bool = False):
+                 record_nis: bool = False, compile: bool = False, command_source=None):
         if not getattr(model, "supports_payload", False):
             raise ParameterError(f"the payload EKF needs a model with a payload; "
                                  f"{getattr(model, 'name', model)!r} has none")
@@ -200,6 +205,9 @@ class PayloadEKF(ExtendedKalmanFilter):
         self.config = cfg = config if config is not None else EKFConfig()
         self.backend = backend
         self.record_nis = record_nis
+        if command_source is not None and not callable(command_source):
+            raise ParameterError("command_source must be a callable returning the last command or None")
+        self.command_source = command_source
         N = self.n_pressures = model.n_inputs
         self.i_payload = N
         self.i_rest = N + 1 if cfg.estimate_rest_length else None
@@ -369,6 +377,10 @@ class PayloadEKF(ExtendedKalmanFilter):
         """
         if u is not None:
             self.set_command(u)
+        elif self.command_source is not None:
+            c = self.command_source()
+            if c is not None:
+                self.set_command(c)
         self.stats.steps += 1
         if not self._initialised:
             self._initialise(y)
