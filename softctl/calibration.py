@@ -33,6 +33,18 @@ from the CasADi model (``casadi_function(..., symbolic=[names])``). Standard err
 ``sqrt(diag(s^2 (J^T J)^-1))`` with ``s^2`` the weighted residual variance at the
 optimum (so they follow the actual noise of the log, not the assumed std).
 
+Output correction (``correction=True``, ``--correction``): the rig's bellows are not
+identical (per-bellows area, spring rate, rest length), which a model with one value
+of each cannot represent. Without a payload the full force balance (eqs. 1-2 per
+bellows) is still *affine* in the pressures: ``sum_i F_i = 0`` and the two moment
+rows form a 3x3 linear system in ``(l_m, bx, by)`` whose right-hand side is affine in
+``P``. So after the parameter fit the residual of each measured output (``length``,
+``bx``, ``by``) is fitted, by ordinary least squares, as ``c0 + c . P``: exact for an
+unloaded arm with any per-bellows offsets, and what is left under a payload are
+second-order terms (offsets times payload). :class:`OutputCorrection` holds it; the
+EKF and the model inverse take it (``correction=``) and the parameter file stores it
+in a ``[correction]`` table that the other commands ignore.
+
 Identifiability (ExtenSA): without a payload, area A and spring rate k enter the
 unloaded model only as ``A/k`` (eq. 18), so they cannot both be fitted from an
 unloaded run; a log with a known payload separates them through ``m g/(N k)``
@@ -274,9 +286,11 @@ class CalibrationResult:
     params: object
     pressure_source: str
     correlation: np.ndarray
+    correction: "OutputCorrection | None" = None
 
     def save(self, path) -> None:
-        """Write a parameter file (``--params FILE.toml``) with the calibrated values."""
+        """Write a parameter file (``--params FILE.toml``) with the calibrated values
+        (and the output correction as a ``[correction]`` table, if fitted)."""
         from .params import save_params
 
         lines = [f"calibrated by softctl calibrate from {self.samples} samples "
@@ -284,13 +298,112 @@ class CalibrationResult:
         for n, e, s, u in zip(self.names, self.estimate, self.std_error, self.units):
             lines.append(f"{n} = {e:.6g} +- {s:.2g} {u}")
         save_params(path, self.params, self.model, comment="\n".join(lines))
+        if self.correction is not None:
+            with open(path, "a") as f:
+                f.write("\n" + self.correction.toml())
 
     def as_dict(self) -> dict:
-        return {"model": self.model, "samples": self.samples, "pressure_source": self.pressure_source,
-                "params": [{"name": n, "initial": float(i), "estimate": float(e), "std_error": float(s),
-                            "unit": u} for n, i, e, s, u in zip(self.names, self.initial, self.estimate,
-                                                                 self.std_error, self.units)],
-                "rms_before": self.rms_before, "rms_after": self.rms_after}
+        d = {"model": self.model, "samples": self.samples, "pressure_source": self.pressure_source,
+             "params": [{"name": n, "initial": float(i), "estimate": float(e), "std_error": float(s),
+                         "unit": u} for n, i, e, s, u in zip(self.names, self.initial, self.estimate,
+                                                              self.std_error, self.units)],
+             "rms_before": self.rms_before, "rms_after": self.rms_after}
+        if self.correction is not None:
+            d["correction"] = self.correction.as_dict()
+        return d
+
+
+#: outputs an :class:`OutputCorrection` can hold, with their units
+CORRECTABLE = {"length": "m", "bx": "rad", "by": "rad"}
+
+
+@dataclass(frozen=True)
+class OutputCorrection:
+    """Affine residual map ``y_true = y_model(P, m) + offset + gain @ P`` (see the module docstring).
+
+    Attributes
+    ----------
+    outputs : names among ``length`` (m), ``bx``, ``by`` (rad, bend vector)
+    offset : (d,) in the outputs' units
+    gain : (d, N) per Pa
+    rms_before, rms_after : residual RMS of each output without / with the correction
+    """
+
+    outputs: tuple
+    offset: np.ndarray
+    gain: np.ndarray
+    rms_before: dict = field(default_factory=dict)
+    rms_after: dict = field(default_factory=dict)
+
+    def row(self, name: str):
+        """``(offset, gain (N,))`` of output ``name``, or None if not corrected."""
+        if name not in self.outputs:
+            return None
+        i = self.outputs.index(name)
+        return float(self.offset[i]), np.asarray(self.gain[i], float)
+
+    def toml(self) -> str:
+        lines = ["[correction]", "# output = [offset, gain_1 .. gain_N]: SI unit, SI unit per Pa"]
+        for i, name in enumerate(self.outputs):
+            vals = [self.offset[i], *self.gain[i]]
+            lines.append(f"{name} = [{', '.join(repr(float(v)) for v in vals)}]  # {CORRECTABLE[name]}")
+        return "\n".join(lines) + "\n"
+
+    def as_dict(self) -> dict:
+        return {o: {"offset": float(self.offset[i]), "gain": self.gain[i].tolist(),
+                    "rms_before": self.rms_before.get(o), "rms_after": self.rms_after.get(o)}
+                for i, o in enumerate(self.outputs)}
+
+
+def load_correction(path, n_inputs: int) -> "OutputCorrection | None":
+    """The ``[correction]`` table of a parameter file (None if it has none)."""
+    from .io import read_toml
+
+    table = read_toml(path).get("correction")
+    if table is None:
+        return None
+    if not isinstance(table, dict):
+        raise FileFormatError(f"{path}: [correction] must be a table")
+    outs, off, gain = [], [], []
+    for k, v in table.items():
+        if k not in CORRECTABLE:
+            raise FileFormatError(f"{path}: unknown output [correction].{k}; known: {', '.join(CORRECTABLE)}")
+        if not (isinstance(v, list) and len(v) == n_inputs + 1
+                and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
+            raise FileFormatError(f"{path}: [correction].{k} must be a list of {n_inputs + 1} numbers "
+                                  f"(offset and one gain per channel)")
+        outs.append(k)
+        off.append(float(v[0]))
+        gain.append([float(x) for x in v[1:]])
+    return OutputCorrection(tuple(outs), np.array(off), np.array(gain).reshape(len(outs), n_inputs))
+
+
+def fit_correction(model, log: RunLog, payload_model: str = "exact") -> OutputCorrection:
+    """Least-squares affine correction of the measured outputs of ``log`` for ``model``."""
+    raw = model.raw(log.pressures, payload=log.payload, payload_model=payload_model) \
+        if getattr(model, "supports_payload", False) else model.raw(log.pressures)
+    resid = {}
+    if "length" in log.measured:
+        resid["length"] = log.measured["length"] - raw["length"]
+    if "alpha" in log.measured:
+        a, b = log.measured["alpha"], log.measured["beta"]
+        resid["bx"] = a * np.cos(b) - raw["bend"][:, 0]
+        resid["by"] = a * np.sin(b) - raw["bend"][:, 1]
+    if not resid:
+        raise InputError("the log measures none of length, alpha/beta: nothing to correct")
+    n, N = log.pressures.shape
+    if n <= N + 1:
+        raise InputError(f"{n} samples cannot determine an affine correction of {N} channels")
+    X = np.c_[np.ones(n), log.pressures / 1e5]               # pressures in bar: conditioning
+    outs = tuple(resid)
+    off, gain, before, after = [], [], {}, {}
+    for o in outs:
+        coef, *_ = np.linalg.lstsq(X, resid[o], rcond=None)
+        off.append(coef[0])
+        gain.append(coef[1:] / 1e5)
+        before[o] = float(np.sqrt(np.mean(resid[o] ** 2)))
+        after[o] = float(np.sqrt(np.mean((resid[o] - X @ coef) ** 2)))
+    return OutputCorrection(outs, np.array(off), np.array(gain), before, after)
 
 
 def _outputs_for(log: RunLog, model):
@@ -310,7 +423,8 @@ def _outputs_for(log: RunLog, model):
 
 def calibrate(model, log: RunLog, fit=("area", "stiffness", "rest_length"),
               length_std: float = 1e-3, angle_std: float = math.radians(1.0),
-              tip_std: float = 2e-3, payload_model: str = "exact") -> CalibrationResult:
+              tip_std: float = 2e-3, payload_model: str = "exact",
+              correction: bool = False) -> CalibrationResult:
     """Fit the parameters ``fit`` of ``model`` to ``log`` (see the module docstring).
 
     Parameters
@@ -319,6 +433,7 @@ def calibrate(model, log: RunLog, fit=("area", "stiffness", "rest_length"),
     log : :class:`RunLog` from :func:`read_log`
     fit : parameter names (field names or aliases A, k, l0, R)
     length_std, angle_std, tip_std : weights of the residuals (m, rad, m)
+    correction : also fit the affine :class:`OutputCorrection` (after the parameters)
     """
     import casadi as ca
     from scipy.optimize import least_squares
@@ -395,10 +510,13 @@ def calibrate(model, log: RunLog, fit=("area", "stiffness", "rest_length"),
 
     units = [next(fl.metadata.get("unit", "") for fl in dataclasses.fields(model.params) if fl.name == nm)
              for nm in names]
+    corr_map = None
+    if correction:
+        corr_map = fit_correction(type(model)(params), log, payload_model)
     return CalibrationResult(model=model.name, names=names, initial=theta0, estimate=sol.x,
                              std_error=se, units=units, rms_before=rms(theta0), rms_after=rms(sol.x),
                              samples=n, params=params, pressure_source=log.pressure_source,
-                             correlation=corr)
+                             correlation=corr, correction=corr_map)
 
 
 def _eq_kwargs(model, payload_model):

@@ -24,6 +24,9 @@ def calibrate_cmd(
                                             help="known payload during the run, kg (if the log has no payload column)"),
     length_std: float = typer.Option(1e-3, "--length-std", help="weight: length measurement std, m"),
     angle_std: float = typer.Option(0.0174533, "--angle-std", help="weight: angle measurement std, rad"),
+    correction: bool = typer.Option(False, "--correction",
+                                    help="also fit the affine output correction for per-bellows differences "
+                                         "(stored in the file's [correction] table; used by the EKF)"),
     out: Optional[str] = typer.Option(None, "--out", help="write the calibrated parameter file (TOML)"),
     param: Optional[List[str]] = typer.Option(None, "--param", help="NAME=VALUE (SI) start values, repeatable"),
     params: Optional[str] = typer.Option(None, "--params", help="parameter file (TOML) with start values"),
@@ -35,7 +38,8 @@ def calibrate_cmd(
 
     m = load_model(model, param, params)
     run = read_log(log, m, pressures=pressures, pressure_unit=unit, payload=payload)
-    res = calibrate(m, run, fit.split(","), length_std=length_std, angle_std=angle_std)
+    res = calibrate(m, run, fit.split(","), length_std=length_std, angle_std=angle_std,
+                    correction=correction)
     if out:
         res.save(out)
     if json:
@@ -50,5 +54,11 @@ def calibrate_cmd(
     for k in res.rms_before:
         scale, unit_s = (1e3, "mm") if k in ("length", "tip") else (57.29577951308232, "deg")
         typer.echo(f"  residual RMS {k}: {res.rms_before[k] * scale:.4g} -> {res.rms_after[k] * scale:.4g} {unit_s}")
+    if res.correction is not None:
+        c = res.correction
+        for o in c.outputs:
+            scale, unit_s = (1e3, "mm") if o == "length" else (57.29577951308232, "deg")
+            typer.echo(f"  output correction {o}: residual RMS {c.rms_before[o] * scale:.4g} -> "
+                       f"{c.rms_after[o] * scale:.4g} {unit_s}")
     if out:
         typer.echo(f"  parameters written to {out}")

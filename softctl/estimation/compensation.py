@@ -11,10 +11,11 @@ with the target bend vector ``b'`` (``alpha' = |b'|``) and length ``l'``,
 * eq. 18 inverted: ``(Phi_c, Phi_s) = -C1 b``, ``Phi_p = N k (l - l0) / A``.
 
 Among the pressures with these sums the minimum-norm one is taken,
-``P_i = Phi_p/N + (2/N)(Phi_c cos theta_i + Phi_s sin theta_i)``; if it breaks the
-pressure limits, the nearest pressures inside them (bounded least squares on
-``(Phi_c, Phi_s, Phi_p)``) are used and, when they miss the target, an
-:class:`~softctl.errors.UnreachableError` names the distance. This is the open-loop
+``P_i = Phi_p/N + (2/N)(Phi_c cos theta_i + Phi_s sin theta_i)`` (written as the
+minimum-norm solution of the affine unloaded pose map, so that a calibrated output
+correction slots in); if it breaks the pressure limits, the nearest pressures inside
+them (bounded least squares on the unloaded pose, m and rad) are used and, when they
+miss the target, an :class:`~softctl.errors.UnreachableError` names the distance. This is the open-loop
 baseline of the papers; the tests check it against the forward model.
 """
 from __future__ import annotations
@@ -30,7 +31,7 @@ from ..models.extensa import bellows_angles
 
 
 def loaded_static_inverse(params, alpha: float, beta: float, length: float,
-                          payload: float = 0.0, tol: float = 1e-6) -> np.ndarray:
+                          payload: float = 0.0, tol: float = 1e-6, correction=None) -> np.ndarray:
     """Pressures (Pa, (N,)) that put the arm at ``(alpha, beta, length)`` under ``payload``.
 
     Parameters
@@ -39,7 +40,9 @@ def loaded_static_inverse(params, alpha: float, beta: float, length: float,
     alpha, beta : target bending and bending-plane angle, rad
     length : target centreline length, m
     payload : payload assumed at the end plate, kg (the EKF estimate, or 0)
-    tol : accepted relative mismatch of ``(Phi_c, Phi_s, Phi_p)`` when clipped to the limits
+    tol : accepted relative mismatch of the unloaded pose when clipped to the limits
+    correction : optional :class:`~softctl.calibration.OutputCorrection`; the unloaded
+        pose map ``u(P) = u0 + M P`` (affine, eq. 18) becomes ``u0 + c0 + (M + C) P``
     """
     for name, v in (("alpha", alpha), ("beta", beta), ("length", length), ("payload", payload)):
         if not math.isfinite(v):
@@ -55,23 +58,79 @@ def loaded_static_inverse(params, alpha: float, beta: float, length: float,
     scale = 1.0 + w * length * kin.cosc_sq(NUMPY, y) / (p.area * p.radius * c1)
     bx, by = alpha * math.cos(beta) * scale, alpha * math.sin(beta) * scale
     l_free = length - w * float(kin.cos_sq(NUMPY, y)) / (n * p.stiffness)
-    target = np.array([-c1 * bx, -c1 * by, n * p.stiffness * (l_free - p.rest_length) / p.area])
     th = bellows_angles(n)
-    G = np.stack([np.cos(th), np.sin(th), np.ones(n)])               # (3, N): Phi = G P
-    P = G.T @ np.linalg.solve(G @ G.T, target)                       # minimum norm
+    # unloaded pose (l, bx, by) = u0 + M P  (eq. 18)
+    M = np.stack([np.full(n, p.area / (n * p.stiffness)), -np.cos(th) / c1, -np.sin(th) / c1])
+    u0 = np.array([p.rest_length, 0.0, 0.0])
+    if correction is not None:
+        for i, name in enumerate(("length", "bx", "by")):
+            row = correction.row(name)
+            if row is not None:
+                u0[i] += row[0]
+                M[i] += row[1]
+    rhs = np.array([l_free, bx, by]) - u0
+    P = M.T @ np.linalg.solve(M @ M.T, rhs)                          # minimum norm
     lo, hi = p.p_min, p.p_max
     if np.all(P >= lo - 1e-9) and np.all(P <= hi + 1e-9):
         return np.clip(P, lo, hi)
     from scipy.optimize import lsq_linear
 
-    scal = np.array([c1, c1, n * p.stiffness / p.area])               # Phi in bend/length units
-    res = lsq_linear(G / scal[:, None], target / scal, bounds=(lo, hi), method="bvls")
-    miss = G @ res.x - target
-    if np.max(np.abs(miss / scal)) > tol * max(1.0, float(np.max(np.abs(target / scal)))):
+    res = lsq_linear(M, rhs, bounds=(lo, hi), method="bvls")
+    miss = M @ res.x - rhs
+    if np.max(np.abs(miss)) > tol * max(1.0, float(np.max(np.abs(rhs)))):
         raise UnreachableError(
             f"pose alpha={math.degrees(alpha):.4g} deg, beta={math.degrees(beta):.4g} deg, "
             f"length={length:.4g} m with payload {payload:.4g} kg needs pressures outside "
             f"[{lo:.4g}, {hi:.4g}] Pa: nearest reachable misses the bend by "
-            f"{math.degrees(math.hypot(miss[0], miss[1]) / c1):.3g} deg and the length by "
-            f"{abs(miss[2]) * p.area / (n * p.stiffness) * 1e3:.3g} mm")
+            f"{math.degrees(math.hypot(miss[1], miss[2])):.3g} deg and the length by "
+            f"{abs(miss[0]) * 1e3:.3g} mm")
     return res.x
+
+
+class ModelInverseController:
+    """Open-loop controller: the loaded model inverse for a pose reference, with the
+    payload of the estimate (compensation) or a fixed assumed payload.
+
+    ``make_step(x)`` returns ``u = (T(t+dt) - a T(t)) / (1 - a)``, clipped to the pressure
+    limits, where ``T(s)`` are the :func:`loaded_static_inverse` pressures for the
+    reference at time ``s`` (shifted by the valves' dead time) under the payload
+    ``x.payload`` (``compensate=True``) or ``payload`` (else), and ``a = exp(-dt/tau)``:
+    the inverse of the first-order pressure lag, so that the lag does not hide the
+    payload's effect. The step interface of :mod:`softctl.interfaces`.
+
+    Parameters
+    ----------
+    params : :class:`~softctl.models.extensa.BellowsArmParams` the controller believes
+    reference : callable ``t (s) -> (alpha, beta, length)`` (rad, rad, m)
+    compensate : use the estimated payload (else ``payload``)
+    payload : payload assumed without compensation, kg
+    dt, tau, dead_time : loop period, pressure time constant, valve dead time (s)
+    correction : optional :class:`~softctl.calibration.OutputCorrection` for the inverse
+
+    Attributes
+    ----------
+    info : ``{"payload_assumed": kg}`` (the run loop logs it as ``ctrl_payload_assumed``)
+    """
+
+    def __init__(self, params, reference, compensate: bool = True, payload: float = 0.0,
+                 dt: float = 0.02, tau: float = 0.1, dead_time: float = 0.0, correction=None):
+        for name, v in (("dt", dt), ("tau", tau)):
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"{name} = {v!r} s must be > 0")
+        self.params, self.reference, self.compensate = params, reference, bool(compensate)
+        self.payload, self.dt, self.dead_time = float(payload), float(dt), float(dead_time)
+        self.a = math.exp(-dt / tau)
+        self.correction = correction
+        self.limits = (np.full(params.n_bellows, params.p_min), np.full(params.n_bellows, params.p_max))
+        self.info = {"payload_assumed": self.payload}
+
+    def make_step(self, x) -> np.ndarray:
+        m = float(x.payload) if self.compensate else self.payload
+        if not math.isfinite(m) or m < 0:
+            m = 0.0
+        t = float(x.t) + self.dead_time
+        now = loaded_static_inverse(self.params, *self.reference(t), m, correction=self.correction)
+        nxt = loaded_static_inverse(self.params, *self.reference(t + self.dt), m,
+                                    correction=self.correction)
+        self.info = {"payload_assumed": m}
+        return np.clip((nxt - self.a * now) / (1.0 - self.a), *self.limits)

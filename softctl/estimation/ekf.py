@@ -184,6 +184,9 @@ class PayloadEKF(ExtendedKalmanFilter):
     record_nis : keep the NIS of every update in :attr:`stats`
     compile : compile the measurement model to C (needs a C compiler; cached on disk,
         :mod:`.codegen`): ~3x faster steps, for real-time loops
+    correction : optional :class:`~softctl.calibration.OutputCorrection` (from
+        ``softctl calibrate --correction``): its affine terms are added to the modelled
+        length and bend vector (per-bellows differences the uniform model cannot hold)
     command_source : optional callable returning the command (Pa, (N,)) last sent to the
         valves, or None; polled before every predict. In :func:`softctl.loop.run_loop`
         (estimate, control, then plant) use ``lambda: plant.safe.last_command``: it is
@@ -195,7 +198,8 @@ class PayloadEKF(ExtendedKalmanFilter):
     """
 
     def __init__(self, model, config: EKFConfig | None = None, backend: str = "lean",
-                 record_nis: bool = False, compile: bool = False, command_source=None):
+                 record_nis: bool = False, compile: bool = False, command_source=None,
+                 correction=None):
         if not getattr(model, "supports_payload", False):
             raise ParameterError(f"the payload EKF needs a model with a payload; "
                                  f"{getattr(model, 'name', model)!r} has none")
@@ -208,6 +212,7 @@ class PayloadEKF(ExtendedKalmanFilter):
         if command_source is not None and not callable(command_source):
             raise ParameterError("command_source must be a callable returning the last command or None")
         self.command_source = command_source
+        self.correction = correction
         N = self.n_pressures = model.n_inputs
         self.i_payload = N
         self.i_rest = N + 1 if cfg.estimate_rest_length else None
@@ -280,7 +285,16 @@ class PayloadEKF(ExtendedKalmanFilter):
         if self.i_rest is not None:
             args.append(self.model.params.rest_length + X[self.i_rest])
         length, bend = f(*args)
-        h = ca.vertcat(length, bend)
+        outs = [length, bend[0], bend[1]]
+        if self.correction is not None:
+            for i, name in enumerate(("length", "bx", "by")):
+                row = self.correction.row(name)
+                if row is not None:
+                    c0, c = row
+                    if c.shape != (N,):
+                        raise ShapeError(f"correction of {name} has {c.size} gains; the model has {N} channels")
+                    outs[i] = outs[i] + c0 + ca.dot(ca.DM(c), X[:N])
+        h = ca.vertcat(*outs)
         self.h_function = ca.Function("payload_ekf_h", [X], [h, ca.densify(ca.jacobian(h, X))],
                                       ["x"], ["h", "H"])
         self.compiled = bool(compile)
@@ -379,7 +393,8 @@ class PayloadEKF(ExtendedKalmanFilter):
             self.set_command(u)
         elif self.command_source is not None:
             c = self.command_source()
-            if c is not None:
+            # nothing sent yet (None, or the safety layer's NaN before its first write)
+            if c is not None and np.all(np.isfinite(c)):
                 self.set_command(c)
         self.stats.steps += 1
         if not self._initialised:
