@@ -41,7 +41,11 @@ rows form a 3x3 linear system in ``(l_m, bx, by)`` whose right-hand side is affi
 ``P``. So after the parameter fit the residual of each measured output (``length``,
 ``bx``, ``by``) is fitted, by ordinary least squares, as ``c0 + c . P``: exact for an
 unloaded arm with any per-bellows offsets, and what is left under a payload are
-second-order terms (offsets times payload). :class:`OutputCorrection` holds it; the
+second-order terms (offsets times payload). Fitted jointly with the correction, the
+spring rate from a length log is the bellows' mean spring rate (the payload pulls
+the length by ``m g cos(alpha) / sum k_i``); the bend's payload response weighs the
+bellows by direction, so with IMU data it is a direction-averaged value instead
+(within the offsets' spread). :class:`OutputCorrection` holds it; the
 EKF and the model inverse take it (``correction=``) and the parameter file stores it
 in a ``[correction]`` table that the other commands ignore.
 
@@ -433,11 +437,18 @@ def calibrate(model, log: RunLog, fit=("area", "stiffness", "rest_length"),
     log : :class:`RunLog` from :func:`read_log`
     fit : parameter names (field names or aliases A, k, l0, R)
     length_std, angle_std, tip_std : weights of the residuals (m, rad, m)
-    correction : also fit the affine :class:`OutputCorrection` (after the parameters)
+    correction : fit the affine :class:`OutputCorrection` jointly with the parameters
+        (variable projection: for every parameter value the correction is the linear
+        least-squares one, and the parameters minimise what is left; their standard
+        errors account for the correction). Parameters that only scale or shift the
+        unloaded pose (A, l0, R for ExtenSA) are then absorbed by the correction and
+        rejected as not identifiable; ``fit`` may be empty (correction only).
     """
     import casadi as ca
     from scipy.optimize import least_squares
 
+    if correction and (not fit or list(fit) in (["none"], [""])):
+        return _correction_only(model, log, payload_model)
     names = resolve_names(model, fit)
     for nm, v in (("length_std", length_std), ("angle_std", angle_std), ("tip_std", tip_std)):
         if not (math.isfinite(v) and v > 0):
@@ -458,12 +469,29 @@ def calibrate(model, log: RunLog, fit=("area", "stiffness", "rest_length"),
     target = np.hstack([b for _, b in blocks])                         # (n, d)
     d = target.shape[1]
     mapped_in = [log.pressures.T] + ([log.payload[None, :]] if has_payload else [])
+    # columns of the outputs the affine correction acts on (length, bx, by; not the tip)
+    corr_cols = [j for j, o in enumerate(c for o in outs for c in
+                                          {"length": ["length"], "bend": ["bx", "by"],
+                                           "tip": ["tx", "ty", "tz"]}[o]) if o in CORRECTABLE]
+    Q = np.linalg.qr(np.c_[np.ones(n), log.pressures / 1e5])[0] if correction else None
+
+    def project(a):
+        # remove the part of a (n, ...) that an affine function of the pressures explains
+        a2 = a.reshape(n, -1)
+        return (a2 - Q @ (Q.T @ a2)).reshape(a.shape)
 
     def evaluate(theta):
         res = fmap(*mapped_in, np.tile(np.asarray(theta, float)[:, None], (1, n)))
         ypred = np.asarray(res[0]).T                                   # (n, d)
         J = np.asarray(res[1]).reshape(d, n, len(names))    # d x (n*p), sample-major -> (d, n, p)
-        return ypred, np.transpose(J, (1, 0, 2))                       # (n, d, p)
+        J = np.transpose(J, (1, 0, 2))                                 # (n, d, p)
+        if Q is not None:
+            ypred = ypred - target
+            ypred[:, corr_cols] = project(ypred[:, corr_cols])
+            ypred = ypred + target
+            J = J.copy()
+            J[:, corr_cols, :] = project(J[:, corr_cols, :])
+        return ypred, J
 
     def resid(theta):
         ypred, _ = evaluate(theta)
@@ -472,6 +500,14 @@ def calibrate(model, log: RunLog, fit=("area", "stiffness", "rest_length"),
     def jac(theta):
         _, J = evaluate(theta)
         return (J * w[None, :, None]).reshape(n * d, len(names))
+
+    def jac_raw(theta):
+        nonlocal Q
+        q, Q = Q, None
+        try:
+            return jac(theta)
+        finally:
+            Q = q
 
     theta0 = np.array([float(getattr(model.params, nm)) for nm in names])
     if n * d <= len(names):
@@ -483,6 +519,16 @@ def calibrate(model, log: RunLog, fit=("area", "stiffness", "rest_length"),
     scale = np.abs(sol.x) + 1e-300
     Js = J * scale
     sv = np.linalg.svd(Js, compute_uv=False)
+    if correction:
+        # a parameter whose effect the affine correction reproduces has ~no projected Jacobian
+        full = np.linalg.norm(jac_raw(sol.x) * scale, axis=0)
+        left = np.linalg.norm(Js, axis=0)
+        absorbed = [nm for nm, a, b in zip(names, left, full) if a < 1e-4 * b]
+        if absorbed:
+            raise ParameterError(
+                f"with the output correction, {', '.join(absorbed)} only shift or scale the unloaded pose "
+                "and are absorbed by it; fit them without --correction, or fit only parameters seen "
+                "through a known payload (stiffness), or none (--fit none)")
     if sv[-1] < 1e-8 * sv[0]:
         _, _, vt = np.linalg.svd(Js)
         comb = [names[i] for i in np.argsort(-np.abs(vt[-1]))[:2]]
@@ -498,8 +544,15 @@ def calibrate(model, log: RunLog, fit=("area", "stiffness", "rest_length"),
     corr = cov / np.outer(se, se)
     params = model.params.replace(**{nm: float(v) for nm, v in zip(names, sol.x)})
 
-    def rms(theta):
-        ypred, _ = evaluate(theta)
+    def rms(theta, projected=True):
+        nonlocal Q
+        q = Q
+        if not projected:
+            Q = None
+        try:
+            ypred, _ = evaluate(theta)
+        finally:
+            Q = q
         e = ypred - target
         out, j = {}, 0
         for o in outs:
@@ -514,9 +567,25 @@ def calibrate(model, log: RunLog, fit=("area", "stiffness", "rest_length"),
     if correction:
         corr_map = fit_correction(type(model)(params), log, payload_model)
     return CalibrationResult(model=model.name, names=names, initial=theta0, estimate=sol.x,
-                             std_error=se, units=units, rms_before=rms(theta0), rms_after=rms(sol.x),
+                             std_error=se, units=units, rms_before=rms(theta0, projected=False), rms_after=rms(sol.x),
                              samples=n, params=params, pressure_source=log.pressure_source,
                              correlation=corr, correction=corr_map)
+
+
+def _correction_only(model, log, payload_model) -> CalibrationResult:
+    corr = fit_correction(model, log, payload_model)
+    rms = {"length": corr.rms_before.get("length"), "bend": None}
+    rms_after = {"length": corr.rms_after.get("length"), "bend": None}
+    if "bx" in corr.outputs:
+        rms["bend"] = math.hypot(corr.rms_before["bx"], corr.rms_before["by"])
+        rms_after["bend"] = math.hypot(corr.rms_after["bx"], corr.rms_after["by"])
+    rms = {k: v for k, v in rms.items() if v is not None}
+    rms_after = {k: v for k, v in rms_after.items() if v is not None}
+    e = np.zeros(0)
+    return CalibrationResult(model=model.name, names=[], initial=e, estimate=e, std_error=e, units=[],
+                             rms_before=rms, rms_after=rms_after, samples=len(log.pressures),
+                             params=model.params, pressure_source=log.pressure_source,
+                             correlation=np.zeros((0, 0)), correction=corr)
 
 
 def _eq_kwargs(model, payload_model):

@@ -17,24 +17,29 @@ TRUE = BellowsArmParams(area=2.95e-3, stiffness=1830.0, rest_length=0.2565)
 
 
 def write_log(path, seed=0, n=250, payloads=(0.0, 0.51, 0.9, 2.0), imu=True, columns=None,
-              pressure_noise=300.0, scale=1.0, names=None):
+              pressure_noise=300.0, scale=1.0, names=None, offsets=None, exact=False):
     """A simulated noisy log: the numpy force balance (not the CasADi model the fit uses),
-    1 mm quantised length with 0.5 mm noise, IMU angles with 1 / 2 deg noise."""
+    1 mm quantised length with 0.5 mm noise, IMU angles with 1 / 2 deg noise
+    (``exact``: no noise, no quantisation); ``offsets``: per-bellows area, stiffness,
+    rest_length arrays for the force balance."""
     rng = np.random.default_rng(seed)
     P = rng.uniform(-60e3, 160e3, (n, 6))
     m = rng.choice(payloads, n)
     rows = []
     for k in range(n):
-        e = equilibrium(TRUE, P[k], payload=m[k])
-        length = 1e-3 * np.round((e["length"] + 0.5e-3 * rng.standard_normal()) / 1e-3)
+        e = equilibrium(TRUE, P[k], payload=m[k], **(offsets or {}))
+        if exact:
+            length = e["length"]
+        else:
+            length = 1e-3 * np.round((e["length"] + 0.5e-3 * rng.standard_normal()) / 1e-3)
         row = {"t": 0.02 * k}
         pn = P[k] + pressure_noise * rng.standard_normal(6)
         for i in range(6):
             row[(names or "P{i}").format(i=i + 1, i0=i)] = pn[i] / scale
         row["length"] = length
         if imu:
-            row["alpha"] = abs(e["alpha"] + math.radians(1) * rng.standard_normal())
-            row["beta"] = e["beta"] + math.radians(2) * rng.standard_normal()
+            row["alpha"] = abs(e["alpha"] + (0 if exact else math.radians(1)) * rng.standard_normal())
+            row["beta"] = e["beta"] + (0 if exact else math.radians(2)) * rng.standard_normal()
         if len(payloads) > 1 or payloads[0]:
             row["payload"] = m[k]
         rows.append(row)
@@ -166,3 +171,56 @@ def test_cli_missing_column_is_one_line_exit_2(tmp_path, capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("softctl: error:") and "'P5'" in err
+
+
+OFFSETS = {"area": TRUE.area * np.array([0.95, 1.04, 1.02, 0.97, 1.06, 0.98]),
+           "stiffness": TRUE.stiffness * np.array([1.05, 0.97, 1.01, 0.94, 1.03, 1.02]),
+           "rest_length": TRUE.rest_length + 1e-3 * np.array([2.0, -1.5, 0.5, 3.0, -2.5, 1.0])}
+
+
+def test_output_correction_is_exact_for_per_bellows_offsets_unloaded(tmp_path):
+    """Derivation in softctl.calibration: unloaded, the force balance with per-bellows A, k, l0
+    is affine in the pressures, so the affine correction leaves no residual at all."""
+    path = write_log(tmp_path / "run.csv", payloads=(0.0,), offsets=OFFSETS, exact=True, pressure_noise=0.0)
+    res = calibrate(BellowsArm(), read_log(path, BellowsArm()), ["none"], correction=True)
+    c = res.correction
+    assert c.rms_before["length"] > 1e-3 and c.rms_before["bx"] > 1e-3      # mm / mrad model error
+    assert c.rms_after["length"] < 1e-12 and c.rms_after["bx"] < 1e-12 and c.rms_after["by"] < 1e-12
+    # with a payload the correction is no longer exact but still removes nearly all of it
+    path = write_log(tmp_path / "loaded.csv", payloads=(0.0, 0.9), offsets=OFFSETS, exact=True,
+                     pressure_noise=0.0)
+    c = calibrate(BellowsArm(), read_log(path, BellowsArm()), ["none"], correction=True).correction
+    assert c.rms_after["length"] < 0.02 * c.rms_before["length"]
+
+
+def test_joint_fit_recovers_the_mean_spring_rate(tmp_path):
+    """The payload pulls the length by m g cos(alpha) / sum(k_i): the stiffness fitted jointly
+    with the correction from a length-only log is the mean spring rate of the bellows."""
+    path = write_log(tmp_path / "run.csv", payloads=(0.0, 1.0, 2.0, 4.0), offsets=OFFSETS, n=800, seed=5,
+                     imu=False)
+    res = calibrate(BellowsArm(), read_log(path, BellowsArm()), ["k"], correction=True)
+    k_mean = OFFSETS["stiffness"].mean()
+    assert abs(res.estimate[0] - k_mean) < 3 * res.std_error[0]
+    assert res.std_error[0] < 0.025 * k_mean
+    # without the correction the per-bellows differences are misfit that swamps the payload
+    # signal: a much less certain spring rate
+    seq = calibrate(BellowsArm(), read_log(path, BellowsArm()), ["A", "k", "l0"])
+    assert seq.std_error[1] > 2 * res.std_error[0]
+
+
+def test_correction_saved_loaded_and_ignored_by_load_params(tmp_path):
+    from softctl.calibration import load_correction
+
+    path = write_log(tmp_path / "run.csv", payloads=(0.0, 0.9), offsets=OFFSETS)
+    res = calibrate(BellowsArm(), read_log(path, BellowsArm()), ["k"], correction=True)
+    out = tmp_path / "cal.toml"
+    res.save(out)
+    c = load_correction(out, 6)
+    assert c.outputs == res.correction.outputs
+    np.testing.assert_allclose(c.gain, res.correction.gain, rtol=1e-15)
+    np.testing.assert_allclose(c.offset, res.correction.offset, rtol=1e-15)
+    assert load_params(out, BellowsArmParams(), "extensa").stiffness == pytest.approx(res.estimate[0])
+    bad = tmp_path / "bad.toml"
+    bad.write_text(out.read_text().replace("length = [", "length = [1.0, "))
+    with pytest.raises(FileFormatError, match=r"\[correction\].length must be a list of 7 numbers"):
+        load_correction(bad, 6)

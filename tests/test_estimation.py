@@ -342,3 +342,31 @@ def test_compiled_model_equals_the_virtual_machine(tmp_path, monkeypatch):
     h2, H2 = cc.model_outputs(vm.x)
     np.testing.assert_allclose(h2, h1, rtol=1e-14)
     np.testing.assert_allclose(H2, H1, rtol=1e-12, atol=1e-20)
+
+
+def test_calibrated_output_correction_removes_the_offset_bias():
+    """Per-bellows offsets bias the payload by (length model error) / (0.86 mm/kg); the affine
+    correction fitted on an unloaded identification run removes it."""
+    from softctl.calibration import RunLog, fit_correction
+
+    offsets = {"area": P0.area * np.array([0.95, 1.04, 1.02, 0.97, 1.06, 0.98]),
+               "stiffness": P0.stiffness * np.array([1.03, 0.98, 1.01, 0.97, 1.02, 0.99]),
+               "rest_length": P0.rest_length + 1e-3 * np.array([2.0, -0.5, 1.5, 3.0, -0.5, 1.0])}
+    rng = np.random.default_rng(4)
+    ident = LagRig(offsets=offsets, seed=2)
+    P, L = [], []
+    for level in rng.uniform(-60e3, 160e3, (60, 6)):
+        for _ in range(10):
+            y = ident.make_step(level)
+        P.append(y.pressures)
+        L.append(y.sensors["length"])
+    log = RunLog(pressures=np.array(P), pressure_source="measured", payload=np.zeros(len(P)),
+                 measured={"length": np.array(L)})
+    corr = fit_correction(BellowsArm(), log)
+    assert corr.rms_before["length"] > 1e-3 and corr.rms_after["length"] < 0.65e-3   # noise: 0.58 mm
+    est = {}
+    for c in (None, corr):
+        rig = LagRig(payload=0.51, offsets=offsets, seed=8, p0=BENT)
+        est[c is None] = run(PayloadEKF(BellowsArm(), correction=c), rig, BENT, 500)[-1]
+    assert abs(est[False].payload - 0.51) < 0.15
+    assert abs(est[True].payload - 0.51) > 0.4

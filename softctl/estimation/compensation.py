@@ -106,6 +106,11 @@ class ModelInverseController:
     payload : payload assumed without compensation, kg
     dt, tau, dead_time : loop period, pressure time constant, valve dead time (s)
     correction : optional :class:`~softctl.calibration.OutputCorrection` for the inverse
+    dither : amplitude (m) of a sine added to the length reference, ``dither_freq`` Hz.
+        A noise-free encoder quantises a static length to the same count whatever a
+        light payload does (:mod:`.observability`: 0.5 mm worst-case bias = 0.58 kg);
+        sweeping the length over about one count makes the quantisation error average
+        out, at the price of that much length ripple. 0 (default): off.
 
     Attributes
     ----------
@@ -113,7 +118,8 @@ class ModelInverseController:
     """
 
     def __init__(self, params, reference, compensate: bool = True, payload: float = 0.0,
-                 dt: float = 0.02, tau: float = 0.1, dead_time: float = 0.0, correction=None):
+                 dt: float = 0.02, tau: float = 0.1, dead_time: float = 0.0, correction=None,
+                 dither: float = 0.0, dither_freq: float = 2.0):
         for name, v in (("dt", dt), ("tau", tau)):
             if not (math.isfinite(v) and v > 0):
                 raise InputError(f"{name} = {v!r} s must be > 0")
@@ -121,6 +127,9 @@ class ModelInverseController:
         self.payload, self.dt, self.dead_time = float(payload), float(dt), float(dead_time)
         self.a = math.exp(-dt / tau)
         self.correction = correction
+        if not (math.isfinite(dither) and dither >= 0 and math.isfinite(dither_freq) and dither_freq > 0):
+            raise InputError(f"dither = {dither!r} m must be >= 0 and dither_freq = {dither_freq!r} Hz > 0")
+        self.dither, self.dither_freq = float(dither), float(dither_freq)
         self.limits = (np.full(params.n_bellows, params.p_min), np.full(params.n_bellows, params.p_max))
         self.info = {"payload_assumed": self.payload}
 
@@ -129,8 +138,14 @@ class ModelInverseController:
         if not math.isfinite(m) or m < 0:
             m = 0.0
         t = float(x.t) + self.dead_time
-        now = loaded_static_inverse(self.params, *self.reference(t), m, correction=self.correction)
-        nxt = loaded_static_inverse(self.params, *self.reference(t + self.dt), m,
+        now = loaded_static_inverse(self.params, *self._target(t), m, correction=self.correction)
+        nxt = loaded_static_inverse(self.params, *self._target(t + self.dt), m,
                                     correction=self.correction)
         self.info = {"payload_assumed": m}
         return np.clip((nxt - self.a * now) / (1.0 - self.a), *self.limits)
+
+    def _target(self, t):
+        a, b, length = self.reference(t)
+        if self.dither:
+            length = length + self.dither * math.sin(2 * math.pi * self.dither_freq * t)
+        return a, b, length

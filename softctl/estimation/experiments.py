@@ -17,9 +17,17 @@ The EKF sees pressures and the length encoder only (no IMU); the plant's payload
 unknown to it. Errors are evaluated from the plant's true pose after ``settle``
 seconds into each phase (the estimate's convergence time).
 
-The plant must offer ``make_step(u) -> Measurement``, a writable ``payload`` (kg) and
-``true_pose() -> dict`` with ``alpha``, ``beta``, ``length`` and ``tip`` (the
-simulated rig's ground truth, used only for scoring).
+Two runners:
+
+* :func:`run_on_sim_rig`: the simulated rig of :mod:`softctl.hardware.sim` (valve lag
+  and dead time, pressure noise and quantisation, hidden per-bellows offsets, 1 mm
+  length encoder) through the run loop :func:`softctl.loop.run_loop`; weights are added
+  by the rig's ``payload_steps``; the scores come from the loop's ``true_*`` columns.
+  :func:`calibrate_on_sim_rig` first identifies the rig (unloaded run, random pressure
+  steps, logged and fitted by :mod:`softctl.calibration` with the output correction).
+* :func:`run_loaded_experiment`: any plant with ``make_step(u) -> Measurement``, a
+  writable ``payload`` (kg) and ``true_pose() -> dict`` (``alpha``, ``beta``, ``length``,
+  ``tip``), stepped directly.
 """
 from __future__ import annotations
 
@@ -159,44 +167,160 @@ def run_loaded_experiment(name: str, plant, model, compensate: bool, config=None
                          phase=phase, settle=settle)
 
 
-def plot_runs(runs: list[ExperimentRun], path) -> None:
-    """One column per experiment: bending angle, length, payload estimate with 2-sigma band."""
+def _run_from_rows(name, compensate, rows, phase, settle) -> ExperimentRun:
+    t = np.array([r["t"] for r in rows], float)
+    tgt = np.array([reference(name, x) for x in t])
+    act = np.array([[r["true_alpha"], r["true_beta"], r["true_length"]] for r in rows], float)
+    tip = np.array([[r["true_x"], r["true_y"], r["true_z"]] for r in rows], float)
+    return ExperimentRun(
+        name=name, compensate=compensate, t=t, target=tgt, actual=act,
+        tip_target=np.array([target_tip(*g) for g in tgt]), tip_actual=tip,
+        payload=np.array([r["true_payload"] for r in rows], float),
+        payload_estimate=np.array([r["est_payload"] for r in rows], float),
+        payload_std=np.array([r["est_payload_std"] for r in rows], float), phase=phase, settle=settle)
+
+
+def sim_rig_ekf_config(rate: float = 50.0, encoder_noise: float = 0.0, rig=None):
+    """EKF configuration matching the simulated rig's documented sensors and valves.
+
+    Pressure sensors: noise std 50 Pa and 100 Pa quantisation (variance ``50^2 + 100^2/12``);
+    valves: tau 0.1 s, dead time 0.01 s; encoder: 1 mm steps, ``encoder_noise`` m.
+    """
+    from .ekf import EKFConfig
+
+    pn, pq, tau, dead = 50.0, 100.0, 0.1, 0.01
+    if rig is not None:
+        pn, pq = rig.pressure_noise, rig.pressure_resolution
+        tau, dead = float(np.mean(rig.tau)), float(np.mean(rig.dead_time))
+    return EKFConfig(dt=1.0 / rate, tau=tau, dead_time=dead, pressure_noise=math.sqrt(pn ** 2 + pq ** 2 / 12),
+                     length_noise=encoder_noise, sensors=("pressures", "length"))
+
+
+def calibrate_on_sim_rig(seed: int = 1, duration: float = 100.0, rate: float = 50.0, imu: bool = True,
+                         encoder_noise: float = 0.0, log_path=None, fit=None):
+    """Identify the simulated rig: unloaded run of random pressure steps (0.5 s each, -60..160 kPa),
+    logged by the run loop, then :func:`softctl.calibration.calibrate` with the output
+    correction. With ``imu`` an IMU is on the end plate for this run only (a lab
+    calibration), so the bend is calibrated too; the experiments run without it.
+
+    Returns the :class:`~softctl.calibration.CalibrationResult`.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from ..calibration import calibrate_file
+    from ..hardware.plant import HardwarePlant
+    from ..hardware.safety import SafetyConfig
+    from ..hardware.sim import SimIMU, SimLengthEncoder, SimRig
+    from ..loop import run_loop
+    from ..models.extensa import BellowsArm
+
+    rig = SimRig(seed=seed)
+    sensors = [("sim-length", SimLengthEncoder(rig, noise=encoder_noise))]
+    if imu:
+        sensors.append(("sim-imu", SimIMU(rig)))
+    plant = HardwarePlant(rig, sensors, rate=rate, safety=SafetyConfig(thread=False))
+    levels = np.random.default_rng([seed, 7]).uniform(-60e3, 160e3, (int(duration / 0.5) + 1, rig.n_channels))
+
+    class _Steps:
+        def make_step(self, x):
+            return levels[min(int(x.t / 0.5), len(levels) - 1)]
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(log_path) if log_path is not None else Path(tmp) / "identification.csv"
+        run_loop(plant, _Steps(), None, duration=duration, log=path)
+        names = fit or (["area", "rest_length", "radius"] if imu else ["area", "rest_length"])
+        return calibrate_file(BellowsArm(), path, names, correction=True)
+
+
+def run_on_sim_rig(name: str, compensate: bool, model, correction=None, seed: int = 1,
+                   encoder_noise: float = 0.0, dither: float = 0.0, rate: float = 50.0,
+                   phase: float = 20.0, settle: float = 5.0, controller=None) -> ExperimentRun:
+    """Experiment ``name`` on the simulated rig through the run loop (see the module docstring).
+
+    Parameters
+    ----------
+    compensate : the controller uses the EKF's payload (else it assumes 0 kg)
+    model : :class:`~softctl.models.extensa.BellowsArm` with the (calibrated) parameters
+        the EKF and the controller believe
+    correction : :class:`~softctl.calibration.OutputCorrection` from the calibration
+    seed : the rig's seed (its hidden offsets and noise)
+    encoder_noise : std of the length encoder's noise before its 1 mm quantisation, m
+    dither : length dither amplitude of the model-inverse controller, m
+    controller : ``None`` (model inverse) or a callable ``(plant, ekf) -> controller``
+    """
+    from ..hardware.plant import HardwarePlant
+    from ..hardware.safety import SafetyConfig
+    from ..hardware.sim import SimLengthEncoder, SimRig
+    from ..loop import run_loop
+    from .compensation import ModelInverseController
+    from .ekf import PayloadEKF
+
+    steps = ",".join(f"{(i + 1) * phase:g}:{m:g}" for i, m in enumerate(PAYLOADS[1:]))
+    rig = SimRig(seed=seed, payload_steps=steps)
+    plant = HardwarePlant(rig, [("sim-length", SimLengthEncoder(rig, noise=encoder_noise))], rate=rate,
+                          safety=SafetyConfig(thread=False))
+    cfg = sim_rig_ekf_config(rate, encoder_noise, rig)
+    ekf = PayloadEKF(model, cfg, command_source=lambda: plant.safe.last_command, correction=correction)
+    if controller is None:
+        ctrl = ModelInverseController(model.params, lambda t: reference(name, t), compensate=compensate,
+                                      dt=1.0 / rate, tau=cfg.tau, dead_time=cfg.dead_time,
+                                      correction=correction, dither=dither)
+    else:
+        ctrl = controller(plant, ekf)
+    rows = []
+    run_loop(plant, ctrl, ekf, duration=len(PAYLOADS) * phase, observer=rows.append)
+    return _run_from_rows(name, compensate, rows, phase, settle)
+
+
+def plot_runs(runs: list[ExperimentRun], path, title: str = "") -> None:
+    """One column per experiment: bending-angle error, tip error, payload estimate (2-sigma band)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     names = sorted({r.name for r in runs}, key=EXPERIMENTS.index)
-    fig, axes = plt.subplots(3, len(names), figsize=(6.5 * len(names), 9), squeeze=False,
-                             sharex="col")
+    fig, axes = plt.subplots(3, len(names), figsize=(6.5 * len(names), 9), squeeze=False, sharex="col")
     for j, name in enumerate(names):
-        ax_a, ax_l, ax_m = axes[:, j]
+        ax_a, ax_t, ax_m = axes[:, j]
         rs = [r for r in runs if r.name == name]
-        t = rs[0].t
-        ax_a.plot(t, np.degrees(rs[0].target[:, 0]), "k--", lw=1, label="target")
-        ax_l.plot(t, 1e3 * rs[0].target[:, 2], "k--", lw=1, label="target")
         for r in rs:
             lab = "with compensation" if r.compensate else "without compensation"
             c = "tab:green" if r.compensate else "tab:red"
-            ax_a.plot(r.t, np.degrees(r.actual[:, 0]), color=c, lw=1, label=lab)
-            ax_l.plot(r.t, 1e3 * r.actual[:, 2], color=c, lw=1, label=lab)
+            ax_a.plot(r.t, np.degrees(r.actual[:, 0] - r.target[:, 0]), color=c, lw=0.8, label=lab)
+            ax_t.plot(r.t, 1e3 * np.linalg.norm(r.tip_actual - r.tip_target, axis=1), color=c, lw=0.8,
+                      label=lab)
             if r.compensate:
                 ax_m.fill_between(r.t, np.maximum(r.payload_estimate - 2 * r.payload_std, 0),
                                   r.payload_estimate + 2 * r.payload_std, color=c, alpha=0.25,
-                                  label="estimate +- 2 sigma")
-                ax_m.plot(r.t, r.payload_estimate, color=c, lw=1, label="EKF estimate")
-        ax_m.plot(t, rs[0].payload, "k", lw=1.5, label="true payload")
-        ax_a.set_ylabel("bending angle alpha (deg)")
-        ax_l.set_ylabel("length (mm)")
+                                  label="EKF estimate +- 2 sigma")
+                ax_m.plot(r.t, r.payload_estimate, color=c, lw=0.8, label="EKF estimate")
+        r0 = rs[0]
+        ax_m.plot(r0.t, r0.payload, "k", lw=1.5, label="true payload")
+        for ax in (ax_a, ax_t, ax_m):
+            for i in range(1, len(PAYLOADS)):
+                ax.axvline(i * r0.phase, color="0.6", ls=":", lw=1)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7, loc="upper left")
+        ax_a.set_ylim(-1.2, 0.6)
+        ax_t.set_ylim(0, 4)
+        ax_a.set_ylabel("bending-angle error alpha - target (deg)")
+        ax_t.set_ylabel("tip error (mm)")
         ax_m.set_ylabel("payload (kg)")
         ax_m.set_xlabel("time (s)")
-        title = ("sinusoidal bending, l = 350 mm, beta = pi" if name == "bending"
-                 else "l = 325 mm, alpha = pi/6, beta = pi")
-        ax_a.set_title(f"{title}\nweights 0 / 0.51 / 0.9 kg added at t = 0, {rs[0].phase:g}, "
-                       f"{2 * rs[0].phase:g} s")
-        for ax in (ax_a, ax_l, ax_m):
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=7, loc="best")
+        head = ("sinusoidal bending 30 +- 15 deg, l = 350 mm, beta = pi" if name == "bending"
+                else "l = 325 mm, alpha = pi/6, beta = pi")
+        ax_a.set_title(f"{head}\n0.51 kg added at {r0.phase:g} s, 0.9 kg at {2 * r0.phase:g} s")
+        for r in rs:
+            for p in r.phases[1:]:
+                ax_t.text(0.99, 0.97 - 0.07 * (2 * (p.payload > 0.6) + r.compensate),
+                          f"{p.payload:g} kg {'with' if r.compensate else 'without'}: "
+                          f"{p.rms_alpha_deg:.2f} deg, {p.rms_tip_mm:.2f} mm rms",
+                          transform=ax_t.transAxes, ha="right", va="top", fontsize=7,
+                          color="tab:green" if r.compensate else "tab:red")
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
