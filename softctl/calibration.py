@@ -447,8 +447,10 @@ def calibrate(model, log: RunLog, fit=("area", "stiffness", "rest_length"),
     import casadi as ca
     from scipy.optimize import least_squares
 
-    if correction and (not fit or list(fit) in (["none"], [""])):
+    if correction and (not fit or [x.strip() for x in fit] in (["none"], [""])):
         return _correction_only(model, log, payload_model)
+    if [x.strip() for x in fit] == ["none"]:
+        raise ParameterError("--fit none fits nothing: it needs --correction (correction only)")
     names = resolve_names(model, fit)
     for nm, v in (("length_std", length_std), ("angle_std", angle_std), ("tip_std", tip_std)):
         if not (math.isfinite(v) and v > 0):

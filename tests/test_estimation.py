@@ -331,13 +331,14 @@ def test_configuration_errors():
                     reason="no C compiler")
 def test_compiled_model_equals_the_virtual_machine(tmp_path, monkeypatch):
     monkeypatch.setenv("SOFTCTL_CACHE", str(tmp_path))
-    cfg = EKFConfig(sensors=("pressures", "length", "imu"))
-    vm, cc = PayloadEKF(BellowsArm(), cfg), PayloadEKF(BellowsArm(), cfg, compile=True)
-    assert cc.compiled and list(tmp_path.glob("*.so"))
-    for u, y in _measurements(seed=8, steps=30):
-        vm.make_step(y, u)
-        cc.make_step(y, u)
-    np.testing.assert_allclose(cc.x, vm.x, rtol=1e-12, atol=1e-12)
+    for sensors in (("pressures", "length", "imu"), ("pressures", "length")):
+        cfg = EKFConfig(sensors=sensors)
+        vm, cc = PayloadEKF(BellowsArm(), cfg), PayloadEKF(BellowsArm(), cfg, compile=True)
+        assert cc.compiled and len(list(tmp_path.glob("*.so"))) == 2
+        for u, y in _measurements(seed=8, steps=30):
+            vm.make_step(y, u)
+            cc.make_step(y, u)
+        np.testing.assert_allclose(cc.x, vm.x, rtol=1e-12, atol=1e-12)
     h1, H1 = vm.model_outputs(vm.x)
     h2, H2 = cc.model_outputs(vm.x)
     np.testing.assert_allclose(h2, h1, rtol=1e-14)

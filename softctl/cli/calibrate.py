@@ -15,9 +15,11 @@ def register(app: typer.Typer) -> None:
 def calibrate_cmd(
     model: str = typer.Argument(..., help="model name, e.g. extensa"),
     log: str = typer.Argument(..., help="CSV log with a header (see softctl.calibration for the columns)"),
-    fit: str = typer.Option("A,k,l0", "--fit",
-                            help="comma-separated parameters to fit: field names (area,stiffness,"
-                                 "rest_length,radius) or aliases A,k,l0,R"),
+    fit: Optional[str] = typer.Option(None, "--fit",
+                                      help="comma-separated parameters to fit: field names (area,stiffness,"
+                                           "rest_length,radius) or aliases A,k,l0,R; 'none' with --correction. "
+                                           "Default: A,k,l0 if the log carries a payload, else A,l0 (unloaded, "
+                                           "A and k enter only as A/k); with --correction: k if loaded, else none"),
     pressures: str = typer.Option("auto", "--pressures", help="auto, measured or commanded pressure columns"),
     unit: str = typer.Option("Pa", "--unit", help="unit of the pressure columns: Pa, kPa, bar, mbar, MPa"),
     payload: Optional[float] = typer.Option(None, "--payload",
@@ -33,11 +35,19 @@ def calibrate_cmd(
     json: bool = typer.Option(False, "--json", help="print the result as one JSON object"),
 ):
     """Fit parameters by nonlinear least squares; print estimates with standard errors and
-    the residual RMS before and after; --out writes a file for --params."""
+    the residual RMS before and after; --out writes a file for --params.
+
+    The log is a CSV with a header: measured pressures P1..PN (or the run loop's meas_0..),
+    or commanded u1..uN (sent_0..), and measured length (sens_length), alpha and beta
+    (sens_alpha, sens_beta) and/or tip_x/y/z, optionally payload (kg). See
+    softctl.calibration for all accepted names."""
     from ..calibration import calibrate, read_log
 
     m = load_model(model, param, params)
     run = read_log(log, m, pressures=pressures, pressure_unit=unit, payload=payload)
+    if fit is None:
+        loaded = bool(run.payload.any())
+        fit = ("k" if loaded else "none") if correction else ("A,k,l0" if loaded else "A,l0")
     res = calibrate(m, run, fit.split(","), length_std=length_std, angle_std=angle_std,
                     correction=correction)
     if out:

@@ -297,11 +297,15 @@ class PayloadEKF(ExtendedKalmanFilter):
         h = ca.vertcat(*outs)
         self.h_function = ca.Function("payload_ekf_h", [X], [h, ca.densify(ca.jacobian(h, X))],
                                       ["x"], ["h", "H"])
+        # the length row alone (no IMU in the step) costs half the instructions
+        self.h_length_function = ca.Function("payload_ekf_hl", [X], [outs[0], ca.densify(ca.jacobian(outs[0], X))],
+                                             ["x"], ["h", "H"])
         self.compiled = bool(compile)
         if compile:
             from .codegen import compile_function
 
             self.h_function = compile_function(self.h_function)
+            self.h_length_function = compile_function(self.h_length_function)
         # Preallocated buffers: a casadi Function call through numpy costs ~20 us, the buffer
         # interface ~2 us, which is what keeps predict + update under 50 us.
         self._xbuf = np.zeros(n)
@@ -311,6 +315,12 @@ class PayloadEKF(ExtendedKalmanFilter):
         self._buf.set_arg(0, memoryview(self._xbuf))
         self._buf.set_res(0, memoryview(self._hbuf))
         self._buf.set_res(1, memoryview(self._Hbuf))
+        self._hlbuf = np.zeros(1)
+        self._Hlbuf = np.zeros((1, n))
+        self._lbuf, self._eval_length = self.h_length_function.buffer()
+        self._lbuf.set_arg(0, memoryview(self._xbuf))
+        self._lbuf.set_res(0, memoryview(self._hlbuf))
+        self._lbuf.set_res(1, memoryview(self._Hlbuf))
 
     def model_outputs(self, x) -> tuple[np.ndarray, np.ndarray]:
         """``h(x) = [length (m), bx, by (rad)]`` (3,) and its Jacobian (3, n) at state ``x``."""
@@ -318,11 +328,11 @@ class PayloadEKF(ExtendedKalmanFilter):
         self._eval()
         return self._hbuf.copy(), self._Hbuf.T.copy()
 
-    def _model_rows(self, x, rows):
-        """``h[rows]`` and ``H[rows]`` without the full copies (hot path)."""
+    def _model_length(self, x):
+        """Length ``h[:1]`` and ``H[:1]`` only (hot path without an IMU)."""
         self._xbuf[:] = x
-        self._eval()
-        return self._hbuf[rows], self._Hbuf.T[rows]
+        self._eval_length()
+        return self._hlbuf.copy(), self._Hlbuf.copy()
 
     # -- commands ----------------------------------------------------------------------
     def set_command(self, u) -> None:
@@ -509,7 +519,7 @@ class PayloadEKF(ExtendedKalmanFilter):
                 zb = (a, b)
         Rblock = None
         if zl is not None or zb is not None:
-            h, H = self.model_outputs(self.x) if zb is not None else self._model_rows(self.x, slice(0, 1))
+            h, H = self.model_outputs(self.x) if zb is not None else self._model_length(self.x)
             if zl is not None:
                 zs.append(np.array([zl]))
                 hs.append(h[:1])
