@@ -23,6 +23,7 @@ def _register() -> None:
     from . import models as _models
 
     _models.register(app)
+    from . import hw as _hw; _hw.register(app)
 
 
 _register()

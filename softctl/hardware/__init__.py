@@ -1,4 +1,21 @@
-"""Hardware I/O: the pressure-controller and sensor interfaces and their drivers."""
-from .protocols import PressureController, Sensor
+"""Hardware I/O: the pressure-controller and sensor interfaces, the safety layer, the drivers.
 
-__all__ = ["PressureController", "Sensor"]
+=====================================  ===================================================
+where                                  what
+=====================================  ===================================================
+:mod:`softctl.hardware.protocols`      ``PressureController`` and ``Sensor`` Protocols
+:mod:`softctl.hardware.safety`         ``SafeController``: the layer around every driver
+:mod:`softctl.hardware.plant`          ``HardwarePlant``: driver + sensors + clock as a Plant
+:mod:`softctl.hardware.plugins`        drivers and sensors by name (entry points)
+:mod:`softctl.hardware.sim`            ``sim``: the simulated rig, ``sim-length``, ``sim-imu``, ``sim-tip``
+=====================================  ===================================================
+
+Importing this package is light: drivers are imported when they are chosen.
+"""
+from .protocols import PressureController, Sensor
+from .safety import SafeController, SafetyConfig
+from .plant import HardwarePlant, build_plant
+from .plugins import create_controller, create_sensor, list_plugins
+
+__all__ = ["PressureController", "Sensor", "SafeController", "SafetyConfig", "HardwarePlant",
+           "build_plant", "create_controller", "create_sensor", "list_plugins"]

@@ -1,0 +1,437 @@
+"""The simulated rig: the default pressure controller, and its pose sensors.
+
+The rig is deliberately *not* the controller's model. It adds what a real rig has
+and a model leaves out:
+
+* per-channel valve dynamics: the set-point reaches the valve after a dead time
+  ``dead_time`` (s), and the pressure follows it with a first-order lag of time
+  constant ``tau`` (s); both scalars or one value per channel. The lag is
+  integrated exactly (piecewise-constant delayed set-point, ``exp(-h/tau)``), so
+  the result does not depend on the loop rate;
+* pressure sensors with noise (``pressure_noise``, Pa, std) and quantisation
+  (``pressure_resolution``, Pa; 100 Pa = 1 mbar, the VTEM's unit);
+* arm physics, for ``model="extensa"`` (default), from the exact loaded force
+  balance :func:`softctl.models.extensa.equilibrium` with a payload (kg) and
+  per-bellows offsets of area, spring rate and rest length that the controller
+  does not know: ``A_i = A (1 + s z)``, ``k_i = k (1 + s z)``, ``l0_i = l0 (1 + s_l z)``
+  with independent ``z ~ N(0, 1)`` clipped to +-3, ``s = offset_scale`` (default 0.05)
+  and ``s_l = rest_length_offset`` (default 0.01: 2.5 mm, which already tilts the
+  unpressurised arm by about a degree), drawn from ``offset_seed``. For ``model="foldable"`` and ``"manipulator"`` the arm is
+  the model's numeric forward map (``get_model(name).raw(P)``) with the float
+  parameters named in ``perturb`` scaled by ``1 + s z`` (no payload: those models
+  have none);
+* simulated time: the rig's clock advances only through :meth:`SimRig.advance`,
+  which the run loop calls with ``dt`` per step (as fast as the host can run) or
+  with the elapsed wall time in real-time mode.
+
+Options are keyword arguments; the plug-in machinery converts ``--opt K=V``
+strings through the annotations. ``payload_steps="2:0.51,6:0.9"`` changes the
+payload at those simulated times (s:kg), for load-estimation experiments.
+
+Sensors (entry points in ``softctl.sensors``), attached to a rig with the
+``controller=`` keyword:
+
+* ``sim-length`` (:class:`SimLengthEncoder`): centreline length, m, 1 mm resolution;
+* ``sim-imu`` (:class:`SimIMU`): bending angle ``alpha`` and bending-plane angle
+  ``beta`` (rad), from the end-plate tilt vector with Gaussian noise;
+* ``sim-tip`` (:class:`SimTipTracker`): tip position ``x, y, z`` (m), a motion-capture marker.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from ..errors import HardwareError, InputError, ParameterError
+
+SIM_MODELS = ("extensa", "foldable", "manipulator")
+
+
+def _per_channel(value, n: int, what: str, unit: str, allow_zero: bool) -> np.ndarray:
+    if isinstance(value, str):
+        try:
+            value = [float(v) for v in value.split(",")]
+        except ValueError:
+            raise InputError(f"{what} = {value!r} must be a number or {n} comma-separated numbers") from None
+    arr = np.atleast_1d(np.asarray(value, dtype=float))
+    if arr.size == 1:
+        arr = np.full(n, float(arr[0]))
+    if arr.shape != (n,):
+        raise InputError(f"{what} has {arr.size} values; the rig has {n} channels")
+    ok = np.isfinite(arr) & ((arr >= 0) if allow_zero else (arr > 0))
+    if not ok.all():
+        c = int(np.flatnonzero(~ok)[0])
+        raise InputError(f"{what}[{c}] = {arr[c]} {unit} must be finite and {'>=' if allow_zero else '>'} 0")
+    return arr
+
+
+def _nonneg(value, what: str, unit: str) -> float:
+    v = float(value)
+    if not (math.isfinite(v) and v >= 0):
+        raise InputError(f"{what} = {value!r} {unit} must be finite and >= 0")
+    return v
+
+
+def _parse_schedule(text: str | None) -> list[tuple[float, float]]:
+    if not text:
+        return []
+    out = []
+    for item in str(text).split(","):
+        if ":" not in item:
+            raise InputError(f"payload_steps item {item!r} is not of the form TIME:KG")
+        t, m = item.split(":", 1)
+        try:
+            tt, mm = float(t), float(m)
+        except ValueError:
+            raise InputError(f"payload_steps item {item!r}: not numbers") from None
+        out.append((tt, _nonneg(mm, "payload_steps payload", "kg")))
+    return sorted(out)
+
+
+class SimRig:
+    """Simulated valve terminal and arm (see the module docstring).
+
+    Parameters
+    ----------
+    model : "extensa", "foldable" or "manipulator"
+    payload : true payload at the end plate, kg (extensa only)
+    tau : valve time constant(s), s, scalar or comma-separated per channel
+    dead_time : valve dead time(s), s, scalar or per channel
+    pressure_noise : std of the pressure sensor noise, Pa
+    pressure_resolution : quantisation step of the pressure readings, Pa (0: none)
+    offset_scale : relative std of the hidden per-bellows area and spring-rate offsets,
+        and of the perturbed parameters of the other models (0: none)
+    rest_length_offset : relative std of the hidden per-bellows rest-length offsets (0: none)
+    offset_seed : seed of the offsets (default: ``seed``)
+    seed : seed of the measurement noise
+    perturb : comma-separated float parameter names to perturb (foldable, manipulator)
+    payload_steps : "t:kg,t:kg" payload changes at simulated times
+    params : base parameters of the model (a Params object; default: the model's defaults)
+    """
+
+    def __init__(self, model: str = "extensa", payload: float = 0.0, tau: str | float = 0.1,
+                 dead_time: str | float = 0.01, pressure_noise: float = 50.0,
+                 pressure_resolution: float = 100.0, offset_scale: float = 0.05,
+                 rest_length_offset: float = 0.01, offset_seed: int | None = None, seed: int = 0, perturb: str = "",
+                 payload_steps: str = "", params=None):
+        from ..models import get_model
+
+        if model not in SIM_MODELS:
+            raise ParameterError(f"sim model = {model!r}; allowed: {', '.join(SIM_MODELS)}")
+        self.model_name = model
+        self._model = get_model(model, params)
+        self.base_params = self._model.params
+        n = int(self._model.n_inputs)
+        self.n_channels = n
+        lo, hi = self._model.pressure_limits()
+        self.limits = (np.array(lo, float), np.array(hi, float))
+        self.tau = _per_channel(tau, n, "tau", "s", allow_zero=False)
+        self.dead_time = _per_channel(dead_time, n, "dead_time", "s", allow_zero=True)
+        self.pressure_noise = _nonneg(pressure_noise, "pressure_noise", "Pa")
+        self.pressure_resolution = _nonneg(pressure_resolution, "pressure_resolution", "Pa")
+        self.offset_scale = _nonneg(offset_scale, "offset_scale", "")
+        self.rest_length_offset = _nonneg(rest_length_offset, "rest_length_offset", "")
+        self._payload = _nonneg(payload, "payload", "kg")
+        self._schedule = _parse_schedule(payload_steps)
+        if (self._payload or self._schedule) and model != "extensa":
+            raise ParameterError(f"payload is simulated only for extensa, not {model}")
+        self.seed = int(seed)
+        self._rng = np.random.default_rng([self.seed, 1])
+        orng = np.random.default_rng([self.seed if offset_seed is None else int(offset_seed), 2])
+        self._setup_offsets(orng, perturb)
+        self._t = 0.0
+        self._p = np.zeros(n)
+        # queue of (time the value reaches the valve, channel, value), per channel
+        self._pending: list[deque] = [deque() for _ in range(n)]
+        self._target = np.zeros(n)
+        self._open = False
+        self._state_cache: tuple[float, dict] | None = None
+        self.writes = 0
+        self.out_of_limits = 0      # values outside the limits seen by the rig (must stay 0 behind the safety layer)
+
+    def _setup_offsets(self, rng, perturb: str) -> None:
+        s = self.offset_scale
+        p = self.base_params
+        z = lambda size: np.clip(rng.standard_normal(size), -3, 3)   # noqa: E731
+        if self.model_name == "extensa":
+            n = self.n_channels
+            self.area = p.area * (1 + s * z(n))
+            self.stiffness = p.stiffness * (1 + s * z(n))
+            self.rest_length = p.rest_length * (1 + self.rest_length_offset * z(n))
+            if np.any(self.area <= 0) or np.any(self.stiffness <= 0) or np.any(self.rest_length <= 0):
+                raise InputError(f"offset_scale = {s} makes a bellows parameter <= 0; use a smaller scale")
+            self.true_params = p
+            if perturb:
+                raise ParameterError("perturb is for foldable/manipulator; extensa uses per-bellows offsets")
+        else:
+            names = [x.strip() for x in str(perturb).split(",") if x.strip()]
+            known = p.float_fields()
+            changes = {}
+            for name in names:
+                if name not in known:
+                    raise ParameterError(f"perturb: {name!r} is not a float parameter of {self.model_name}; "
+                                         f"known: {', '.join(known)}")
+                changes[name] = float(getattr(p, name) * (1 + s * z(1)[0]))
+            self.true_params = p.replace(**changes) if changes else p
+            self._model = type(self._model)(self.true_params)
+
+    # -- time ----------------------------------------------------------------------
+    def clock(self) -> float:
+        """Simulated time, s."""
+        return self._t
+
+    @property
+    def time(self) -> float:
+        return self._t
+
+    @property
+    def payload(self) -> float:
+        """True payload now, kg."""
+        return self._payload
+
+    def set_payload(self, kg: float) -> None:
+        """Change the true payload (kg), e.g. a weight added during a run."""
+        self._payload = _nonneg(kg, "payload", "kg")
+        self._state_cache = None
+
+    def advance(self, dt: float) -> None:
+        """Integrate the valves over ``dt`` s of simulated time (exact for the first-order lag)."""
+        dt = float(dt)
+        if not (math.isfinite(dt) and dt >= 0):
+            raise InputError(f"advance dt = {dt!r} s must be finite and >= 0")
+        t_end = self._t + dt
+        for i in range(self.n_channels):
+            t = self._t
+            p = self._p[i]
+            u = self._target[i]
+            q = self._pending[i]
+            while q and q[0][0] <= t_end:
+                ts, v = q.popleft()
+                if ts > t:
+                    p = u + (p - u) * math.exp(-(ts - t) / self.tau[i])
+                    t = ts
+                u = v
+            p = u + (p - u) * math.exp(-(t_end - t) / self.tau[i])
+            self._p[i] = p
+            self._target[i] = u
+        while self._schedule and self._schedule[0][0] <= t_end:
+            self._payload = self._schedule.pop(0)[1]
+        self._t = t_end
+        self._state_cache = None
+
+    # -- PressureController ----------------------------------------------------------
+    def open(self) -> None:
+        self._open = True
+
+    def close(self) -> None:
+        self._open = False
+
+    def _require_open(self, what: str):
+        if not self._open:
+            raise HardwareError(f"sim rig: {what} while not open")
+
+    def write(self, pressures) -> None:
+        """Set-points, Pa, shape (n,); they reach the valves after the dead time.
+
+        Like a real terminal the rig saturates at its limits; values outside them are
+        counted in :attr:`out_of_limits` (the tests check that the safety layer keeps
+        it at 0).
+        """
+        self._require_open("write")
+        p = np.asarray(pressures, dtype=float)
+        if p.shape != (self.n_channels,) or not np.all(np.isfinite(p)):
+            raise HardwareError(f"sim rig: invalid set-point {pressures!r}")
+        lo, hi = self.limits
+        outside = (p < lo) | (p > hi)
+        self.out_of_limits += int(outside.sum())
+        p = np.clip(p, lo, hi)
+        self.writes += 1
+        for i in range(self.n_channels):
+            q = self._pending[i]
+            ts = self._t + self.dead_time[i]
+            # a later command with the same arrival time replaces an earlier one
+            while q and q[-1][0] >= ts:
+                q.pop()
+            if ts <= self._t:
+                self._target[i] = p[i]
+            else:
+                q.append((ts, float(p[i])))
+
+    def read(self) -> np.ndarray:
+        """Measured pressures, Pa, (n,): true pressure + noise, quantised."""
+        self._require_open("read")
+        m = self._p + self.pressure_noise * self._rng.standard_normal(self.n_channels)
+        return _quantise(m, self.pressure_resolution)
+
+    def vent(self) -> None:
+        """Set-points to 0 Pa now (exhaust valves: no dead time)."""
+        self._require_open("vent")
+        for q in self._pending:
+            q.clear()
+        self._target[:] = 0.0
+
+    # -- truth, for sensors and tests --------------------------------------------------
+    @property
+    def true_pressures(self) -> np.ndarray:
+        """Pressures in the bellows now, Pa (no noise)."""
+        return self._p.copy()
+
+    def state(self) -> dict:
+        """True arm state now: ``length`` (m), ``alpha``, ``beta`` (rad), ``bend`` (2,), ``tip`` (3,) m,
+        ``pressures`` (n,) Pa, ``payload`` kg. Cached per simulated instant."""
+        if self._state_cache is not None and self._state_cache[0] == self._t:
+            return self._state_cache[1]
+        P = self._p.copy()
+        if self.model_name == "extensa":
+            r = _extensa_equilibrium(self.base_params, P, self._payload, self.area,
+                                     self.stiffness, self.rest_length)
+            st = {"length": float(r["length"]), "alpha": float(r["alpha"]), "beta": float(r["beta"]),
+                  "bend": np.asarray(r["bend"], float), "tip": np.asarray(r["tip"], float)}
+        else:
+            r = self._model.raw(P)
+            tip = np.asarray(r["tip"][0], float)
+            st = {"tip": tip}
+            if "length" in r:
+                st["length"] = float(np.ravel(r["length"])[0])
+            else:
+                st["length"] = float(np.linalg.norm(tip))
+            if "bend" in r:
+                b = np.ravel(r["bend"])[:2]
+                st["bend"] = b
+                st["alpha"] = float(np.hypot(*b))
+                st["beta"] = float(np.mod(np.arctan2(b[1], b[0]), 2 * np.pi))
+            elif "alpha" in r and "beta" in r:
+                a, be = float(np.ravel(r["alpha"])[0]), float(np.ravel(r["beta"])[0])
+                st["alpha"], st["beta"] = a, be
+                st["bend"] = np.array([a * math.cos(be), a * math.sin(be)])
+        st["pressures"] = P
+        st["payload"] = self._payload
+        self._state_cache = (self._t, st)
+        return st
+
+    def describe(self) -> dict:
+        """JSON-ready summary of the hidden truth (for logs and reports)."""
+        d = {"model": self.model_name, "payload": self._payload, "tau": self.tau.tolist(),
+             "dead_time": self.dead_time.tolist(), "pressure_noise": self.pressure_noise,
+             "pressure_resolution": self.pressure_resolution, "offset_scale": self.offset_scale}
+        if self.model_name == "extensa":
+            d.update(area=self.area.tolist(), stiffness=self.stiffness.tolist(),
+                     rest_length=self.rest_length.tolist())
+        return d
+
+
+def _extensa_equilibrium(params, P, payload, area, stiffness, rest_length):
+    from ..models.extensa import equilibrium
+
+    return equilibrium(params, P, payload, area=area, stiffness=stiffness, rest_length=rest_length)
+
+
+def _quantise(x, q):
+    if q > 0:
+        return np.round(np.asarray(x, float) / q) * q
+    return np.asarray(x, float)
+
+
+class _SimSensor:
+    """Common part of the simulated sensors: attach to a :class:`SimRig`, open/close, seeded noise."""
+
+    keys: tuple[str, ...] = ()
+
+    def __init__(self, controller=None, seed: int | None = None):
+        rig = controller
+        # the loop hands the sensor the controller it drives; unwrap the safety layer
+        rig = getattr(rig, "inner", rig)
+        if not isinstance(rig, SimRig):
+            raise ParameterError(f"{type(self).__name__} needs the simulated rig as its controller "
+                                 f"(got {type(controller).__name__}); use --controller sim")
+        self.rig = rig
+        s = rig.seed if seed is None else int(seed)
+        self._rng = np.random.default_rng([s, 3, sum(map(ord, type(self).__name__))])
+        self._open = False
+
+    def open(self) -> None:
+        self._open = True
+
+    def close(self) -> None:
+        self._open = False
+
+    def _state(self) -> dict:
+        if not self._open:
+            raise HardwareError(f"{type(self).__name__}: read while not open")
+        return self.rig.state()
+
+
+class SimLengthEncoder(_SimSensor):
+    """Rope encoder on the simulated rig: centreline ``length`` (m), quantised to ``resolution``.
+
+    Parameters
+    ----------
+    controller : the :class:`SimRig` (given by the loop)
+    resolution : encoder step, m (default 1 mm)
+    noise : std of additive noise before quantisation, m (default 0)
+    seed : noise seed (default: the rig's)
+    """
+
+    keys = ("length",)
+
+    def __init__(self, controller=None, resolution: float = 1e-3, noise: float = 0.0,
+                 seed: int | None = None):
+        super().__init__(controller, seed)
+        self.resolution = _nonneg(resolution, "resolution", "m")
+        self.noise = _nonneg(noise, "noise", "m")
+
+    def read(self) -> dict[str, float]:
+        length = self._state()["length"]
+        if self.noise:
+            length = length + self.noise * float(self._rng.standard_normal())
+        return {"length": float(_quantise(length, self.resolution))}
+
+
+class SimIMU(_SimSensor):
+    """IMU on the simulated end plate: ``alpha`` and ``beta`` (rad).
+
+    The noise is added to the tilt vector ``alpha (cos beta, sin beta)`` (std ``noise``
+    rad per component), as an accelerometer sees it, so ``beta`` is noisy in
+    proportion to ``noise / alpha`` near the straight pose, as on a real IMU.
+
+    Parameters
+    ----------
+    controller : the :class:`SimRig`
+    noise : std per tilt component, rad (default 0.5 deg)
+    seed : noise seed (default: the rig's)
+    """
+
+    keys = ("alpha", "beta")
+    #: identical readings in a row after which the loop treats this sensor as stuck:
+    #: with noise, an unchanged float means a dead bus returning a cached value
+    stuck_after = 25
+
+    def __init__(self, controller=None, noise: float = math.radians(0.5), seed: int | None = None):
+        super().__init__(controller, seed)
+        self.noise = _nonneg(noise, "noise", "rad")
+        if self.noise == 0:
+            self.stuck_after = None
+        st = self.rig.state()
+        if "bend" not in st:
+            raise ParameterError(f"sim-imu: model {self.rig.model_name} reports no end-plate orientation")
+
+    def read(self) -> dict[str, float]:
+        b = self._state()["bend"] + self.noise * self._rng.standard_normal(2)
+        return {"alpha": float(np.hypot(b[0], b[1])),
+                "beta": float(np.mod(np.arctan2(b[1], b[0]), 2 * np.pi))}
+
+
+class SimTipTracker(_SimSensor):
+    """Motion-capture marker at the simulated tip: ``x, y, z`` (m), Gaussian noise ``noise`` (m)."""
+
+    keys = ("x", "y", "z")
+
+    def __init__(self, controller=None, noise: float = 1e-3, seed: int | None = None):
+        super().__init__(controller, seed)
+        self.noise = _nonneg(noise, "noise", "m")
+        self.stuck_after = 25 if self.noise > 0 else None
+
+    def read(self) -> dict[str, float]:
+        tip = self._state()["tip"] + self.noise * self._rng.standard_normal(3)
+        return {"x": float(tip[0]), "y": float(tip[1]), "z": float(tip[2])}

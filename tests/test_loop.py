@@ -1,0 +1,315 @@
+"""Run loop: stepping, logging, reference preview, deadline statistics, fault injection."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from softctl.errors import HardwareError, InputError, LimitError, SafetyError
+from softctl.hardware import HardwarePlant, SafetyConfig, build_plant
+from softctl.interfaces import Estimate
+from softctl.loop import read_log, run, run_loop
+
+from _hw_doubles import FakeClock, RecordingController
+
+
+class Const:
+    """Controller sending a fixed command, with the info convention."""
+
+    def __init__(self, u):
+        self.u = np.asarray(u, float)
+        self.info = {}
+        self.calls = 0
+
+    def make_step(self, x: Estimate):
+        self.calls += 1
+        self.info = {"status": "ok", "solve_time": 1e-4 * self.calls, "fallback": self.calls % 5 == 0,
+                     "iterations": 3}
+        return self.u
+
+
+def rec_plant(n=3, sensors=(), rate=100.0, **kw):
+    rec = RecordingController(n, clock=FakeClock(), advance=True, **kw)
+    return rec, HardwarePlant(rec, sensors, rate=rate, safety=SafetyConfig(thread=False))
+
+
+def test_sim_run_logs_every_step(tmp_path):
+    log = tmp_path / "run.csv"
+    plant = build_plant("sim", {"payload": "0.5"}, ["sim-length", "sim-imu"], rate=200)
+    res = run_loop(plant, Const(np.full(6, 40e3)), duration=1.0, log=log)
+    assert res.steps == res.rows == 200
+    assert res.fault is None and not res.realtime
+    d = read_log(log)
+    assert len(d["step"]) == 200
+    np.testing.assert_allclose(d["t"], np.arange(200) / 200, atol=1e-12)   # simulated time
+    assert np.all(d["cmd_0"] == 40e3)
+    # slew limit 2 MPa/s at 200 Hz: 10 kPa per step, so the command ramps 0, 10, 20, 30, 40 kPa
+    np.testing.assert_allclose(d["sent_0"][:6], [0, 10e3, 20e3, 30e3, 40e3, 40e3])
+    assert d["meas_0"][-1] == pytest.approx(40e3, abs=500)
+    assert np.all(np.isfinite(d["sens_length"])) and np.all(np.isfinite(d["sens_alpha"]))
+    assert d["sens_length"][-1] > d["sens_length"][0]
+    np.testing.assert_allclose(d["ctrl_solve_time"], 1e-4 * np.arange(1, 201))
+    assert d["ctrl_status"][0] == "ok"
+    assert np.all(d["ctrl_iterations"] == 3)
+    assert res.fallbacks == 40 == int(np.nansum(d["ctrl_fallback"]))
+    assert res.slew_limited == int(np.nansum(d["slewed"])) == 4 * 6
+    assert res.summary()["solve_ms"]["max"] == pytest.approx(20.0)
+    assert plant.safe.inner.writes == 200 and not plant.safe.is_open
+
+
+def test_reference_preview_given_to_controller(tmp_path):
+    class Previewing(Const):
+        horizon = 4
+
+        def __init__(self):
+            super().__init__(np.zeros(3))
+            self.seen = []
+
+        def set_reference(self, times, values):
+            self.seen.append((np.array(times), np.array(values)))
+
+    rec, plant = rec_plant()
+    c = Previewing()
+    ref = lambda t: np.stack([np.sin(t), np.cos(t)], axis=1)  # noqa: E731
+    run_loop(plant, c, steps=10, reference=ref, log=tmp_path / "r.csv")
+    assert len(c.seen) == 10
+    times, vals = c.seen[3]
+    np.testing.assert_allclose(times, 0.03 + 0.01 * np.arange(5))
+    np.testing.assert_allclose(vals, ref(times))
+    d = read_log(tmp_path / "r.csv")
+    np.testing.assert_allclose(d["ref_0"], np.sin(np.arange(10) * 0.01))
+    np.testing.assert_allclose(d["ref_1"], np.cos(np.arange(10) * 0.01))
+
+
+def test_estimator_payload_and_extra_logged(tmp_path):
+    class Est:
+        info = {"nis": 1.5}
+
+        def make_step(self, y):
+            return Estimate(t=y.t, pressures=y.pressures, payload=0.4, payload_std=0.05,
+                            extra={"rest_length_offset": 1e-3})
+
+    rec, plant = rec_plant()
+    run_loop(plant, Const([1e3, 1e3, 1e3]), Est(), steps=5, log=tmp_path / "e.csv")
+    d = read_log(tmp_path / "e.csv")
+    assert np.all(d["est_payload"] == 0.4) and np.all(d["est_payload_std"] == 0.05)
+    assert np.all(d["est_rest_length_offset"] == 1e-3) and np.all(d["estinfo_nis"] == 1.5)
+
+
+def test_deadline_misses_counted_in_simulated_time():
+    class Slow(Const):
+        def make_step(self, x):
+            if self.calls in (2, 5):
+                time.sleep(0.012)          # longer than dt = 10 ms
+            return super().make_step(x)
+
+    rec, plant = rec_plant()
+    res = run_loop(plant, Slow(np.zeros(3)), steps=8)
+    assert res.deadline_misses >= 2
+    assert np.all(res.compute_time[[2, 5]] > 0.01)
+
+
+def test_realtime_sim_follows_the_wall_clock():
+    plant = build_plant("sim", {}, rate=100, realtime=True)
+    t0 = time.monotonic()
+    res = run_loop(plant, Const(np.zeros(6)), steps=20)
+    wall = time.monotonic() - t0
+    assert res.realtime
+    assert wall >= 0.19                    # 20 ticks of 10 ms cannot take less
+    # the rig's simulated time advanced with the wall clock, not by a fixed dt
+    assert plant.safe.inner.time == pytest.approx(wall, abs=0.1)
+
+
+def test_hardware_without_simulated_time_runs_realtime_only():
+    rec = RecordingController(2)
+    with pytest.raises(InputError, match="wall clock"):
+        HardwarePlant(rec, realtime=False)
+    assert HardwarePlant(rec).realtime
+
+
+@pytest.mark.parametrize("bad", [10, 5000, math.nan])
+def test_rate_range(bad):
+    with pytest.raises((LimitError, InputError)):
+        HardwarePlant(RecordingController(2), rate=bad)
+
+
+def test_arguments_checked():
+    rec, plant = rec_plant()
+    with pytest.raises(InputError, match="exactly one"):
+        run_loop(plant, Const(np.zeros(3)))
+    with pytest.raises(InputError, match="steps"):
+        run_loop(plant, Const(np.zeros(3)), steps=0)
+
+
+def test_bare_driver_is_wrapped_in_the_safety_layer(tmp_path):
+    rec = RecordingController(2, hi=10e3, clock=FakeClock(), advance=True)
+    res = run_loop(rec, Const([1e9, -1e9]), steps=5, rate=100, log=tmp_path / "w.csv")
+    assert res.clamps == 10
+    assert all(np.all(v <= 10e3) and np.all(v >= -50e3) for v in rec.written())
+    assert rec.names()[-2:] == ["vent", "close"]
+
+
+def test_parquet_log(tmp_path):
+    pytest.importorskip("pyarrow")
+    rec, plant = rec_plant()
+    res = run_loop(plant, Const([1e3, 2e3, 3e3]), steps=7, log=tmp_path / "run.parquet")
+    d = read_log(res.log_path)
+    assert res.log_path.suffix == ".parquet" and len(d["step"]) == 7
+    assert d["ctrl_status"][0] == "ok"
+    assert not (tmp_path / "run.parquet.journal.csv").exists()
+
+
+def test_plot(tmp_path):
+    plant = build_plant("sim", {}, ["sim-length"], rate=100)
+    res = run_loop(plant, Const(np.full(6, 20e3)), steps=30, log=tmp_path / "p.csv")
+    out = res.plot(tmp_path / "p.png")
+    assert out.exists() and out.read_bytes()[:4] == b"\x89PNG"
+
+
+# --- fault injection ---------------------------------------------------------------------
+
+class CheckFlush(Const):
+    """At step k, the log on disk must already hold rows 0..k-1 (flushed per step)."""
+
+    def __init__(self, u, path):
+        super().__init__(u)
+        self.path = path
+        self.rows_seen = []
+
+    def make_step(self, x):
+        with open(self.path) as f:
+            self.rows_seen.append(max(0, sum(1 for _ in f) - 1))
+        return super().make_step(x)
+
+
+def _assert_fault_handled(rec, log, k_fault, exc_type, res_or_exc):
+    assert rec.names()[-2:] == ["vent", "close"], rec.names()[-4:]
+    d = read_log(log)
+    assert len(d["step"]) == k_fault + 1                 # every step up to and including the fault
+    np.testing.assert_array_equal(d["step"], np.arange(k_fault + 1))
+    assert d["fault"][-1].startswith(exc_type)
+    assert all(f == "" for f in d["fault"][:-1])
+
+
+@pytest.mark.parametrize("case", ["disconnect", "read_timeout", "garbled", "controller_exception",
+                                  "keyboard_interrupt"])
+def test_fault_injection_vents_and_keeps_log(tmp_path, case):
+    log = tmp_path / f"{case}.csv"
+    kw = {}
+    if case == "disconnect":
+        kw = dict(fail_write_after=6, exc=ConnectionError("cable pulled"))
+        k, exc_type = 6, "ConnectionError"
+    elif case == "read_timeout":
+        kw = dict(fail_read_after=6, exc=TimeoutError("no answer in 50 ms"))
+        k, exc_type = 5, "TimeoutError"          # read 0 is the initial measurement
+    elif case == "garbled":
+        kw = dict(garble_after=4)
+        k, exc_type = 3, "HardwareError"
+    else:
+        k = 7
+        exc_type = "RuntimeError" if case == "controller_exception" else "KeyboardInterrupt"
+    rec, plant = rec_plant(**kw)
+
+    class Ctrl(CheckFlush):
+        def make_step(self, x):
+            u = super().make_step(x)
+            if case == "controller_exception" and self.calls == 8:
+                raise RuntimeError("solver crashed")
+            if case == "keyboard_interrupt" and self.calls == 8:
+                raise KeyboardInterrupt
+            return u
+
+    c = Ctrl(np.full(3, 5e3), log)
+    expect = {"disconnect": ConnectionError, "read_timeout": TimeoutError, "garbled": HardwareError,
+              "controller_exception": RuntimeError, "keyboard_interrupt": KeyboardInterrupt}[case]
+    with pytest.raises(expect) as ei:
+        run_loop(plant, c, steps=20, log=log)
+    _assert_fault_handled(rec, log, k, exc_type, ei.value)
+    assert c.rows_seen == list(range(len(c.rows_seen)))   # flushed before the next step
+    if case != "keyboard_interrupt":
+        assert ei.value.run_result.rows == k + 1
+
+
+def test_fault_return_mode_gives_the_partial_result(tmp_path):
+    rec, plant = rec_plant(fail_write_after=3)
+    res = run_loop(plant, Const(np.zeros(3)), steps=10, log=tmp_path / "f.csv", on_fault="return")
+    assert res.fault.startswith("ConnectionError") and res.steps == 3 and res.rows == 4
+    assert rec.names()[-2:] == ["vent", "close"]
+
+
+def test_deadline_overrun_aborts_before_sending(tmp_path):
+    class Hang(Const):
+        def make_step(self, x):
+            if self.calls == 4:
+                time.sleep(0.06)
+            return super().make_step(x)
+
+    log = tmp_path / "overrun.csv"
+    rec, plant = rec_plant()
+    with pytest.raises(SafetyError, match="deadline overrun at step 4"):
+        run_loop(plant, Hang(np.full(3, 1e3)), steps=10, log=log, overrun_limit=0.05)
+    _assert_fault_handled(rec, log, 4, "SafetyError", None)
+    assert rec.writes == 4                       # the late command of step 4 was not sent
+    assert np.isnan(read_log(log)["sent_0"][-1])
+
+
+def test_stuck_sensor_detected(tmp_path):
+    class Stuck:
+        keys = ("alpha",)
+        stuck_after = 5
+
+        def __init__(self):
+            self.n = 0
+
+        def open(self):
+            pass
+
+        def close(self):
+            self.closed = True
+
+        def read(self):
+            self.n += 1
+            return {"alpha": 0.1 + 1e-3 * self.n if self.n < 4 else 0.2}
+
+    s = Stuck()
+    rec, plant = rec_plant(sensors=[("imu", s)])
+    log = tmp_path / "stuck.csv"
+    with pytest.raises(SafetyError, match="sensor imu is stuck"):
+        run_loop(plant, Const(np.zeros(3)), steps=30, log=log)
+    # reads 4..8 are identical: the fifth identical reading (the 8th read) trips, after step 6
+    _assert_fault_handled(rec, log, 6, "SafetyError", None)
+    assert s.closed
+
+
+def test_non_finite_sensor_values_skipped_not_zeroed():
+    class Flaky:
+        keys = ("length",)
+
+        def __init__(self):
+            self.n = 0
+
+        def open(self):
+            pass
+
+        def close(self):
+            pass
+
+        def read(self):
+            self.n += 1
+            return {"length": math.nan if self.n % 2 else 0.3}
+
+    rec, plant = rec_plant(sensors=[Flaky()])
+    with plant:
+        y1 = plant.measure()
+        y2 = plant.measure()
+    assert "length" not in y1.sensors and y2.sensors["length"] == 0.3
+    assert plant.sensor_rejects == 1
+
+
+def test_run_convenience_uses_the_sim_by_default(tmp_path):
+    res = run(Const(np.full(6, 10e3)), options={"seed": "1"}, sensors=["sim-tip"], steps=10,
+              log=tmp_path / "c.csv")
+    assert res.steps == 10
+    assert "sens_x" in read_log(tmp_path / "c.csv")
