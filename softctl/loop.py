@@ -70,16 +70,16 @@ LOG_FORMATS = ("csv", "parquet")
 
 # -- log writing -----------------------------------------------------------------------
 
-def _fmt(v) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, (bool, np.bool_)):
-        return "1" if v else "0"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        f = float(v)
-        return "" if math.isnan(f) else repr(f)
+def _cell(v):
+    """A value as the csv module should write it: bools as 0/1 (floats and None as they are:
+    csv writes floats with repr, None as an empty cell; NaN becomes "nan")."""
+    t = type(v)
+    if t is float or t is str or v is None or t is int:
+        return v
+    if t is bool or t is np.bool_:
+        return 1 if v else 0
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
     return str(v)
 
 
@@ -120,7 +120,8 @@ class StepLog:
         extra = {k: v for k, v in row.items() if k not in self.columns}
         if "extra" in row and row["extra"]:
             extra.update(row["extra"])
-        vals = [_fmt(row.get(c)) for c in self.columns[:-1]]
+        get = row.get
+        vals = [_cell(get(c)) for c in self.columns[:-1]]
         vals.append(json.dumps(extra, default=_json_default) if extra else "")
         self._w.writerow(vals)
         self._f.flush()
@@ -374,18 +375,22 @@ def run_loop(plant, controller, estimator=None, *, steps: int | None = None,
     misses = fallbacks = done = rows = 0
     fault: BaseException | None = None
     wall0 = time.perf_counter()
-    nan_n = [math.nan] * n
+    cmd_k = [f"cmd_{i}" for i in range(n)]
+    sent_k = [f"sent_{i}" for i in range(n)]
+    meas_k = [f"meas_{i}" for i in range(n)]
+    estp_k = [f"est_p_{i}" for i in range(n)]
+    none_n = [None] * n
     sensor_cols = {f"sens_{key}": None for key in plant.sensor_keys()}
-    est_cols = {"est_payload": None, "est_payload_std": None, **{f"est_p_{i}": None for i in range(n)}}
+    est_cols = {"est_payload": None, "est_payload_std": None, **dict.fromkeys(estp_k)}
     try:
         plant.open()
         try:
             y = plant.measure()
             for k in range(steps):
                 row: dict[str, Any] = {"step": k, "t": y.t, "wall": time.perf_counter() - wall0}
-                row.update({f"cmd_{i}": None for i in range(n)})
-                row.update({f"sent_{i}": None for i in range(n)})
-                row.update({f"meas_{i}": float(y.pressures[i]) for i in range(n)})
+                row.update(zip(cmd_k, none_n))
+                row.update(zip(sent_k, none_n))
+                row.update(zip(meas_k, np.asarray(y.pressures, float).tolist()))
                 row.update(sensor_cols)
                 row.update({f"sens_{key}": v for key, v in y.sensors.items()})
                 row.update(est_cols)
@@ -398,7 +403,7 @@ def run_loop(plant, controller, estimator=None, *, steps: int | None = None,
                     row["est_payload"] = x.payload
                     row["est_payload_std"] = x.payload_std
                     ep = np.asarray(x.pressures, float).ravel()
-                    row.update({f"est_p_{i}": (float(ep[i]) if i < ep.size else None) for i in range(n)})
+                    row.update(zip(estp_k, ep.tolist()[:n]))
                     row.update({f"est_{key}": v for key, v in dict(x.extra).items()})
                     row.update({f"estinfo_{key}": v for key, v in _info(estimator).items()})
                     if reference is not None:
@@ -425,7 +430,8 @@ def run_loop(plant, controller, estimator=None, *, steps: int | None = None,
                     timings["solve"][k] = (float(row["ctrl_solve_time"])
                                            if row["ctrl_solve_time"] is not None else math.nan)
                     uu = np.asarray(u, float).ravel() if np.size(u) == n else None
-                    row.update({f"cmd_{i}": float(uu[i]) if uu is not None else None for i in range(n)})
+                    if uu is not None:
+                        row.update(zip(cmd_k, uu.tolist()))
                     compute = (t1 - t0) + (t3 - t2)
                     timings["est"][k], timings["ctrl"][k], timings["compute"][k] = t1 - t0, t3 - t2, compute
                     row.update(est_time=t1 - t0, ctrl_time=t3 - t2, compute_time=compute)
@@ -450,12 +456,10 @@ def run_loop(plant, controller, estimator=None, *, steps: int | None = None,
                 finally:
                     if plant.safe.commands > commands_before:
                         sent = plant.safe.last_command
-                        row.update({f"sent_{i}": float(sent[i]) for i in range(n)})
+                        row.update(zip(sent_k, sent.tolist()))
                         row["clamped"] = plant.safe.last_clamped
                         row["slewed"] = plant.safe.last_slewed
                         done += 1
-                    else:
-                        row.update({f"sent_{i}": None for i in range(n)})
                     row["miss"] = bool(miss)
                     misses += bool(miss)
                     row.setdefault("fault", None)
@@ -469,7 +473,14 @@ def run_loop(plant, controller, estimator=None, *, steps: int | None = None,
     except BaseException as e:
         fault = e
     finally:
-        log_path = logw.close() if logw is not None else None
+        log_path = None
+        if logw is not None:
+            try:
+                log_path = logw.close()
+            except Exception as e:  # noqa: BLE001 - the CSV journal is kept; report the failure
+                log_path = logw.journal
+                if fault is None:
+                    fault = e
     res = RunResult(
         steps=done, rows=rows, rate=plant.rate, realtime=plant.realtime, deadline_misses=misses,
         compute_time=timings["compute"][:rows], ctrl_time=timings["ctrl"][:rows],

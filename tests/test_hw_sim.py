@@ -221,3 +221,29 @@ def test_other_models_use_the_model_forward_map(name):
     r.advance(10.0)
     np.testing.assert_allclose(r.state()["tip"], m.raw(P)["tip"][0], atol=1e-9)
     assert r.n_channels == m.n_inputs
+
+
+def test_sensor_rate_leaves_stale_steps_out():
+    r = quiet_rig()
+    enc = SimLengthEncoder(controller=r, rate=25.0)
+    enc.open()
+    fresh = []
+    for _ in range(20):
+        fresh.append("length" in enc.read())
+        r.advance(0.01)
+    assert fresh == [True, False, False, False] * 5          # 25 Hz on a 100 Hz loop
+
+
+def test_frozen_imu_is_caught_as_stuck_by_the_plant():
+    from softctl.errors import SafetyError
+    from softctl.hardware import SafetyConfig, build_plant
+
+    plant = build_plant("sim", {}, [("sim-imu", {"freeze_at": "0.205"})], rate=100,
+                        safety=SafetyConfig(thread=False))
+    with pytest.raises(SafetyError, match="sim-imu is stuck: alpha"):
+        with plant:
+            for k in range(100):
+                plant.make_step(np.zeros(6))
+    # last fresh reading at t = 0.20 s; the 25th identical one comes at t = 0.44 s
+    assert plant.now() == pytest.approx(0.44)
+    assert not plant.safe.is_open

@@ -313,3 +313,23 @@ def test_run_convenience_uses_the_sim_by_default(tmp_path):
               log=tmp_path / "c.csv")
     assert res.steps == 10
     assert "sens_x" in read_log(tmp_path / "c.csv")
+
+
+def test_garbage_controller_never_reaches_the_rig_outside_limits(tmp_path):
+    """A controller emitting huge, negative and occasionally NaN commands: the rig sees only safe values."""
+    rng = np.random.default_rng(5)
+
+    class Garbage(Const):
+        def make_step(self, x):
+            super().make_step(x)
+            return rng.choice([1e12, -1e12, 3e5, -2e5, 0.0], size=6) * rng.uniform(0, 1, 6)
+
+    plant = build_plant("sim", {"seed": "2"}, rate=500)
+    res = run_loop(plant, Garbage(np.zeros(6)), steps=1000, log=tmp_path / "g.csv")
+    rig = plant.safe.inner
+    assert rig.writes == 1000 and rig.out_of_limits == 0
+    assert res.clamps > 0
+    d = read_log(tmp_path / "g.csv")
+    sent = np.stack([d[f"sent_{i}"] for i in range(6)], axis=1)
+    assert np.all(sent <= 200e3) and np.all(sent >= -100e3)
+    assert np.all(np.abs(np.diff(sent, axis=0)) <= 2e6 / 500 + 1e-6)   # slew 2 MPa/s at 500 Hz

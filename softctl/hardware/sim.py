@@ -113,14 +113,17 @@ class SimRig:
     def __init__(self, model: str = "extensa", payload: float = 0.0, tau: str | float = 0.1,
                  dead_time: str | float = 0.01, pressure_noise: float = 50.0,
                  pressure_resolution: float = 100.0, offset_scale: float = 0.05,
-                 rest_length_offset: float = 0.01, offset_seed: int | None = None, seed: int = 0, perturb: str = "",
-                 payload_steps: str = "", params=None):
+                 rest_length_offset: float = 0.01, offset_seed: int | None = None,
+                 seed: int = 0, perturb: str = "", payload_steps: str = "", params=None):
         from ..models import get_model
 
         if model not in SIM_MODELS:
             raise ParameterError(f"sim model = {model!r}; allowed: {', '.join(SIM_MODELS)}")
         self.model_name = model
-        self._model = get_model(model, params)
+        try:
+            self._model = get_model(model, params)
+        except ImportError as e:
+            raise ParameterError(f"sim model {model!r} is not available in this installation: {e}") from None
         self.base_params = self._model.params
         n = int(self._model.n_inputs)
         self.n_channels = n
@@ -334,13 +337,24 @@ def _quantise(x, q):
 
 
 class _SimSensor:
-    """Common part of the simulated sensors: attach to a :class:`SimRig`, open/close, seeded noise."""
+    """Common part of the simulated sensors.
+
+    Attaches to a :class:`SimRig` (the ``controller`` keyword; a SafeController
+    around the rig is unwrapped), seeds its noise from the rig's seed unless
+    ``seed`` is given, and offers two options every simulated sensor has:
+
+    * ``rate`` (Hz): a fresh value only every ``1/rate`` s of rig time; in between
+      ``read()`` returns ``{}`` (nothing fresh: estimators skip the measurement);
+    * ``freeze_at`` (s): from that rig time on, the sensor repeats its last value,
+      a stuck sensor for fault-injection runs.
+    """
 
     keys: tuple[str, ...] = ()
+    stuck_after: int | None = None
 
-    def __init__(self, controller=None, seed: int | None = None):
+    def __init__(self, controller=None, seed: int | None = None, rate: float | None = None,
+                 freeze_at: float | None = None):
         rig = controller
-        # the loop hands the sensor the controller it drives; unwrap the safety layer
         rig = getattr(rig, "inner", rig)
         if not isinstance(rig, SimRig):
             raise ParameterError(f"{type(self).__name__} needs the simulated rig as its controller "
@@ -348,6 +362,12 @@ class _SimSensor:
         self.rig = rig
         s = rig.seed if seed is None else int(seed)
         self._rng = np.random.default_rng([s, 3, sum(map(ord, type(self).__name__))])
+        if rate is not None and not (math.isfinite(float(rate)) and float(rate) > 0):
+            raise InputError(f"sensor rate = {rate!r} Hz must be finite and > 0")
+        self.period = None if rate is None else 1.0 / float(rate)
+        self.freeze_at = None if freeze_at is None else float(freeze_at)
+        self._next = -math.inf
+        self._last: dict[str, float] | None = None
         self._open = False
 
     def open(self) -> None:
@@ -356,10 +376,21 @@ class _SimSensor:
     def close(self) -> None:
         self._open = False
 
-    def _state(self) -> dict:
+    def read(self) -> dict[str, float]:
         if not self._open:
             raise HardwareError(f"{type(self).__name__}: read while not open")
-        return self.rig.state()
+        t = self.rig.time
+        if self.freeze_at is not None and t >= self.freeze_at and self._last is not None:
+            return dict(self._last)
+        if self.period is not None:
+            if t < self._next - 1e-12:
+                return {}
+            self._next = (math.floor(t / self.period + 1e-9) + 1) * self.period
+        self._last = self._sample(self.rig.state())
+        return dict(self._last)
+
+    def _sample(self, state: dict) -> dict[str, float]:  # pragma: no cover - overridden
+        raise TypeError(f"{type(self).__name__} must define _sample()")
 
 
 class SimLengthEncoder(_SimSensor):
@@ -370,19 +401,19 @@ class SimLengthEncoder(_SimSensor):
     controller : the :class:`SimRig` (given by the loop)
     resolution : encoder step, m (default 1 mm)
     noise : std of additive noise before quantisation, m (default 0)
-    seed : noise seed (default: the rig's)
+    seed, rate, freeze_at : see :class:`_SimSensor`
     """
 
     keys = ("length",)
 
     def __init__(self, controller=None, resolution: float = 1e-3, noise: float = 0.0,
-                 seed: int | None = None):
-        super().__init__(controller, seed)
+                 seed: int | None = None, rate: float | None = None, freeze_at: float | None = None):
+        super().__init__(controller, seed, rate, freeze_at)
         self.resolution = _nonneg(resolution, "resolution", "m")
         self.noise = _nonneg(noise, "noise", "m")
 
-    def read(self) -> dict[str, float]:
-        length = self._state()["length"]
+    def _sample(self, state):
+        length = state["length"]
         if self.noise:
             length = length + self.noise * float(self._rng.standard_normal())
         return {"length": float(_quantise(length, self.resolution))}
@@ -399,39 +430,46 @@ class SimIMU(_SimSensor):
     ----------
     controller : the :class:`SimRig`
     noise : std per tilt component, rad (default 0.5 deg)
-    seed : noise seed (default: the rig's)
+    seed, rate, freeze_at : see :class:`_SimSensor`
+
+    With noise, ``stuck_after = 25``: 25 identical readings in a row mean a dead bus
+    returning a cached value, and the loop stops (see :class:`~softctl.hardware.plant.HardwarePlant`).
     """
 
     keys = ("alpha", "beta")
-    #: identical readings in a row after which the loop treats this sensor as stuck:
-    #: with noise, an unchanged float means a dead bus returning a cached value
-    stuck_after = 25
 
-    def __init__(self, controller=None, noise: float = math.radians(0.5), seed: int | None = None):
-        super().__init__(controller, seed)
+    def __init__(self, controller=None, noise: float = math.radians(0.5), seed: int | None = None,
+                 rate: float | None = None, freeze_at: float | None = None):
+        super().__init__(controller, seed, rate, freeze_at)
         self.noise = _nonneg(noise, "noise", "rad")
-        if self.noise == 0:
-            self.stuck_after = None
-        st = self.rig.state()
-        if "bend" not in st:
+        self.stuck_after = 25 if self.noise > 0 else None
+        if "bend" not in self.rig.state():
             raise ParameterError(f"sim-imu: model {self.rig.model_name} reports no end-plate orientation")
 
-    def read(self) -> dict[str, float]:
-        b = self._state()["bend"] + self.noise * self._rng.standard_normal(2)
+    def _sample(self, state):
+        b = state["bend"] + self.noise * self._rng.standard_normal(2)
         return {"alpha": float(np.hypot(b[0], b[1])),
                 "beta": float(np.mod(np.arctan2(b[1], b[0]), 2 * np.pi))}
 
 
 class SimTipTracker(_SimSensor):
-    """Motion-capture marker at the simulated tip: ``x, y, z`` (m), Gaussian noise ``noise`` (m)."""
+    """Motion-capture marker at the simulated tip: ``x, y, z`` (m), Gaussian noise ``noise`` (m).
+
+    Parameters
+    ----------
+    controller : the :class:`SimRig`
+    noise : std per coordinate, m (default 1 mm)
+    seed, rate, freeze_at : see :class:`_SimSensor`
+    """
 
     keys = ("x", "y", "z")
 
-    def __init__(self, controller=None, noise: float = 1e-3, seed: int | None = None):
-        super().__init__(controller, seed)
+    def __init__(self, controller=None, noise: float = 1e-3, seed: int | None = None,
+                 rate: float | None = None, freeze_at: float | None = None):
+        super().__init__(controller, seed, rate, freeze_at)
         self.noise = _nonneg(noise, "noise", "m")
         self.stuck_after = 25 if self.noise > 0 else None
 
-    def read(self) -> dict[str, float]:
-        tip = self._state()["tip"] + self.noise * self._rng.standard_normal(3)
+    def _sample(self, state):
+        tip = state["tip"] + self.noise * self._rng.standard_normal(3)
         return {"x": float(tip[0]), "y": float(tip[1]), "z": float(tip[2])}
