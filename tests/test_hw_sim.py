@@ -247,3 +247,12 @@ def test_frozen_imu_is_caught_as_stuck_by_the_plant():
     # last fresh reading at t = 0.20 s; the 25th identical one comes at t = 0.44 s
     assert plant.now() == pytest.approx(0.44)
     assert not plant.safe.is_open
+
+
+def test_sim_rig_implements_simulated_time():
+    from softctl.hardware import SimulatedTime
+
+    r = SimRig()
+    assert isinstance(r, SimulatedTime)
+    r.advance(0.25)
+    assert r.clock() == 0.25

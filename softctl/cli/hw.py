@@ -127,13 +127,18 @@ def check_cmd(
     if json:
         emit_json(report)
     else:
-        f = lambda a: "[" + ", ".join(f"{v / scale:.3f}" for v in np.atleast_1d(a)) + f"] {unit}"  # noqa: E731
+        def f(a):
+            a = np.atleast_1d(np.asarray(a, float)) / scale + 0.0      # + 0.0: no "-0.000"
+            if a.size > 1 and np.all(a == a[0]):
+                return f"{a[0]:.3f} {unit} on all {a.size}"
+            return "[" + ", ".join(f"{v:.3f}" for v in a) + f"] {unit}"
+
         typer.echo(f"controller {controller}: {n} channels, limits {f(lo)} .. {f(hi)}"
                    + ("  (simulated time)" if plant.simulated else ""))
         typer.echo(f"  opened; initial read   {f(report['initial_pa'])}")
         if report["initial_sensors"]:
             typer.echo(f"  initial sensors        {report['initial_sensors']}")
-        typer.echo(f"  wrote for {settle:g} s     {f(target)}")
+        typer.echo(f"  {'wrote for ' + format(settle, 'g') + ' s':<22} {f(target)}")
         typer.echo(f"  read back              {f(report['readback_pa'])}")
         if report["readback_sensors"]:
             typer.echo(f"  sensors                {report['readback_sensors']}")

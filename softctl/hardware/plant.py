@@ -83,7 +83,7 @@ class HardwarePlant:
         self.rate = check_rate(rate)
         self.dt = 1.0 / self.rate
         inner = self.safe.inner
-        can_simulate = callable(getattr(inner, "advance", None))
+        can_simulate = self.safe.simulated
         if realtime is None:
             realtime = not can_simulate
         if not realtime and not can_simulate:
@@ -91,7 +91,7 @@ class HardwarePlant:
                              "it runs only against the wall clock (realtime=True)")
         self.realtime = bool(realtime)
         self.simulated = not self.realtime
-        self._advance = inner.advance if can_simulate else None
+        self._advance = self.safe.advance if can_simulate else None
         self.sensors: list[tuple[str, Any]] = []
         for s in sensors:
             name, obj = s if isinstance(s, tuple) else (type(s).__name__, s)

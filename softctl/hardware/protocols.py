@@ -2,6 +2,13 @@
 
 Pressures are gauge pressures in Pa as float arrays of shape ``(n_channels,)``.
 Unit conversion to the device's units (mbar, kPa, counts) happens inside drivers.
+
+A driver does not need to check limits, validate commands, run a watchdog or be a
+context manager: softctl always wraps it in
+:class:`softctl.hardware.safety.SafeController`, which does all of that and is a
+context manager that vents and closes on exit (also on exceptions and Ctrl-C).
+A driver that simulates a rig also implements :class:`SimulatedTime`, so that the
+run loop can step it in simulated time.
 """
 from __future__ import annotations
 
@@ -46,3 +53,14 @@ class Sensor(Protocol):
     def close(self) -> None: ...
 
     def read(self) -> dict[str, float]: ...
+
+
+@runtime_checkable
+class SimulatedTime(Protocol):
+    """Optional, for simulated drivers: time advances only when the loop says so."""
+
+    def advance(self, dt: float) -> None:
+        """Integrate the simulated device over ``dt`` s."""
+
+    def clock(self) -> float:
+        """Simulated time now, s (the safety layer's slew limit uses it)."""

@@ -342,6 +342,18 @@ class SafeController:
             if self._open:
                 self._vent_locked()
 
+    @property
+    def simulated(self) -> bool:
+        """True if the driver keeps simulated time (has ``advance(dt)``, like the simulated rig)."""
+        return callable(getattr(self._inner, "advance", None))
+
+    def advance(self, dt: float) -> None:
+        """Advance a simulated driver's time by ``dt`` s, under the same lock as every other call."""
+        if not self.simulated:
+            raise HardwareError(f"controller {type(self._inner).__name__} has no simulated time")
+        with self._lock:
+            self._inner.advance(dt)
+
     # -- watchdog ----------------------------------------------------------------------
     def poll(self) -> bool:
         """Check the watchdog now; True if it is (or just became) tripped."""
