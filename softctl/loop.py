@@ -34,7 +34,9 @@ Pa), ``sent_<i>`` (what the safety layer sent, Pa; empty if nothing was sent),
 (kg), ``est_payload_std`` (kg), ``est_<extra>``, ``ref_<j>``, controller/estimator
 info, ``est_time, ctrl_time, plant_time, compute_time, lateness`` (s), ``miss``
 (0/1), ``clamped``, ``slewed`` (channels changed by the safety layer), ``fault``,
-and ``extra`` (JSON of any key first seen after the first row, which fixed the
+for a simulated rig its hidden truth at ``t`` as ``true_<key>`` (tip ``true_x``,
+``true_y``, ``true_z`` in m, ``true_length``, ``true_alpha``, ``true_beta``,
+``true_payload``, ``true_p_<i>``), and ``extra`` (JSON of any key first seen after the first row, which fixed the
 header). CSV by default; Parquet (``log_format="parquet"`` or a ``.parquet``
 path, needs pyarrow) is written from a CSV journal (``<path>.journal.csv``)
 when the run ends, so the flush guarantee holds for Parquet too; the journal is
@@ -54,7 +56,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -306,198 +307,146 @@ def _info(obj) -> dict:
     info = getattr(obj, "info", None)
     if not isinstance(info, Mapping):
         return {}
-    out = {}
-    for k, v in info.items():
-        if isinstance(v, (str, bool, int, float, np.floating, np.integer, np.bool_)) or v is None:
-            out[str(k)] = v
-    return out
+    return {str(k): v for k, v in info.items()
+            if v is None or isinstance(v, (str, bool, int, float, np.floating, np.integer, np.bool_))}
 
 
-def _is_plant(obj) -> bool:
-    from .hardware.plant import HardwarePlant
+class _Run:
+    """State of one run; :func:`run_loop` is the public entry point."""
 
-    return isinstance(obj, HardwarePlant)
+    def __init__(self, plant, controller, estimator, steps, reference, logw, overrun_limit,
+                 log_truth, observer):
+        self.plant, self.controller, self.estimator = plant, controller, estimator
+        self.steps, self.reference, self.logw = steps, reference, logw
+        self.overrun_limit, self.log_truth, self.observer = overrun_limit, log_truth, observer
+        n = plant.n_channels
+        self.n, self.dt = n, plant.dt
+        self.horizon = int(getattr(controller, "horizon", 0) or 0)
+        self.set_ref = getattr(controller, "set_reference", None)
+        self.keys = {p: [f"{p}_{i}" for i in range(n)] for p in ("cmd", "sent", "meas", "est_p")}
+        # columns every row has, so that the first row (which fixes the header) names them all
+        self.blank = {"step": None, "t": None, "wall": None,
+                      **dict.fromkeys(self.keys["cmd"]), **dict.fromkeys(self.keys["sent"]),
+                      **dict.fromkeys(self.keys["meas"]),
+                      **{f"sens_{k}": None for k in plant.sensor_keys()},
+                      "est_payload": None, "est_payload_std": None, **dict.fromkeys(self.keys["est_p"])}
+        self.timings = {k: np.full(steps, np.nan) for k in ("compute", "ctrl", "est", "plant", "lateness",
+                                                            "solve")}
+        self.misses = self.fallbacks = self.done = self.rows = 0
+        self.wall0 = time.perf_counter()
 
-
-def run_loop(plant, controller, estimator=None, *, steps: int | None = None,
-             duration: float | None = None, reference: Callable | None = None,
-             log=None, log_format: str | None = None, overrun_limit: float | None = None,
-             rate: float = 100.0, on_fault: str = "raise") -> RunResult:
-    """Run ``controller`` and ``estimator`` on ``plant`` for ``steps`` (or ``duration`` s).
-
-    Parameters
-    ----------
-    plant : :class:`~softctl.hardware.plant.HardwarePlant` (its rate and clock are used),
-        or a bare PressureController driver (wrapped at ``rate``)
-    controller : object with ``make_step(Estimate) -> (n,)`` Pa
-    estimator : object with ``make_step(Measurement) -> Estimate`` (default :class:`PassThrough`)
-    steps, duration : length of the run (exactly one)
-    reference : ``r(times (m,)) -> (m, d)``, see the module docstring
-    log : log file path (None: no file; timings are still returned)
-    log_format : "csv" or "parquet" (default: from the suffix)
-    overrun_limit : s; a step whose compute time or lateness exceeds it aborts the run
-        (default: the safety layer's watchdog period)
-    on_fault : "raise" (default: vent, close, finish the log, re-raise) or "return"
-        (the same, then return the result with ``fault`` set). Ctrl-C always re-raises.
-
-    Returns
-    -------
-    RunResult
-    """
-    from .hardware.plant import HardwarePlant
-
-    if on_fault not in ("raise", "return"):
-        raise ParameterError(f"on_fault = {on_fault!r}; allowed: raise, return")
-    if not _is_plant(plant):
-        plant = HardwarePlant(plant, rate=rate)
-    if (steps is None) == (duration is None):
-        raise InputError("give exactly one of steps or duration")
-    if steps is None:
-        d = float(duration)
-        if not (math.isfinite(d) and d > 0):
-            raise InputError(f"duration = {duration!r} s must be finite and > 0")
-        steps = int(round(d * plant.rate))
-    if int(steps) != steps or steps < 1:
-        raise InputError(f"steps = {steps!r} must be a positive integer")
-    steps = int(steps)
-    if overrun_limit is None:
-        overrun_limit = plant.safe.watchdog
-    if not overrun_limit > 0:
-        raise InputError(f"overrun_limit = {overrun_limit!r} s must be > 0")
-    estimator = estimator if estimator is not None else PassThrough()
-    logw = StepLog(log, log_format) if log is not None else None
-    n = plant.n_channels
-    dt = plant.dt
-    horizon = int(getattr(controller, "horizon", 0) or 0)
-    set_ref = getattr(controller, "set_reference", None)
-    timings = {k: np.full(steps, np.nan) for k in
-               ("compute", "ctrl", "est", "plant", "lateness", "solve")}
-    misses = fallbacks = done = rows = 0
-    fault: BaseException | None = None
-    wall0 = time.perf_counter()
-    cmd_k = [f"cmd_{i}" for i in range(n)]
-    sent_k = [f"sent_{i}" for i in range(n)]
-    meas_k = [f"meas_{i}" for i in range(n)]
-    estp_k = [f"est_p_{i}" for i in range(n)]
-    none_n = [None] * n
-    sensor_cols = {f"sens_{key}": None for key in plant.sensor_keys()}
-    est_cols = {"est_payload": None, "est_payload_std": None, **dict.fromkeys(estp_k)}
-    try:
+    def run(self) -> None:
+        """All steps; the plant is vented and closed however this ends."""
+        plant = self.plant
         plant.open()
         try:
             y = plant.measure()
-            for k in range(steps):
-                row: dict[str, Any] = {"step": k, "t": y.t, "wall": time.perf_counter() - wall0}
-                row.update(zip(cmd_k, none_n))
-                row.update(zip(sent_k, none_n))
-                row.update(zip(meas_k, np.asarray(y.pressures, float).tolist()))
-                row.update(sensor_cols)
-                row.update({f"sens_{key}": v for key, v in y.sensors.items()})
-                row.update(est_cols)
-                commands_before = plant.safe.commands
-                miss = False
-                try:
-                    t0 = time.perf_counter()
-                    x = estimator.make_step(y)
-                    t1 = time.perf_counter()
-                    row["est_payload"] = x.payload
-                    row["est_payload_std"] = x.payload_std
-                    ep = np.asarray(x.pressures, float).ravel()
-                    row.update(zip(estp_k, ep.tolist()[:n]))
-                    row.update({f"est_{key}": v for key, v in dict(x.extra).items()})
-                    row.update({f"estinfo_{key}": v for key, v in _info(estimator).items()})
-                    if reference is not None:
-                        times = x.t + dt * np.arange(horizon + 1)
-                        r = np.asarray(reference(times), float)
-                        if r.ndim == 1:
-                            r = r[:, None]
-                        if r.ndim != 2 or r.shape[0] != horizon + 1:
-                            raise InputError(f"reference returned shape {np.shape(r)} for "
-                                             f"{horizon + 1} times; expected ({horizon + 1}, d)")
-                        row.update({f"ref_{j}": float(r[0, j]) for j in range(r.shape[1])})
-                        if callable(set_ref):
-                            set_ref(times, r)
-                    t2 = time.perf_counter()
-                    u = controller.make_step(x)
-                    t3 = time.perf_counter()
-                    info = _info(controller)
-                    row["ctrl_status"] = info.pop("status", None)
-                    row["ctrl_solve_time"] = info.pop("solve_time", None)
-                    row["ctrl_fallback"] = info.pop("fallback", None)
-                    row.update({f"ctrl_{key}": v for key, v in info.items()})
-                    if row["ctrl_fallback"]:
-                        fallbacks += 1
-                    timings["solve"][k] = (float(row["ctrl_solve_time"])
-                                           if row["ctrl_solve_time"] is not None else math.nan)
-                    uu = np.asarray(u, float).ravel() if np.size(u) == n else None
-                    if uu is not None:
-                        row.update(zip(cmd_k, uu.tolist()))
-                    compute = (t1 - t0) + (t3 - t2)
-                    timings["est"][k], timings["ctrl"][k], timings["compute"][k] = t1 - t0, t3 - t2, compute
-                    row.update(est_time=t1 - t0, ctrl_time=t3 - t2, compute_time=compute)
-                    miss = plant.simulated and compute > dt
-                    if compute > overrun_limit:
-                        raise SafetyError(f"deadline overrun at step {k}: the step took {compute:.4g} s, "
-                                          f"limit {overrun_limit:.4g} s (dt {dt:.4g} s); late command not sent")
-                    t4 = time.perf_counter()
-                    y = plant.make_step(u)
-                    t5 = time.perf_counter()
-                    timings["plant"][k] = t5 - t4
-                    timings["lateness"][k] = plant.lateness
-                    row.update(plant_time=t5 - t4, lateness=plant.lateness)
-                    if plant.realtime:
-                        miss = plant.lateness > 0
-                        if plant.lateness > overrun_limit:
-                            raise SafetyError(f"deadline overrun at step {k}: {plant.lateness:.4g} s late, "
-                                              f"limit {overrun_limit:.4g} s")
-                except BaseException as e:
-                    row["fault"] = f"{type(e).__name__}: {e}"
-                    raise
-                finally:
-                    if plant.safe.commands > commands_before:
-                        sent = plant.safe.last_command
-                        row.update(zip(sent_k, sent.tolist()))
-                        row["clamped"] = plant.safe.last_clamped
-                        row["slewed"] = plant.safe.last_slewed
-                        done += 1
-                    row["miss"] = bool(miss)
-                    misses += bool(miss)
-                    row.setdefault("fault", None)
-                    if logw is not None:
-                        logw.write(_order_row(row))
-                    rows += 1
+            for k in range(self.steps):
+                y = self.step(k, y)
         except BaseException:
             plant.close(failing=True)
             raise
         plant.close()
-    except BaseException as e:
-        fault = e
-    finally:
-        log_path = None
-        if logw is not None:
-            try:
-                log_path = logw.close()
-            except Exception as e:  # noqa: BLE001 - the CSV journal is kept; report the failure
-                log_path = logw.journal
-                if fault is None:
-                    fault = e
-    res = RunResult(
-        steps=done, rows=rows, rate=plant.rate, realtime=plant.realtime, deadline_misses=misses,
-        compute_time=timings["compute"][:rows], ctrl_time=timings["ctrl"][:rows],
-        est_time=timings["est"][:rows], plant_time=timings["plant"][:rows],
-        lateness=timings["lateness"][:rows], solve_time=timings["solve"][:rows],
-        fallbacks=fallbacks, clamps=int(plant.safe.clamp_counts.sum()),
-        slew_limited=int(plant.safe.slew_counts.sum()), log_path=log_path,
-        fault=None if fault is None else f"{type(fault).__name__}: {fault}",
-        wall_time=time.perf_counter() - wall0, safety=plant.safe.stats())
-    if fault is not None:
-        if on_fault == "raise" or not isinstance(fault, Exception):
-            try:
-                fault.run_result = res       # the partial result, for callers that want it
-            except AttributeError:
-                pass
-            raise fault
-    return res
+
+    def step(self, k: int, y):
+        """One step: estimate, reference, control, plant; the row is logged whatever happens."""
+        plant = self.plant
+        row = dict(self.blank)
+        row.update(step=k, t=y.t, wall=time.perf_counter() - self.wall0)
+        row.update(zip(self.keys["meas"], np.asarray(y.pressures, float).tolist()))
+        row.update({f"sens_{key}": v for key, v in y.sensors.items()})
+        if self.log_truth:
+            row.update({f"true_{key}": v for key, v in plant.truth().items()})
+        commands_before = plant.safe.commands
+        miss = False
+        try:
+            t0 = time.perf_counter()
+            x = self.estimator.make_step(y)
+            t1 = time.perf_counter()
+            self._log_estimate(row, x)
+            if self.reference is not None:
+                self._preview(row, x.t)
+            t2 = time.perf_counter()
+            u = self.controller.make_step(x)
+            t3 = time.perf_counter()
+            self._log_command(row, k, u)
+            compute = (t1 - t0) + (t3 - t2)
+            tm = self.timings
+            tm["est"][k], tm["ctrl"][k], tm["compute"][k] = t1 - t0, t3 - t2, compute
+            row.update(est_time=t1 - t0, ctrl_time=t3 - t2, compute_time=compute)
+            miss = plant.simulated and compute > self.dt
+            if compute > self.overrun_limit:
+                raise SafetyError(f"deadline overrun at step {k}: the step took {compute:.4g} s, limit "
+                                  f"{self.overrun_limit:.4g} s (dt {self.dt:.4g} s); late command not sent")
+            t4 = time.perf_counter()
+            y = plant.make_step(u)
+            t5 = time.perf_counter()
+            tm["plant"][k], tm["lateness"][k] = t5 - t4, plant.lateness
+            row.update(plant_time=t5 - t4, lateness=plant.lateness)
+            if plant.realtime:
+                miss = plant.lateness > 0
+                if plant.lateness > self.overrun_limit:
+                    raise SafetyError(f"deadline overrun at step {k}: {plant.lateness:.4g} s late, "
+                                      f"limit {self.overrun_limit:.4g} s")
+            return y
+        except BaseException as e:
+            row["fault"] = f"{type(e).__name__}: {e}"
+            raise
+        finally:
+            if plant.safe.commands > commands_before:
+                row.update(zip(self.keys["sent"], plant.safe.last_command.tolist()))
+                row.update(clamped=plant.safe.last_clamped, slewed=plant.safe.last_slewed)
+                self.done += 1
+            row["miss"] = bool(miss)
+            self.misses += bool(miss)
+            _order_row(row)
+            if self.logw is not None:
+                self.logw.write(row)
+            self.rows += 1
+            if self.observer is not None:
+                self.observer(row)
+
+    def _log_estimate(self, row, x) -> None:
+        row["est_payload"] = x.payload
+        row["est_payload_std"] = x.payload_std
+        row.update(zip(self.keys["est_p"], np.asarray(x.pressures, float).ravel().tolist()[:self.n]))
+        row.update({f"est_{key}": v for key, v in dict(x.extra).items()})
+        row.update({f"estinfo_{key}": v for key, v in _info(self.estimator).items()})
+
+    def _preview(self, row, t) -> None:
+        h = self.horizon
+        times = t + self.dt * np.arange(h + 1)
+        r = np.asarray(self.reference(times), float)
+        if r.ndim == 1:
+            r = r[:, None]
+        if r.ndim != 2 or r.shape[0] != h + 1:
+            raise InputError(f"reference returned shape {np.shape(r)} for {h + 1} times; "
+                             f"expected ({h + 1}, d)")
+        row.update({f"ref_{j}": float(v) for j, v in enumerate(r[0])})
+        if callable(self.set_ref):
+            self.set_ref(times, r)
+
+    def _log_command(self, row, k, u) -> None:
+        info = _info(self.controller)
+        status, solve, fallback = info.pop("status", None), info.pop("solve_time", None), info.pop("fallback", None)
+        row.update(ctrl_status=status, ctrl_solve_time=solve, ctrl_fallback=fallback)
+        row.update({f"ctrl_{key}": v for key, v in info.items()})
+        self.fallbacks += bool(fallback)
+        if solve is not None:
+            self.timings["solve"][k] = float(solve)
+        if np.size(u) == self.n:
+            row.update(zip(self.keys["cmd"], np.asarray(u, float).ravel().tolist()))
+
+    def result(self, log_path, fault) -> "RunResult":
+        r, tm, safe = self.rows, self.timings, self.plant.safe
+        return RunResult(
+            steps=self.done, rows=r, rate=self.plant.rate, realtime=self.plant.realtime,
+            deadline_misses=self.misses, compute_time=tm["compute"][:r], ctrl_time=tm["ctrl"][:r],
+            est_time=tm["est"][:r], plant_time=tm["plant"][:r], lateness=tm["lateness"][:r],
+            solve_time=tm["solve"][:r], fallbacks=self.fallbacks, clamps=int(safe.clamp_counts.sum()),
+            slew_limited=int(safe.slew_counts.sum()), log_path=log_path,
+            fault=None if fault is None else f"{type(fault).__name__}: {fault}",
+            wall_time=time.perf_counter() - self.wall0, safety=safe.stats())
 
 
 _FIXED_TAIL = ("est_time", "ctrl_time", "plant_time", "compute_time", "lateness", "miss",
@@ -509,6 +458,83 @@ def _order_row(row: dict) -> dict:
     for k in _FIXED_TAIL:
         row.setdefault(k, None)
     return row
+
+
+def run_loop(plant, controller, estimator=None, *, steps: int | None = None,
+             duration: float | None = None, reference: Callable | None = None,
+             log=None, log_format: str | None = None, overrun_limit: float | None = None,
+             rate: float = 100.0, on_fault: str = "raise", log_truth: bool = True,
+             observer: Callable[[dict], None] | None = None) -> RunResult:
+    """Run ``controller`` and ``estimator`` on ``plant`` for ``steps`` (or ``duration`` s).
+
+    Parameters
+    ----------
+    plant : :class:`~softctl.hardware.plant.HardwarePlant` (its rate and clock are used),
+        or a bare PressureController driver (wrapped at ``rate``)
+    controller : object with ``make_step(Estimate) -> (n,)`` Pa
+    estimator : object with ``make_step(Measurement) -> Estimate`` (default :class:`PassThrough`)
+    steps, duration : length of the run (exactly one; duration in s)
+    reference : ``r(times (m,)) -> (m, d)``, see the module docstring
+    log : log file path (None: no file; timings are still returned)
+    log_format : "csv" or "parquet" (default: from the suffix)
+    overrun_limit : s; a step whose compute time or lateness exceeds it aborts the run
+        (default: the safety layer's watchdog period)
+    on_fault : "raise" (default: vent, close, finish the log, re-raise with the partial
+        result as the exception's ``run_result``) or "return" (return the result with
+        ``fault`` set). Ctrl-C always re-raises.
+    log_truth : log a simulated rig's hidden truth as ``true_<key>`` columns (tip ``x, y, z``,
+        ``length``, ``alpha``, ``beta``, ``payload``, ``p_<i>``) at the time of the row
+    observer : called with every row (a dict, the log's columns) right after it is logged,
+        e.g. to accumulate tracking errors without reading the log back
+
+    Returns
+    -------
+    RunResult
+    """
+    from .hardware.plant import HardwarePlant
+
+    if on_fault not in ("raise", "return"):
+        raise ParameterError(f"on_fault = {on_fault!r}; allowed: raise, return")
+    if not isinstance(plant, HardwarePlant):
+        plant = HardwarePlant(plant, rate=rate)
+    if (steps is None) == (duration is None):
+        raise InputError("give exactly one of steps or duration")
+    if steps is None:
+        d = float(duration)
+        if not (math.isfinite(d) and d > 0):
+            raise InputError(f"duration = {duration!r} s must be finite and > 0")
+        steps = int(round(d * plant.rate))
+    if int(steps) != steps or steps < 1:
+        raise InputError(f"steps = {steps!r} must be a positive integer")
+    if overrun_limit is None:
+        overrun_limit = plant.safe.watchdog
+    if not overrun_limit > 0:
+        raise InputError(f"overrun_limit = {overrun_limit!r} s must be > 0")
+    logw = StepLog(log, log_format) if log is not None else None
+    run = _Run(plant, controller, estimator if estimator is not None else PassThrough(), int(steps),
+               reference, logw, float(overrun_limit), log_truth, observer)
+    fault: BaseException | None = None
+    try:
+        run.run()
+    except BaseException as e:
+        fault = e
+    finally:
+        log_path = None
+        if logw is not None:
+            try:
+                log_path = logw.close()
+            except Exception as e:  # noqa: BLE001 - the CSV journal is kept; report the failure
+                log_path = logw.journal
+                if fault is None:
+                    fault = e
+    res = run.result(log_path, fault)
+    if fault is not None and (on_fault == "raise" or not isinstance(fault, Exception)):
+        try:
+            fault.run_result = res
+        except AttributeError:
+            pass
+        raise fault
+    return res
 
 
 def run(controller, estimator=None, *, plant: str | Any = "sim", options: Mapping[str, Any] | None = None,

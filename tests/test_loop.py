@@ -333,3 +333,21 @@ def test_garbage_controller_never_reaches_the_rig_outside_limits(tmp_path):
     sent = np.stack([d[f"sent_{i}"] for i in range(6)], axis=1)
     assert np.all(sent <= 200e3) and np.all(sent >= -100e3)
     assert np.all(np.abs(np.diff(sent, axis=0)) <= 2e6 / 500 + 1e-6)   # slew 2 MPa/s at 500 Hz
+
+
+def test_truth_columns_and_observer(tmp_path):
+    rows = []
+    plant = build_plant("sim", {"payload": "0.9", "pressure_noise": "0"}, ["sim-length"], rate=100)
+    run_loop(plant, Const(np.full(6, 30e3)), steps=50, log=tmp_path / "t.csv", observer=rows.append)
+    d = read_log(tmp_path / "t.csv")
+    assert [r["step"] for r in rows] == list(range(50))
+    assert np.all(d["true_payload"] == 0.9)
+    # the encoder reads the true length to within half its 1 mm resolution
+    assert np.all(np.abs(d["sens_length"] - d["true_length"]) <= 0.5e-3 + 1e-12)
+    # tip on the constant-curvature arc: |tip| <= length
+    tip = np.stack([d["true_x"], d["true_y"], d["true_z"]], axis=1)
+    assert np.all(np.linalg.norm(tip, axis=1) <= d["true_length"] + 1e-12)
+    assert rows[-1]["true_p_0"] == pytest.approx(d["true_p_0"][-1])
+    res = run_loop(build_plant("sim", {}, rate=100), Const(np.zeros(6)), steps=3,
+                   log=tmp_path / "n.csv", log_truth=False)
+    assert not any(k.startswith("true_") for k in read_log(res.log_path))

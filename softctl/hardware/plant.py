@@ -201,6 +201,11 @@ class HardwarePlant:
             self._last_advance_wall = w
         return self.lateness
 
+    def truth(self) -> dict[str, float]:
+        """The driver's hidden truth (a simulated rig's ``truth()``), ``{}`` for real hardware."""
+        f = getattr(self.safe.inner, "truth", None)
+        return dict(f()) if callable(f) else {}
+
     # -- one step ----------------------------------------------------------------------
     def write(self, u) -> np.ndarray:
         """Send ``u`` (Pa, (n,)) through the safety layer; returns what was sent."""

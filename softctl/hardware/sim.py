@@ -313,6 +313,16 @@ class SimRig:
         self._state_cache = (self._t, st)
         return st
 
+    def truth(self) -> dict[str, float]:
+        """The hidden truth now as named floats, for logs: ``length``, ``alpha``, ``beta``
+        (when the model has them), ``x, y, z`` (tip, m), ``payload`` (kg), ``p_<i>`` (Pa)."""
+        st = self.state()
+        out = {k: float(st[k]) for k in ("length", "alpha", "beta") if k in st}
+        out.update(x=float(st["tip"][0]), y=float(st["tip"][1]), z=float(st["tip"][2]),
+                   payload=float(st["payload"]))
+        out.update({f"p_{i}": float(v) for i, v in enumerate(st["pressures"])})
+        return out
+
     def describe(self) -> dict:
         """JSON-ready summary of the hidden truth (for logs and reports)."""
         d = {"model": self.model_name, "payload": self._payload, "tau": self.tau.tolist(),
