@@ -34,7 +34,11 @@ def make(n=4, lo=-50e3, hi=150e3, slew=1e6, watchdog=1.0, limits=None, **kw):
 
 
 def check_transport(rec: RecordingController, lo, hi, slew, eps=1e-6):
-    """Independent check of everything the transport saw. Returns the number of writes."""
+    """Independent check of everything the transport saw. Returns the number of writes.
+
+    The slew reference after a vent is 0 Pa, or the nearest limit on a channel whose
+    limits exclude 0 Pa (documented exception: limits win over the slew limit).
+    """
     prev = None
     t_prev = None
     writes = 0
@@ -42,7 +46,7 @@ def check_transport(rec: RecordingController, lo, hi, slew, eps=1e-6):
         if name in ("open", "close"):
             continue
         if name == "vent":
-            prev, t_prev = np.zeros(rec.n_channels), t
+            prev, t_prev = np.clip(np.zeros(rec.n_channels), lo, hi), t
             continue
         writes += 1
         assert v.shape == (rec.n_channels,)
@@ -114,6 +118,15 @@ def test_slew_limit_closed_form():
     assert safe.slew_counts.tolist() == [2, 2, 2, 2]
     # at the same instant nothing can change
     np.testing.assert_allclose(safe.write(np.full(4, 0.0)), [100e3, 0, -50e3, 5e3])
+
+
+def test_limits_excluding_zero_win_over_slew_after_vent():
+    safe, rec, clock, _ = make(lo=10e3, hi=100e3, slew=1e5)
+    safe.open()
+    clock.advance(0.01)
+    np.testing.assert_allclose(safe.write(np.full(4, 50e3)), 10e3)      # not 0 + 1 kPa = 1 kPa
+    clock.advance(0.01)
+    np.testing.assert_allclose(safe.write(np.full(4, 50e3)), 11e3)      # then ramps
 
 
 def test_per_channel_slew_rate():
@@ -296,6 +309,9 @@ def _bulk_stream(seed, n, p_fault, slew, gap_p):
     rng = np.random.default_rng(seed)
     lo = -rng.uniform(0, 1e5, n)
     hi = rng.uniform(1e3, 3e5, n)
+    if seed % 5 == 0:                        # some channels whose limits exclude 0 Pa
+        shift = rng.uniform(-2e5, 2e5, n) * (rng.random(n) < 0.5)
+        lo, hi = lo + shift, hi + shift
     clock, wall = FakeClock(), FakeClock()
     rec = RecordingController(n, 0, 1, clock=clock)
     rec.limits = (lo, hi)

@@ -18,7 +18,9 @@ Guarantees, for every value that reaches the driver's ``write``:
   counted in :attr:`SafeController.clamp_counts`;
 * it differs from the previous value sent by at most ``slew_rate * elapsed``
   (Pa/s times seconds of the controller's time base) on every channel; venting
-  is the one allowed jump (to 0 Pa gauge), and the slew limit then ramps up from 0;
+  is the one allowed jump (to 0 Pa gauge), and the slew limit then ramps up from 0
+  (on a channel whose limits exclude 0 Pa, the limits win: the first command after
+  a vent jumps to the nearest limit and ramps from there);
 * it is sent only between :meth:`~SafeController.open` and
   :meth:`~SafeController.close` (otherwise :class:`~softctl.errors.SafetyError`).
 
@@ -303,6 +305,8 @@ class SafeController:
             step[self._unlimited] = np.inf
             prev = self.last_sent
             out = np.minimum(np.maximum(clamped, prev - step), prev + step)
+            # limits before slew: after a vent a channel whose limits exclude 0 Pa jumps to them
+            out = np.minimum(np.maximum(out, lo), hi)
             nslew = out != clamped
             self._inner.write(out.copy())
             self.last_sent = out
