@@ -351,3 +351,23 @@ def test_truth_columns_and_observer(tmp_path):
     res = run_loop(build_plant("sim", {}, rate=100), Const(np.zeros(6)), steps=3,
                    log=tmp_path / "n.csv", log_truth=False)
     assert not any(k.startswith("true_") for k in read_log(res.log_path))
+
+
+def test_wall_clock_grid_lateness_and_skipped_ticks():
+    """Fake wall clock: a step that overruns by 1.5 periods is late by 15 ms, one tick is
+    skipped, and the grid keeps its phase (ticks stay on multiples of dt)."""
+    wall = FakeClock()
+
+    class Work(Const):
+        def make_step(self, x):
+            wall.advance(0.025 if self.calls == 3 else 0.003)
+            return super().make_step(x)
+
+    rec = RecordingController(2)
+    plant = HardwarePlant(rec, rate=100, realtime=True, safety=SafetyConfig(thread=False),
+                          wall_clock=wall, sleep=wall.advance)
+    res = run_loop(plant, Work(np.zeros(2)), steps=8)
+    assert res.deadline_misses == 1 and plant.skipped_ticks == 1
+    np.testing.assert_allclose(res.lateness, [0, 0, 0, 0.015, 0, 0, 0, 0], atol=1e-12)
+    # step 3 should end on the tick at 0.04 s, ends at 0.055 s (tick 0.05 skipped), step 4 on 0.06 s
+    assert wall.t == pytest.approx(0.09)
