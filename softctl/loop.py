@@ -49,13 +49,18 @@ after its tick. A step whose compute time (or lateness) exceeds
 :class:`~softctl.errors.SafetyError` before its late command is sent.
 
 Any exception, Ctrl-C included, vents and closes the plant; the rows already
-written stay in the log.
+written stay in the log. Ctrl-C (SIGINT, when the loop runs in the main thread)
+first lets the current step finish, so its row is complete, and then stops the
+run with :class:`KeyboardInterrupt` (the row's ``fault`` says so); a second
+Ctrl-C interrupts at once, for a driver call that hangs.
 """
 from __future__ import annotations
 
 import csv
 import json
 import math
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -338,15 +343,36 @@ class _Run:
     def run(self) -> None:
         """All steps; the plant is vented and closed however this ends."""
         plant = self.plant
-        plant.open()
+        self.interrupted = False
+        restore = self._catch_ctrl_c()
         try:
-            y = plant.measure()
-            for k in range(self.steps):
-                y = self.step(k, y)
-        except BaseException:
-            plant.close(failing=True)
-            raise
-        plant.close()
+            plant.open()
+            try:
+                y = plant.measure()
+                for k in range(self.steps):
+                    y = self.step(k, y)
+            except BaseException:
+                plant.close(failing=True)
+                raise
+            plant.close()
+        finally:
+            restore()
+
+    def _catch_ctrl_c(self):
+        """First Ctrl-C: finish the current step (its row complete), then stop with
+        KeyboardInterrupt. Second Ctrl-C: KeyboardInterrupt at once (a hung driver call).
+        Only in the main thread (where Python delivers signals); returns the undo."""
+        if threading.current_thread() is not threading.main_thread():
+            return lambda: None
+        previous = signal.getsignal(signal.SIGINT)
+
+        def handler(signum, frame):
+            if self.interrupted:
+                raise KeyboardInterrupt
+            self.interrupted = True
+
+        signal.signal(signal.SIGINT, handler)
+        return lambda: signal.signal(signal.SIGINT, previous)
 
     def step(self, k: int, y):
         """One step: estimate, reference, control, plant; the row is logged whatever happens."""
@@ -388,6 +414,8 @@ class _Run:
                 if plant.lateness > self.overrun_limit:
                     raise SafetyError(f"deadline overrun at step {k}: {plant.lateness:.4g} s late, "
                                       f"limit {self.overrun_limit:.4g} s")
+            if self.interrupted:
+                raise KeyboardInterrupt(f"Ctrl-C: stopped after step {k}")
             return y
         except BaseException as e:
             row["fault"] = f"{type(e).__name__}: {e}"

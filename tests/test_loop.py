@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -371,3 +372,86 @@ def test_wall_clock_grid_lateness_and_skipped_ticks():
     np.testing.assert_allclose(res.lateness, [0, 0, 0, 0.015, 0, 0, 0, 0], atol=1e-12)
     # step 3 should end on the tick at 0.04 s, ends at 0.055 s (tick 0.05 skipped), step 4 on 0.06 s
     assert wall.t == pytest.approx(0.09)
+
+
+def test_real_ctrl_c_vents_closes_and_keeps_the_log(tmp_path):
+    """SIGINT to a process running a wall-clock loop: vent and close reach the driver, the log
+    holds every step up to the interrupted one."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import textwrap
+
+    journal, log = tmp_path / "journal.txt", tmp_path / "run.csv"
+    script = textwrap.dedent(f"""
+        import numpy as np
+        from softctl.loop import run_loop
+
+        class Journal:
+            n_channels = 2
+            limits = (np.zeros(2), np.full(2, 1e5))
+            def _j(self, s):
+                with open({str(journal)!r}, "a") as f:
+                    f.write(s + "\\n")
+            def open(self): self._j("open")
+            def close(self): self._j("close")
+            def write(self, p): self._j("write")
+            def read(self): return np.zeros(2)
+            def vent(self): self._j("vent")
+
+        class C:
+            def make_step(self, x):
+                return np.full(2, 1e4)
+
+        run_loop(Journal(), C(), steps=100000, rate=100, log={str(log)!r})
+        """)
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    proc = subprocess.Popen([sys.executable, "-c", script], env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            if log.exists() and log.read_text().count("\n") > 10:
+                break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode != 0 and "KeyboardInterrupt" in err
+    calls = journal.read_text().split()
+    assert calls[:2] == ["open", "vent"] and calls[-2:] == ["vent", "close"]
+    d = read_log(log)
+    n = len(d["step"])
+    assert n > 10
+    np.testing.assert_array_equal(d["step"], np.arange(n))
+    assert d["fault"][-1].startswith("KeyboardInterrupt: Ctrl-C: stopped after step")
+    assert calls.count("write") == n                 # the interrupted step finished and was logged
+
+
+@pytest.mark.parametrize("presses", [1, 2])
+def test_ctrl_c_in_process_first_finishes_the_step_second_interrupts(tmp_path, presses):
+    import os
+    import signal
+
+    class Presser(Const):
+        def make_step(self, x):
+            if self.calls == 5:
+                for _ in range(presses):
+                    os.kill(os.getpid(), signal.SIGINT)
+                    time.sleep(0.01)           # let the handler run
+            return super().make_step(x)
+
+    rec, plant = rec_plant()
+    handler_before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        run_loop(plant, Presser(np.zeros(3)), steps=50, log=tmp_path / "i.csv")
+    assert signal.getsignal(signal.SIGINT) is handler_before
+    d = read_log(tmp_path / "i.csv")
+    assert len(d["step"]) == 6 and rec.names()[-2:] == ["vent", "close"]
+    if presses == 1:     # step 5 completed: command sent, then stopped
+        assert d["fault"][-1] == "KeyboardInterrupt: Ctrl-C: stopped after step 5"
+        assert rec.writes == 6
+    else:                # the second press interrupted step 5 inside the controller
+        assert d["fault"][-1] == "KeyboardInterrupt: " and rec.writes == 5
