@@ -256,3 +256,11 @@ def test_sim_rig_implements_simulated_time():
     assert isinstance(r, SimulatedTime)
     r.advance(0.25)
     assert r.clock() == 0.25
+
+
+def test_params_file_sets_the_rig_base_parameters(tmp_path):
+    f = tmp_path / "p.toml"
+    f.write_text('model = "extensa"\n[params]\nstiffness = 2500.0\n')
+    r = create_controller("sim", {"params": str(f), "offset_scale": "0", "rest_length_offset": "0"})
+    assert r.base_params.stiffness == 2500.0
+    np.testing.assert_array_equal(r.stiffness, 2500.0)

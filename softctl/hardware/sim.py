@@ -39,6 +39,7 @@ Sensors (entry points in ``softctl.sensors``), attached to a rig with the
 from __future__ import annotations
 
 import math
+import os
 from collections import deque
 
 import numpy as np
@@ -107,7 +108,8 @@ class SimRig:
     seed : seed of the measurement noise
     perturb : comma-separated float parameter names to perturb (foldable, manipulator)
     payload_steps : "t:kg,t:kg" payload changes at simulated times
-    params : base parameters of the model (a Params object; default: the model's defaults)
+    params : base parameters of the model: a Params object or a parameter file (TOML,
+        ``softctl.params``; e.g. the output of a calibration); default: the model's defaults
     """
 
     def __init__(self, model: str = "extensa", payload: float = 0.0, tau: str | float = 0.1,
@@ -121,6 +123,11 @@ class SimRig:
             raise ParameterError(f"sim model = {model!r}; allowed: {', '.join(SIM_MODELS)}")
         self.model_name = model
         try:
+            if isinstance(params, (str, os.PathLike)):
+                from ..models import model_class
+                from ..params import load_params
+
+                params = load_params(params, model_class(model).default_params(), model)
             self._model = get_model(model, params)
         except ImportError as e:
             raise ParameterError(f"sim model {model!r} is not available in this installation: {e}") from None
