@@ -264,3 +264,24 @@ def test_params_file_sets_the_rig_base_parameters(tmp_path):
     r = create_controller("sim", {"params": str(f), "offset_scale": "0", "rest_length_offset": "0"})
     assert r.base_params.stiffness == 2500.0
     np.testing.assert_array_equal(r.stiffness, 2500.0)
+
+
+def test_imu_tilt_on_the_other_models_matches_their_own_angles():
+    """The IMU's tilt comes from the end-plate frame; check it against each model's own angles:
+    manipulator with only module 1 bent -> (theta_1, phi_1); foldable -> (tilt, bend_direction)."""
+    from softctl.hardware.sim import _forward_state
+
+    m = get_model("manipulator")
+    P = np.zeros(m.n_inputs)
+    P[0] = 8e3
+    r = m.raw(P)
+    st = _forward_state(r)
+    assert st["alpha"] == pytest.approx(r["theta"][0, 0], abs=1e-9)
+    assert st["beta"] == pytest.approx(r["phi"][0, 0], abs=1e-9)
+    f = get_model("foldable")
+    r = f.raw(np.array([80e3, 0.0, 30e3]))
+    st = _forward_state(r)
+    assert st["alpha"] == pytest.approx(r["tilt"][0], abs=1e-9)
+    assert st["beta"] == pytest.approx(r["bend_direction"][0], abs=1e-9)
+    # models without a length output: the encoder reads the straight base -> tip distance
+    assert st["length"] == pytest.approx(np.linalg.norm(r["tip"][0]))

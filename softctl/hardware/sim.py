@@ -299,22 +299,7 @@ class SimRig:
             st = {"length": float(r["length"]), "alpha": float(r["alpha"]), "beta": float(r["beta"]),
                   "bend": np.asarray(r["bend"], float), "tip": np.asarray(r["tip"], float)}
         else:
-            r = self._model.raw(P)
-            tip = np.asarray(r["tip"][0], float)
-            st = {"tip": tip}
-            if "length" in r:
-                st["length"] = float(np.ravel(r["length"])[0])
-            else:
-                st["length"] = float(np.linalg.norm(tip))
-            if "bend" in r:
-                b = np.ravel(r["bend"])[:2]
-                st["bend"] = b
-                st["alpha"] = float(np.hypot(*b))
-                st["beta"] = float(np.mod(np.arctan2(b[1], b[0]), 2 * np.pi))
-            elif "alpha" in r and "beta" in r:
-                a, be = float(np.ravel(r["alpha"])[0]), float(np.ravel(r["beta"])[0])
-                st["alpha"], st["beta"] = a, be
-                st["bend"] = np.array([a * math.cos(be), a * math.sin(be)])
+            st = _forward_state(self._model.raw(P))
         st["pressures"] = P
         st["payload"] = self._payload
         self._state_cache = (self._t, st)
@@ -339,6 +324,38 @@ class SimRig:
             d.update(area=self.area.tolist(), stiffness=self.stiffness.tolist(),
                      rest_length=self.rest_length.tolist())
         return d
+
+
+def _forward_state(r: dict) -> dict:
+    """Arm state from a model's numeric outputs (one row of ``ArmModel.raw``).
+
+    ``length``: the model's ``length`` output if it has one, else the straight-line
+    distance base -> tip (what a draw-wire encoder anchored at the base centre reads).
+    End-plate tilt (what an IMU sees): from the tip frame's z axis (``rotation``
+    output, 3x3) or the end-plate ``normal``; else a 2-vector ``bend``; with
+    ``alpha = angle(axis, z)``, ``beta = atan2(axis_y, axis_x)`` and
+    ``bend = alpha (cos beta, sin beta)``.
+    """
+    tip = np.asarray(r["tip"][0], float)
+    st = {"tip": tip}
+    st["length"] = float(np.ravel(r["length"])[0]) if "length" in r else float(np.linalg.norm(tip))
+    axis = None
+    if "rotation" in r and np.shape(r["rotation"])[1:] == (3, 3):
+        axis = np.asarray(r["rotation"][0], float)[:, 2]
+    elif "normal" in r and np.shape(r["normal"])[1:] == (3,):
+        axis = np.asarray(r["normal"][0], float)
+    if axis is not None:
+        lateral = math.hypot(axis[0], axis[1])
+        alpha = math.atan2(lateral, axis[2])
+        beta = math.atan2(axis[1], axis[0]) if lateral > 0 else 0.0
+        st["bend"] = np.array([alpha * math.cos(beta), alpha * math.sin(beta)])
+    elif "bend" in r and np.shape(r["bend"])[1:] == (2,):
+        st["bend"] = np.asarray(r["bend"][0], float)
+    if "bend" in st:
+        b = st["bend"]
+        st["alpha"] = float(np.hypot(b[0], b[1]))
+        st["beta"] = float(np.mod(np.arctan2(b[1], b[0]), 2 * np.pi))
+    return st
 
 
 def _extensa_equilibrium(params, P, payload, area, stiffness, rest_length):
