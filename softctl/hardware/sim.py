@@ -16,10 +16,11 @@ and a model leaves out:
   does not know: ``A_i = A (1 + s z)``, ``k_i = k (1 + s z)``, ``l0_i = l0 (1 + s_l z)``
   with independent ``z ~ N(0, 1)`` clipped to +-3, ``s = offset_scale`` (default 0.05)
   and ``s_l = rest_length_offset`` (default 0.01: 2.5 mm, which already tilts the
-  unpressurised arm by about a degree), drawn from ``offset_seed``. For ``model="foldable"`` and ``"manipulator"`` the arm is
-  the model's numeric forward map (``get_model(name).raw(P)``) with the float
-  parameters named in ``perturb`` scaled by ``1 + s z`` (no payload: those models
-  have none);
+  unpressurised arm by about a degree), drawn from ``offset_seed``. For the other
+  models (``"foldable"``, ``"manipulator"``, any name of :mod:`softctl.models`) the
+  arm is the model's numeric forward map (``get_model(name).raw(P)``) with the
+  float parameters named in ``perturb`` scaled by ``1 + s z`` (no payload: those
+  models have none);
 * simulated time: the rig's clock advances only through :meth:`SimRig.advance`,
   which the run loop calls with ``dt`` per step (as fast as the host can run) or
   with the elapsed wall time in real-time mode.
@@ -45,9 +46,6 @@ from collections import deque
 import numpy as np
 
 from ..errors import HardwareError, InputError, ParameterError
-
-SIM_MODELS = ("extensa", "foldable", "manipulator")
-
 
 def _per_channel(value, n: int, what: str, unit: str, allow_zero: bool) -> np.ndarray:
     if isinstance(value, str):
@@ -95,7 +93,7 @@ class SimRig:
 
     Parameters
     ----------
-    model : "extensa", "foldable" or "manipulator"
+    model : a model name (``softctl models``): "extensa", "foldable", "manipulator", ...
     payload : true payload at the end plate, kg (extensa only)
     tau : valve time constant(s), s, scalar or comma-separated per channel
     dead_time : valve dead time(s), s, scalar or per channel
@@ -106,7 +104,7 @@ class SimRig:
     rest_length_offset : relative std of the hidden per-bellows rest-length offsets (0: none)
     offset_seed : seed of the offsets (default: ``seed``)
     seed : seed of the measurement noise
-    perturb : comma-separated float parameter names to perturb (foldable, manipulator)
+    perturb : comma-separated float parameter names to perturb (models other than extensa)
     payload_steps : "t:kg,t:kg" payload changes at simulated times
     params : base parameters of the model: a Params object or a parameter file (TOML,
         ``softctl.params``; e.g. the output of a calibration); default: the model's defaults
@@ -119,8 +117,10 @@ class SimRig:
                  seed: int = 0, perturb: str = "", payload_steps: str = "", params=None):
         from ..models import get_model
 
-        if model not in SIM_MODELS:
-            raise ParameterError(f"sim model = {model!r}; allowed: {', '.join(SIM_MODELS)}")
+        from ..models import model_names
+
+        if model not in model_names():
+            raise ParameterError(f"sim model = {model!r}; allowed: {', '.join(model_names())}")
         self.model_name = model
         try:
             if isinstance(params, (str, os.PathLike)):
@@ -173,7 +173,8 @@ class SimRig:
                 raise InputError(f"offset_scale = {s} makes a bellows parameter <= 0; use a smaller scale")
             self.true_params = p
             if perturb:
-                raise ParameterError("perturb is for foldable/manipulator; extensa uses per-bellows offsets")
+                raise ParameterError("perturb is for the models other than extensa; extensa uses "
+                                     "per-bellows offsets (offset_scale, rest_length_offset)")
         else:
             names = [x.strip() for x in str(perturb).split(",") if x.strip()]
             known = p.float_fields()
