@@ -266,14 +266,15 @@ def build_plant(controller: str | Any = "sim", options: Mapping[str, Any] | None
     from .plugins import create_controller, create_sensor
 
     drv = create_controller(controller, options) if isinstance(controller, str) else controller
+    safe = drv if isinstance(drv, SafeController) else SafeController(drv, safety)
     objs = []
     for s in sensors:
+        # sensors that ride on the controller get it behind the safety layer
         if isinstance(s, str):
-            objs.append((s, create_sensor(s, None, controller=drv)))
+            objs.append((s, create_sensor(s, None, controller=safe)))
         elif isinstance(s, tuple) and len(s) == 2 and isinstance(s[0], str) and (
                 s[1] is None or isinstance(s[1], Mapping)):
-            objs.append((s[0], create_sensor(s[0], s[1], controller=drv)))
+            objs.append((s[0], create_sensor(s[0], s[1], controller=safe)))
         else:
             objs.append(s)
-    return HardwarePlant(drv, objs, rate=rate, realtime=realtime, safety=safety,
-                         stuck_steps=stuck_steps)
+    return HardwarePlant(safe, objs, rate=rate, realtime=realtime, stuck_steps=stuck_steps)

@@ -25,7 +25,9 @@ ones (unless it takes ``**kwargs``). Non-string values are passed unchanged.
 
 Sensors may need the controller they ride on (the simulated sensors read the
 simulated rig's state): a sensor factory that has a ``controller`` parameter is
-given the controller instance by :func:`create_sensor`.
+given the controller by :func:`create_sensor`; :func:`softctl.hardware.build_plant`
+passes it wrapped in the safety layer (the sensor reaches the driver as
+``controller.inner``, for reading only).
 """
 from __future__ import annotations
 
