@@ -60,3 +60,20 @@ def test_hw_check_errors_are_one_line_exit_2(capsys, args, msg):
     assert code == 2
     assert err.startswith("softctl: error: ") and err.count("\n") == 1
     assert msg in err
+
+
+def test_sensor_options_routed_by_name_and_by_key(capsys):
+    from softctl.cli.hw import sensor_options
+    from softctl.errors import ParameterError
+
+    got = sensor_options(["sim-length", "sim-imu"], ["noise=0.01", "sim-length.resolution=0.002", "seed=4"])
+    assert got == [("sim-length", {"noise": "0.01", "resolution": "0.002", "seed": "4"}),
+                   ("sim-imu", {"noise": "0.01", "seed": "4"})]
+    with pytest.raises(ParameterError, match="no sensor given accepts it"):
+        sensor_options(["sim-imu"], ["resolution=0.002"])
+    with pytest.raises(ParameterError, match="no --sensor 'sim-tip'"):
+        sensor_options(["sim-imu"], ["sim-tip.noise=0"])
+    code, out, err = run(capsys, "hw", "check", "--sensor", "sim-length", "--sensor-opt",
+                         "sim-length.resolution=0.01", "--json")
+    rep = json.loads(out)
+    assert code == 0 and round(rep["readback_sensors"]["length"] / 0.01, 6).is_integer()

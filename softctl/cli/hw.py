@@ -37,6 +37,53 @@ def list_cmd(
         typer.echo("no plug-ins installed")
 
 
+def sensor_options(names: list[str], items: list[str] | None) -> list[tuple[str, dict]]:
+    """``--sensor`` names with their ``--sensor-opt`` items: ``NAME.KEY=VALUE`` goes to
+    sensor NAME only; ``KEY=VALUE`` to every listed sensor that accepts KEY (an
+    error if none does, so a misspelt key is not silently dropped)."""
+    import inspect
+
+    from ..errors import ParameterError
+    from ..hardware.plugins import load_plugin
+
+    opts: dict[str, dict] = {n: {} for n in names}
+    accepts = {}
+    for n in names:
+        try:
+            params = inspect.signature(load_plugin("sensor", n)).parameters
+            accepts[n] = (set(params), any(p.kind == p.VAR_KEYWORD for p in params.values()))
+        except (TypeError, ValueError):
+            accepts[n] = (set(), True)
+    for key, value in parse_kv(items, "--sensor-opt").items():
+        name, _, sub = key.rpartition(".")
+        if name:
+            if name not in opts:
+                raise ParameterError(f"--sensor-opt {key}: no --sensor {name!r} given")
+            opts[name][sub] = value
+            continue
+        takers = [n for n in names if key in accepts[n][0] or accepts[n][1]]
+        if not takers:
+            raise ParameterError(f"--sensor-opt {key}: no sensor given accepts it "
+                                 f"({', '.join(names) if names else 'no --sensor'})")
+        for n in takers:
+            opts[n][key] = value
+    return [(n, opts[n]) for n in names]
+
+
+def plant_from_cli(controller: str, opt: list[str] | None, sensor: list[str] | None,
+                   sensor_opt: list[str] | None, safety: list[str] | None, rate: float,
+                   realtime: bool | None = None):
+    """A HardwarePlant from the command-line options shared by the commands that drive
+    hardware (``hw check`` here; ``track`` uses the same): ``--controller``, ``--opt``,
+    ``--sensor``, ``--sensor-opt``, ``--safety``, the rate and ``--realtime``."""
+    from ..hardware.plant import build_plant
+    from ..hardware.safety import SafetyConfig
+
+    cfg = SafetyConfig.from_options(parse_kv(safety, "--safety"))
+    return build_plant(controller, parse_kv(opt), sensor_options(list(sensor or []), sensor_opt),
+                       rate=rate, realtime=realtime, safety=cfg)
+
+
 def _default_target(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """A small safe pressure per channel: 10 % of the upper limit, at most 10 kPa
     (a vacuum-only channel: 10 % of the lower limit, at most -10 kPa)."""
@@ -52,7 +99,8 @@ def check_cmd(
     opt: Optional[List[str]] = typer.Option(None, "--opt", help="controller option KEY=VALUE, repeatable"),
     sensor: Optional[List[str]] = typer.Option(None, "--sensor", help="sensor plug-in name, repeatable"),
     sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt",
-                                                   help="sensor option KEY=VALUE (every --sensor), repeatable"),
+                                                   help="sensor option KEY=VALUE (every sensor that takes "
+                                                        "it) or NAME.KEY=VALUE (one sensor), repeatable"),
     safety: Optional[List[str]] = typer.Option(None, "--safety",
                                                help="safety option KEY=VALUE: slew_rate (Pa/s), watchdog (s), "
                                                     "p_min, p_max (Pa)"),
@@ -73,17 +121,12 @@ def check_cmd(
     tolerance, 1 when not, 2 on errors (device not found, bad options, faults).
     """
     from ..errors import InputError, LimitError
-    from ..hardware.plant import build_plant
-    from ..hardware.safety import SafetyConfig
     from ..units import pressure_scale
 
     scale = pressure_scale(unit)
     if not (math.isfinite(settle) and 0 < settle <= 60):
         raise InputError(f"--settle = {settle!r} s must be in (0, 60]")
-    sopts = parse_kv(sensor_opt, "--sensor-opt")
-    cfg = SafetyConfig.from_options(parse_kv(safety, "--safety"))
-    plant = build_plant(controller, parse_kv(opt), [(s, sopts) for s in (sensor or [])],
-                        rate=rate, safety=cfg)
+    plant = plant_from_cli(controller, opt, sensor, sensor_opt, safety, rate)
     lo, hi = plant.limits
     n = plant.n_channels
     if pressure is None:
