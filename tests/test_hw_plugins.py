@@ -226,6 +226,11 @@ def test_broken_and_misused_plugins_give_one_line_errors(installed):
     r = _softctl("hw", "check", "--controller", f"broken-{tag}")
     assert r.returncode == 2
     assert r.stderr.startswith("softctl: error: cannot load controller") and r.stderr.count("\n") == 1
+    import importlib
+
+    importlib.invalidate_caches()
+    with pytest.raises(HardwareError, match=f"cannot load controller 'broken-{tag}'.*ModuleNotFoundError"):
+        create_controller(f"broken-{tag}")
     r = _softctl("hw", "check", "--controller", f"throwaway-{tag}", "--opt", "channels=two",
                  "--opt", "journal=x")
     assert r.returncode == 2 and "channels='two' is not a valid int" in r.stderr
