@@ -122,8 +122,10 @@ class StepLog:
         """Append one row and flush it to the operating system."""
         if self.columns is None:
             self.columns = [k for k in row if k != "extra"] + ["extra"]
+            self._known = set(self.columns)
             self._w.writerow(self.columns)
-        extra = {k: v for k, v in row.items() if k not in self.columns}
+        known = self._known
+        extra = {k: v for k, v in row.items() if k not in known}
         if "extra" in row and row["extra"]:
             extra.update(row["extra"])
         get = row.get

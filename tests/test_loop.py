@@ -455,3 +455,21 @@ def test_ctrl_c_in_process_first_finishes_the_step_second_interrupts(tmp_path, p
         assert rec.writes == 6
     else:                # the second press interrupted step 5 inside the controller
         assert d["fault"][-1] == "KeyboardInterrupt: " and rec.writes == 5
+
+
+def test_keys_first_seen_later_go_to_the_extra_column(tmp_path):
+    import json as _json
+
+    class Growing(Const):
+        def make_step(self, x):
+            u = super().make_step(x)
+            if self.calls > 2:
+                self.info["late_key"] = self.calls
+            return u
+
+    rec, plant = rec_plant()
+    run_loop(plant, Growing(np.zeros(3)), steps=4, log=tmp_path / "x.csv")
+    d = read_log(tmp_path / "x.csv")
+    assert "ctrl_late_key" not in d
+    assert d["extra"][:2].tolist() == ["", ""]
+    assert [_json.loads(e)["ctrl_late_key"] for e in d["extra"][2:]] == [3, 4]
