@@ -283,11 +283,13 @@ class RunResult:
         ax = axes[1]
         for c in sens:
             ax.plot(t, d[c], lw=1, label=c[5:])
-        if "est_payload" in d and np.any(np.isfinite(d["est_payload"])):
-            m, s = d["est_payload"], d.get("est_payload_std")
-            ax.plot(t, m, lw=1, label="payload estimate, kg")
-            if s is not None and np.any(np.isfinite(s)):
-                ax.fill_between(t, m - 2 * s, m + 2 * s, alpha=0.2)
+        s = d.get("est_payload_std")
+        if s is not None and np.any(np.isfinite(s)):       # an estimator that estimates the payload
+            m = d["est_payload"]
+            ax.plot(t, m, lw=1, label="payload estimate, kg (2-sigma band)")
+            ax.fill_between(t, m - 2 * s, m + 2 * s, alpha=0.2)
+            if "true_payload" in d:
+                ax.plot(t, d["true_payload"], lw=0.8, ls=":", label="true payload, kg")
         ax.set_ylabel("sensors (SI)")
         if sens:
             ax.legend(fontsize="x-small")
