@@ -163,8 +163,12 @@ def test_parquet_log(tmp_path):
 
 
 def test_plot(tmp_path):
-    plant = build_plant("sim", {}, ["sim-length"], rate=100)
-    res = run_loop(plant, Const(np.full(6, 20e3)), steps=30, log=tmp_path / "p.csv")
+    class Est:
+        def make_step(self, y):
+            return Estimate(t=y.t, pressures=y.pressures, payload=0.4, payload_std=0.05)
+
+    plant = build_plant("sim", {"payload": "0.5"}, ["sim-length"], rate=100)
+    res = run_loop(plant, Const(np.full(6, 20e3)), Est(), steps=30, log=tmp_path / "p.csv")
     out = res.plot(tmp_path / "p.png")
     assert out.exists() and out.read_bytes()[:4] == b"\x89PNG"
 
