@@ -205,6 +205,18 @@ def test_watchdog_checked_on_call_without_poll():
     assert rec.names()[-1] == "vent"
 
 
+def test_refused_commands_do_not_feed_the_watchdog():
+    safe, rec, clock, wall = make(watchdog=0.5)
+    safe.open()
+    safe.write(np.zeros(4))
+    for _ in range(10):
+        wall.advance(0.1)
+        with pytest.raises(SafetyError):
+            safe.write(np.full(4, np.nan))
+    assert safe.tripped and rec.names()[-1] == "vent"
+    assert safe.watchdog_trips == 1 and safe.rejected == 10
+
+
 def test_watchdog_thread_vents_a_hung_loop():
     rec = RecordingController(3)
     safe = SafeController(rec, SafetyConfig(watchdog=0.05))

@@ -25,7 +25,8 @@ Guarantees, for every value that reaches the driver's ``write``:
   :meth:`~SafeController.close` (otherwise :class:`~softctl.errors.SafetyError`).
 
 Watchdog: if no new valid command arrives within ``watchdog`` seconds of wall
-time, the layer vents and latches; the next ``write`` raises
+time (refused commands do not count: a controller that only produces NaN is
+vented too), the layer vents and latches; the next ``write`` raises
 :class:`~softctl.errors.SafetyError` until :meth:`~SafeController.reset_watchdog`.
 It is enforced in two ways, on purpose: a background thread polls every
 ``watchdog / 4`` s, because a check made only on the next call cannot vent while

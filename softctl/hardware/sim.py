@@ -9,7 +9,9 @@ and a model leaves out:
   integrated exactly (piecewise-constant delayed set-point, ``exp(-h/tau)``), so
   the result does not depend on the loop rate;
 * pressure sensors with noise (``pressure_noise``, Pa, std) and quantisation
-  (``pressure_resolution``, Pa; 100 Pa = 1 mbar, the VTEM's unit);
+  (``pressure_resolution``, Pa; 100 Pa = 1 mbar, the VTEM's unit); for an
+  estimator's noise model the reading's std is about
+  ``sqrt(pressure_noise**2 + pressure_resolution**2 / 12)`` (58 Pa by default);
 * arm physics, for ``model="extensa"`` (default), from the exact loaded force
   balance :func:`softctl.models.extensa.equilibrium` with a payload (kg) and
   per-bellows offsets of area, spring rate and rest length that the controller
