@@ -5,7 +5,8 @@
 1. safety layer: cost of SafeController.write over a bare in-memory driver's write;
 2. simulated-time loop on the sim rig (ExtenSA, length encoder + IMU), trivial
    controller: wall time per step and its parts (rig physics, loop + log);
-3. wall-clock loop at 1000 Hz and 500 Hz on the sim rig: deadline misses and lateness.
+3. wall-clock loop at 500 and 1000 Hz on the sim rig, and at 1000 Hz on an in-memory
+   driver (the loop's own capability, without the rig's physics): deadline misses, lateness.
 """
 from __future__ import annotations
 
@@ -61,13 +62,17 @@ def bench_sim_loop(steps=5000):
           f"({steps / wall:.0f} steps/s; plant step median {pt:.1f} us, of which rig physics is most)")
 
 
-def bench_realtime(rate, seconds=2.0):
+def bench_realtime(rate, seconds=2.0, driver="sim"):
     with tempfile.TemporaryDirectory() as d:
-        plant = build_plant("sim", {}, ["sim-length"], rate=rate, realtime=True)
+        if driver == "sim":
+            plant = build_plant("sim", {}, ["sim-length"], rate=rate, realtime=True)
+        else:
+            plant = build_plant(RecordingController(6), rate=rate)
         res = run_loop(plant, Hold(6), duration=seconds, log=Path(d) / "log.csv")
     lat = res.lateness[np.isfinite(res.lateness)] * 1e3
-    print(f"wall-clock loop at {rate:g} Hz for {seconds:g} s: {res.deadline_misses} of {res.rows} steps late, "
-          f"lateness p99 {np.percentile(lat, 99):.3f} ms, max {lat.max():.3f} ms; "
+    what = "sim rig + encoder" if driver == "sim" else "in-memory driver (no physics)"
+    print(f"wall-clock loop at {rate:g} Hz for {seconds:g} s, {what}: {res.deadline_misses} of {res.rows} "
+          f"steps late, lateness p99 {np.percentile(lat, 99):.3f} ms, max {lat.max():.3f} ms; "
           f"skipped ticks {plant.skipped_ticks}")
 
 
@@ -76,3 +81,4 @@ if __name__ == "__main__":
     bench_sim_loop()
     bench_realtime(500)
     bench_realtime(1000)
+    bench_realtime(1000, driver="memory")
