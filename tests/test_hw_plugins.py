@@ -47,6 +47,21 @@ def test_convert_errors_name_the_option(opts, msg):
         convert_options(target, opts)
 
 
+def test_convert_to_other_classes():
+    import enum
+
+    class Mode(enum.Enum):
+        FAST = "fast"
+
+    def t(path: Path = Path("."), mode: Mode = Mode.FAST, port: Path | None = None):
+        return locals()
+
+    out = convert_options(t, {"path": "/tmp/x", "mode": "fast", "port": "/dev/ttyUSB0"})
+    assert out == {"path": Path("/tmp/x"), "mode": Mode.FAST, "port": Path("/dev/ttyUSB0")}
+    with pytest.raises(ParameterError, match="mode='slow' is not a valid Mode"):
+        convert_options(t, {"mode": "slow"})
+
+
 def test_guess_value():
     assert guess_value("12") == 12 and guess_value("1.5") == 1.5 and guess_value("off") is False
     assert guess_value("1,2") == (1.0, 2.0) and guess_value("a,b") == "a,b" and guess_value("host") == "host"

@@ -17,10 +17,11 @@ a user's package adds its own (see ``examples/custom_driver/``)::
 
 The target is called with keyword options. Options from the command line
 (``--opt K=V``) are strings; they are converted by the target's signature: the
-parameter's annotation if it is one of ``int``, ``float``, ``bool``, ``str`` (also
-``X | None``), else the type of its default value, else a best guess (integer,
-float, ``true/false``, comma-separated numbers as a tuple of floats, else the
-string). A name the signature does not accept is an error listing the accepted
+parameter's annotation if it is one of ``int``, ``float``, ``bool``, ``str``,
+``tuple[float, ...]``/``list[...]`` (comma-separated), another class called with
+the string (``pathlib.Path``, a string ``Enum``), also inside ``X | None``; else
+the type of its default value; else a best guess (integer, float, ``true/false``,
+comma-separated numbers as a tuple of floats, else the string). A name the signature does not accept is an error listing the accepted
 ones (unless it takes ``**kwargs``). Non-string values are passed unchanged.
 
 Sensors may need the controller they ride on (the simulated sensors read the
@@ -220,10 +221,31 @@ def _convert(value: str, typ, key: str) -> Any:
             else:
                 conv = [guess_value(x) for x in items]
             return tuple(conv) if (origin or typ) is tuple else conv
-    except ValueError:
+        if isinstance(typ, type) and origin is None:
+            return typ(value)            # e.g. pathlib.Path, an Enum of strings
+    except (ValueError, TypeError):
         name = getattr(typ, "__name__", str(typ))
         raise ParameterError(f"option {key}={value!r} is not a valid {name}") from None
     return guess_value(value)
+
+
+def _hints(func) -> dict:
+    """Resolved annotations of ``func``; one that cannot be resolved (a name local to the
+    defining function) is left out instead of losing all of them."""
+    try:
+        return typing.get_type_hints(func)
+    except Exception:  # noqa: BLE001 - resolve one by one below
+        pass
+    out = {}
+    glb = getattr(func, "__globals__", {})
+    for name, ann in getattr(func, "__annotations__", {}).items():
+        if isinstance(ann, str):
+            try:
+                ann = eval(ann, glb)  # noqa: S307 - how typing resolves string annotations
+            except Exception:  # noqa: BLE001 - unresolvable: the default's type decides
+                continue
+        out[name] = ann
+    return out
 
 
 def convert_options(target, options: Mapping[str, Any] | None, what: str = "plug-in") -> dict:
@@ -233,10 +255,7 @@ def convert_options(target, options: Mapping[str, Any] | None, what: str = "plug
         sig = inspect.signature(target)
     except (TypeError, ValueError):
         return {k: guess_value(v) if isinstance(v, str) else v for k, v in options.items()}
-    try:
-        hints = typing.get_type_hints(target.__init__ if inspect.isclass(target) else target)
-    except Exception:  # noqa: BLE001 - unresolvable annotations: fall back to defaults
-        hints = {}
+    hints = _hints(target.__init__ if inspect.isclass(target) else target)
     params = {k: p for k, p in sig.parameters.items()
               if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
     var_kw = any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())
