@@ -48,6 +48,7 @@ from collections import deque
 import numpy as np
 
 from ..errors import HardwareError, InputError, ParameterError
+from ..models.base import Params
 
 def _per_channel(value, n: int, what: str, unit: str, allow_zero: bool) -> np.ndarray:
     if isinstance(value, str):
@@ -116,17 +117,15 @@ class SimRig:
                  dead_time: str | float = 0.01, pressure_noise: float = 50.0,
                  pressure_resolution: float = 100.0, offset_scale: float = 0.05,
                  rest_length_offset: float = 0.01, offset_seed: int | None = None,
-                 seed: int = 0, perturb: str = "", payload_steps: str = "", params=None):
-        from ..models import get_model
-
-        from ..models import model_names
+                 seed: int = 0, perturb: str = "", payload_steps: str = "",
+                 params: "str | os.PathLike | Params | None" = None):
+        from ..models import get_model, model_class, model_names
 
         if model not in model_names():
             raise ParameterError(f"sim model = {model!r}; allowed: {', '.join(model_names())}")
         self.model_name = model
         try:
             if isinstance(params, (str, os.PathLike)):
-                from ..models import model_class
                 from ..params import load_params
 
                 params = load_params(params, model_class(model).default_params(), model)
@@ -154,13 +153,14 @@ class SimRig:
         self._setup_offsets(orng, perturb)
         self._t = 0.0
         self._p = np.zeros(n)
-        # queue of (time the value reaches the valve, channel, value), per channel
+        # per channel: queue of (time the set-point reaches the valve, set-point)
         self._pending: list[deque] = [deque() for _ in range(n)]
         self._target = np.zeros(n)
         self._open = False
         self._state_cache: tuple[float, dict] | None = None
         self.writes = 0
-        self.out_of_limits = 0      # values outside the limits seen by the rig (must stay 0 behind the safety layer)
+        # values outside the limits that reached the rig: stays 0 behind the safety layer
+        self.out_of_limits = 0
 
     def _setup_offsets(self, rng, perturb: str) -> None:
         s = self.offset_scale
