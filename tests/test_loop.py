@@ -477,3 +477,17 @@ def test_keys_first_seen_later_go_to_the_extra_column(tmp_path):
     assert "ctrl_late_key" not in d
     assert d["extra"][:2].tolist() == ["", ""]
     assert [_json.loads(e)["ctrl_late_key"] for e in d["extra"][2:]] == [3, 4]
+
+
+def test_example_open_loop_script_runs(tmp_path):
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "ex.png"
+    r = subprocess.run([sys.executable, str(root / "examples" / "sim_rig_open_loop.py"), str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert out.exists() and r.stdout.startswith("1200 steps, ")
+    tip_err_mm = float(r.stdout.split("tip error     median ")[1].split(" mm")[0])
+    assert 0.5 < tip_err_mm < 50          # the hidden payload and offsets are visible, not absurd
