@@ -221,8 +221,8 @@ def test_watchdog_thread_vents_a_hung_loop():
     rec = RecordingController(3)
     safe = SafeController(rec, SafetyConfig(watchdog=0.05))
     safe.open()
+    n_vents = rec.names().count("vent")      # counted before the write arms the watchdog
     safe.write(np.zeros(3))
-    n_vents = rec.names().count("vent")
     deadline = time.monotonic() + 5.0            # generous: this checks that it happens, not how fast
     while rec.names().count("vent") == n_vents and time.monotonic() < deadline:
         time.sleep(0.01)

@@ -248,13 +248,13 @@ def test_deadline_overrun_aborts_before_sending(tmp_path):
     class Hang(Const):
         def make_step(self, x):
             if self.calls == 4:
-                time.sleep(0.06)
+                time.sleep(0.3)
             return super().make_step(x)
 
     log = tmp_path / "overrun.csv"
     rec, plant = rec_plant()
     with pytest.raises(SafetyError, match="deadline overrun at step 4"):
-        run_loop(plant, Hang(np.full(3, 1e3)), steps=10, log=log, overrun_limit=0.05)
+        run_loop(plant, Hang(np.full(3, 1e3)), steps=10, log=log, overrun_limit=0.2)
     _assert_fault_handled(rec, log, 4, "SafetyError", None)
     assert rec.writes == 4                       # the late command of step 4 was not sent
     assert np.isnan(read_log(log)["sent_0"][-1])
