@@ -232,6 +232,32 @@ def test_watchdog_thread_vents_a_hung_loop():
     assert rec.names()[-1] == "close"
 
 
+def test_watchdog_vents_even_while_a_driver_call_hangs():
+    import threading
+
+    release = threading.Event()
+
+    class HangingRead(RecordingController):
+        def read(self):
+            release.wait(10)
+            return super().read()
+
+    rec = HangingRead(2)
+    safe = SafeController(rec, SafetyConfig(watchdog=0.05))
+    safe.open()
+    safe.write([1e3, 1e3])
+    reader = threading.Thread(target=safe.read)      # the loop's read hangs, holding the lock
+    reader.start()
+    deadline = time.monotonic() + 5.0
+    while safe.emergency_vents == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    release.set()
+    reader.join(5)
+    assert safe.emergency_vents == 1 and safe.tripped
+    assert rec.names()[-1] == "vent" and np.all(rec.setpoint == 0)
+    safe.close()
+
+
 @pytest.mark.parametrize("exc", [RuntimeError("boom"), KeyboardInterrupt()])
 def test_context_manager_vents_and_closes_on_exceptions(exc):
     safe, rec, clock, _ = make()

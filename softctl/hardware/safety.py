@@ -36,10 +36,15 @@ clock, which makes the behaviour deterministic even when the thread is late (the
 GIL, a loaded machine) and lets tests drive it with a fake clock and
 ``thread=False``. The watchdog starts counting at the first command after
 ``open`` (setting up a controller may take long; the device is vented then).
-All driver calls are serialised by one lock, so the thread's vent never
-interleaves with a write on the same transport. Limits of the watchdog: a driver
-call that blocks forever while holding the lock also blocks the vent; drivers with
-a device-side heartbeat (the serial board) cover that case.
+All driver calls are serialised by one lock, so the thread's vent normally never
+interleaves with a write on the same transport. One exception, chosen because a
+vented arm matters more than a clean transport: when a driver call has held the
+lock for longer than the watchdog period (a read that hangs) and the watchdog is
+due, the thread calls the driver's ``vent()`` without the lock (counted in
+:attr:`SafeController.emergency_vents`). A driver for which a concurrent vent is
+unsafe should guard ``vent`` with its own lock or use a second connection; a
+driver whose vent blocks as well needs a device-side heartbeat (the serial board
+has one).
 
 Two clocks: the watchdog always uses wall time (``time.monotonic``); the slew
 limit uses the driver's own time base if it has one (a ``clock()`` method, as the
@@ -133,6 +138,7 @@ class SafeController:
     rejected : number of commands refused (shape, NaN/inf, closed, watchdog)
     commands : number of commands sent to the driver
     watchdog_trips : number of times the watchdog vented
+    emergency_vents : watchdog vents made while a driver call was blocking (see the module docstring)
     last_sent : (n_channels,) the driver's set-point now: the last command sent, 0 after a vent, Pa
     last_command : (n_channels,) the last command sent by ``write`` (not reset by a vent), Pa
     last_clamped, last_slewed : channels changed by the last command (counts)
@@ -189,6 +195,7 @@ class SafeController:
         self.rejected = 0
         self.commands = 0
         self.watchdog_trips = 0
+        self.emergency_vents = 0
         self.vents = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -382,12 +389,28 @@ class SafeController:
             self._vent_locked()
 
     def _watch(self) -> None:
-        period = self.watchdog / 4
-        while not self._stop.wait(period):
+        while not self._stop.wait(self.watchdog / 4):
             try:
-                self.poll()
+                if self._lock.acquire(timeout=self.watchdog):
+                    try:
+                        if self._open:
+                            self._check_watchdog_locked()
+                    finally:
+                        self._lock.release()
+                else:
+                    self._emergency_vent()
             except Exception:  # noqa: BLE001 - the thread must not die; the next call re-raises
                 pass
+
+    def _emergency_vent(self) -> None:
+        """A driver call has blocked for longer than the watchdog period: vent without the lock."""
+        due = (self._open and not self._tripped and self._last_cmd_wall is not None
+               and self._wall() - self._last_cmd_wall > self.watchdog)
+        if due:
+            self._tripped = True
+            self.watchdog_trips += 1
+            self.emergency_vents += 1
+            self._inner.vent()
 
     def _vent_locked(self) -> None:
         self.vents += 1
@@ -412,7 +435,8 @@ class SafeController:
     def stats(self) -> dict:
         """JSON-ready counters of the layer."""
         return {"clamps": int(self.clamp_counts.sum()), "slew_limited": int(self.slew_counts.sum()),
-                "rejected": self.rejected, "watchdog_trips": self.watchdog_trips, "vents": self.vents}
+                "rejected": self.rejected, "watchdog_trips": self.watchdog_trips,
+                "emergency_vents": self.emergency_vents, "vents": self.vents}
 
 
 def shutdown(ctrl: SafeController, failing: bool) -> None:
