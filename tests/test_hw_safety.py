@@ -235,19 +235,21 @@ def test_watchdog_thread_vents_a_hung_loop():
 def test_watchdog_vents_even_while_a_driver_call_hangs():
     import threading
 
-    release = threading.Event()
+    release, entered = threading.Event(), threading.Event()
 
     class HangingRead(RecordingController):
         def read(self):
+            entered.set()
             release.wait(10)
             return super().read()
 
     rec = HangingRead(2)
-    safe = SafeController(rec, SafetyConfig(watchdog=0.05))
+    safe = SafeController(rec, SafetyConfig(watchdog=0.3))
     safe.open()
     safe.write([1e3, 1e3])
     reader = threading.Thread(target=safe.read)      # the loop's read hangs, holding the lock
     reader.start()
+    assert entered.wait(5)
     deadline = time.monotonic() + 5.0
     while safe.emergency_vents == 0 and time.monotonic() < deadline:
         time.sleep(0.01)
