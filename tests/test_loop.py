@@ -491,3 +491,14 @@ def test_example_open_loop_script_runs(tmp_path):
     assert out.exists() and r.stdout.startswith("1200 steps, ")
     tip_err_mm = float(r.stdout.split("tip error     median ")[1].split(" mm")[0])
     assert 0.5 < tip_err_mm < 50          # the hidden payload and offsets are visible, not absurd
+
+
+def test_a_plant_runs_twice_time_restarts_rig_time_continues(tmp_path):
+    plant = build_plant("sim", {}, ["sim-length"], rate=100)
+    run_loop(plant, Const(np.full(6, 20e3)), steps=10)
+    res = run_loop(plant, Const(np.full(6, 20e3)), steps=10, log=tmp_path / "2.csv")
+    d = read_log(res.log_path)
+    np.testing.assert_allclose(d["t"], np.arange(10) * 0.01, atol=1e-12)
+    assert plant.safe.inner.time == pytest.approx(0.2)
+    # the second run starts vented and ramps again (slew 2 MPa/s: 20 kPa per 10 ms step)
+    assert d["sent_0"][0] == 0.0 and d["sent_0"][1] == pytest.approx(20e3)
