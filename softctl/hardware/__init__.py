@@ -3,7 +3,7 @@
 =====================================  ===================================================
 where                                  what
 =====================================  ===================================================
-:mod:`softctl.hardware.protocols`      ``PressureController`` and ``Sensor`` Protocols
+:mod:`softctl.hardware.protocols`      ``PressureController``, ``Sensor``, ``SimulatedTime`` Protocols
 :mod:`softctl.hardware.safety`         ``SafeController``: the layer around every driver
 :mod:`softctl.hardware.plant`          ``HardwarePlant``: driver + sensors + clock as a Plant
 :mod:`softctl.hardware.plugins`        drivers and sensors by name (entry points)

@@ -46,7 +46,14 @@ class PressureController(Protocol):
 
 @runtime_checkable
 class Sensor(Protocol):
-    """A pose sensor (length encoder, IMU, ...): named SI values."""
+    """A pose sensor (length encoder, IMU, ...): named SI values.
+
+    ``read()`` returns only fresh values: a sensor with nothing new (a slower sample
+    rate, a dropped frame) leaves the key out, so estimators skip it. Optional
+    attributes the run loop uses: ``keys`` (the names it reports, so the log has
+    their columns from the first row) and ``stuck_after`` (identical readings in a
+    row after which the sensor counts as stuck; set it for noisy sensors only).
+    """
 
     def open(self) -> None: ...
 
