@@ -26,15 +26,19 @@ def list_cmd(
     from ..hardware.plugins import list_plugins
 
     items = list_plugins(kind)
-    for p in items:
-        if json:
+    if json:
+        for p in items:
             emit_json(p.as_dict())
-        else:
-            where = f"{p.target}" + (f"  [{p.distribution}]" if p.distribution else "")
-            note = f"  LOAD ERROR: {p.error}" if p.error else (f"  {p.summary}" if p.summary else "")
-            typer.echo(f"{p.kind:<10} {p.name:<16} {where}{note}")
-    if not items and not json:
+        return
+    if not items:
         typer.echo("no plug-ins installed")
+        return
+    wn = max(len(p.name) for p in items)
+    wd = max(len(p.distribution) for p in items)
+    for p in items:
+        note = f"LOAD ERROR: {p.error}" if p.error else p.summary
+        typer.echo(f"{p.kind:<10} {p.name:<{wn}}  {p.distribution:<{wd}}  {note}")
+        typer.echo(f"{'':<10} {'':<{wn}}  {p.target}")
 
 
 def sensor_options(names: list[str], items: list[str] | None) -> list[tuple[str, dict]]:

@@ -92,7 +92,9 @@ def _parse_schedule(text: str | None) -> list[tuple[float, float]]:
 
 
 class SimRig:
-    """Simulated valve terminal and arm (see the module docstring).
+    """Simulated rig: valve lag and dead time, sensor noise, hidden payload and parameter offsets.
+
+    See the module docstring for the physics.
 
     Parameters
     ----------
@@ -431,7 +433,9 @@ class _SimSensor:
 
 
 class SimLengthEncoder(_SimSensor):
-    """Rope encoder on the simulated rig: centreline ``length`` (m), quantised to ``resolution``.
+    """Length encoder on the simulated rig: centreline length in m, 1 mm resolution.
+
+    Reports ``length`` (m), quantised to ``resolution``.
 
     Parameters
     ----------
@@ -457,7 +461,9 @@ class SimLengthEncoder(_SimSensor):
 
 
 class SimIMU(_SimSensor):
-    """IMU on the simulated end plate: ``alpha`` and ``beta`` (rad).
+    """IMU on the simulated end plate: bending and bending-plane angle in rad, with noise.
+
+    Reports ``alpha`` and ``beta`` (rad).
 
     The noise is added to the tilt vector ``alpha (cos beta, sin beta)`` (std ``noise``
     rad per component), as an accelerometer sees it, so ``beta`` is noisy in
@@ -490,7 +496,9 @@ class SimIMU(_SimSensor):
 
 
 class SimTipTracker(_SimSensor):
-    """Motion-capture marker at the simulated tip: ``x, y, z`` (m), Gaussian noise ``noise`` (m).
+    """Motion-capture marker at the simulated tip: position in m, with noise.
+
+    Reports ``x, y, z`` (m, base frame) with Gaussian noise of std ``noise`` (m).
 
     Parameters
     ----------
