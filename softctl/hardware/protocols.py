@@ -2,6 +2,13 @@
 
 Pressures are gauge pressures in Pa as float arrays of shape ``(n_channels,)``.
 Unit conversion to the device's units (mbar, kPa, counts) happens inside drivers.
+
+A driver does not need to check limits, validate commands, run a watchdog or be a
+context manager: softctl always wraps it in
+:class:`softctl.hardware.safety.SafeController`, which does all of that and is a
+context manager that vents and closes on exit (also on exceptions and Ctrl-C).
+A driver that simulates a rig also implements :class:`SimulatedTime`, so that the
+run loop can step it in simulated time.
 """
 from __future__ import annotations
 
@@ -39,10 +46,28 @@ class PressureController(Protocol):
 
 @runtime_checkable
 class Sensor(Protocol):
-    """A pose sensor (length encoder, IMU, ...): named SI values."""
+    """A pose sensor (length encoder, IMU, ...): named SI values.
+
+    ``read()`` returns only fresh values: a sensor with nothing new (a slower sample
+    rate, a dropped frame) leaves the key out, so estimators skip it. Optional
+    attributes the run loop uses: ``keys`` (the names it reports, so the log has
+    their columns from the first row) and ``stuck_after`` (identical readings in a
+    row after which the sensor counts as stuck; set it for noisy sensors only).
+    """
 
     def open(self) -> None: ...
 
     def close(self) -> None: ...
 
     def read(self) -> dict[str, float]: ...
+
+
+@runtime_checkable
+class SimulatedTime(Protocol):
+    """Optional, for simulated drivers: time advances only when the loop says so."""
+
+    def advance(self, dt: float) -> None:
+        """Integrate the simulated device over ``dt`` s."""
+
+    def clock(self) -> float:
+        """Simulated time now, s (the safety layer's slew limit uses it)."""
