@@ -197,11 +197,15 @@ def sim_rig_ekf_config(rate: float = 50.0, encoder_noise: float = 0.0, rig=None)
 
 
 def calibrate_on_sim_rig(seed: int = 1, duration: float = 100.0, rate: float = 50.0, imu: bool = True,
-                         encoder_noise: float = 0.0, log_path=None, fit=None):
-    """Identify the simulated rig: unloaded run of random pressure steps (0.5 s each, -60..160 kPa),
-    logged by the run loop, then :func:`softctl.calibration.calibrate` with the output
-    correction. With ``imu`` an IMU is on the end plate for this run only (a lab
-    calibration), so the bend is calibrated too; the experiments run without it.
+                         encoder_noise: float = 0.0, log_path=None, fit=None, known_payload: float = 0.9):
+    """Identify the simulated rig: random pressure steps (0.5 s each, -60..160 kPa), the
+    first half unloaded and the second half with a known weight ``known_payload`` (kg; 0:
+    unloaded throughout), logged by the run loop (the rig's ``true_payload`` column is
+    the known weight), then :func:`softctl.calibration.calibrate` with the output
+    correction, jointly with the spring rate when a weight was hung (``fit=["k"]``;
+    unloaded the correction absorbs A, l0 and R and only it is fitted). With ``imu`` an
+    IMU is on the end plate for this run only (a lab calibration), so the bend is
+    calibrated too; the experiments run without it.
 
     Returns the :class:`~softctl.calibration.CalibrationResult`.
     """
@@ -215,7 +219,7 @@ def calibrate_on_sim_rig(seed: int = 1, duration: float = 100.0, rate: float = 5
     from ..loop import run_loop
     from ..models.extensa import BellowsArm
 
-    rig = SimRig(seed=seed)
+    rig = SimRig(seed=seed, payload_steps=f"{duration / 2:g}:{known_payload:g}" if known_payload else "")
     sensors = [("sim-length", SimLengthEncoder(rig, noise=encoder_noise))]
     if imu:
         sensors.append(("sim-imu", SimIMU(rig)))
@@ -229,8 +233,8 @@ def calibrate_on_sim_rig(seed: int = 1, duration: float = 100.0, rate: float = 5
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(log_path) if log_path is not None else Path(tmp) / "identification.csv"
         run_loop(plant, _Steps(), None, duration=duration, log=path)
-        names = fit or (["area", "rest_length", "radius"] if imu else ["area", "rest_length"])
-        return calibrate_file(BellowsArm(), path, names, correction=True)
+        return calibrate_file(BellowsArm(), path, fit or (["k"] if known_payload else ["none"]),
+                              correction=True)
 
 
 def run_on_sim_rig(name: str, compensate: bool, model, correction=None, seed: int = 1,
@@ -304,7 +308,7 @@ def plot_runs(runs: list[ExperimentRun], path, title: str = "") -> None:
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7, loc="upper left")
         ax_a.set_ylim(-1.2, 0.6)
-        ax_t.set_ylim(0, 4)
+        ax_t.set_ylim(0, 4.6)
         ax_a.set_ylabel("bending-angle error alpha - target (deg)")
         ax_t.set_ylabel("tip error (mm)")
         ax_m.set_ylabel("payload (kg)")
