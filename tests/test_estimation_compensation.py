@@ -42,7 +42,7 @@ def runs():
     for name in ("bending", "length"):
         for comp in (False, True):
             out[name, comp] = run_loaded_experiment(name, LagRig(seed=13), BellowsArm(), comp,
-                                                    phase=10.0, settle=5.0)
+                                                    phase=8.0, settle=4.0)
     return out
 
 
