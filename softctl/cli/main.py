@@ -23,6 +23,7 @@ def _register() -> None:
     from . import models as _models
 
     _models.register(app)
+    from design.cli import register as _design; _design(app)
 
 
 _register()

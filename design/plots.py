@@ -1,0 +1,91 @@
+"""Plots of a study: the Pareto front and the chosen design's workspace (matplotlib, Agg)."""
+from __future__ import annotations
+
+import numpy as np
+
+from softctl.errors import InputError
+
+#: display factor and unit per SI unit (plots only; data stay SI)
+_DISPLAY = {"rad": (180 / np.pi, "deg"), "m": (1e3, "mm"), "m^3": (1e6, "cm^3")}
+
+
+def _axis(problem, metric):
+    unit = problem.metrics[metric].unit
+    f, u = _DISPLAY.get(unit, (1.0, unit))
+    return f, f"{metric} [{u}]"
+
+
+def plot_pareto(result, path=None):
+    """Evaluated designs (infeasible grey, feasible by integer combination), the Pareto
+    front (line) and the chosen design (star), in the first two objectives.
+
+    Returns the figure; writes it to ``path`` if given.
+    """
+    import matplotlib
+
+    if path is not None:
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    study = result.study
+    if len(study.objectives) < 2:
+        raise InputError("a Pareto plot needs at least two objectives")
+    problem = study.problem()
+    (mx, _), (my, _) = study.objectives[:2]
+    fx, lx = _axis(problem, mx)
+    fy, ly = _axis(problem, my)
+    rows = result.rows
+    fig, ax = plt.subplots(figsize=(8, 6))
+    bad = [r for r in rows if not r["feasible"]]
+    if bad:
+        ax.scatter([r[mx] * fx for r in bad], [r[my] * fy for r in bad], s=6, c="0.8",
+                   label=f"infeasible ({len(bad)})")
+    names = study.integer_names
+    combos = sorted({tuple(r[n] for n in names) for r in rows if r["feasible"]})
+    cmap = plt.get_cmap("viridis", max(len(combos), 2))
+    for c, combo in enumerate(combos):
+        sel = [r for r in rows if r["feasible"] and tuple(r[n] for n in names) == combo]
+        grid = [r for r in sel if r["source"] == "grid"]
+        nlp = [r for r in sel if r["source"] == "nlp"]
+        label = ", ".join(f"{n}={v}" for n, v in zip(names, combo)) or "designs"
+        ax.scatter([r[mx] * fx for r in grid], [r[my] * fy for r in grid], s=10, color=cmap(c),
+                   alpha=0.45, label=label)
+        ax.scatter([r[mx] * fx for r in nlp], [r[my] * fy for r in nlp], s=26, color=cmap(c),
+                   marker="^", edgecolors="k", linewidths=0.4)
+    ax.scatter([], [], s=10, c="0.5", label="grid stage (dots)")
+    ax.scatter([], [], s=26, c="0.5", marker="^", edgecolors="k", label="NLP solutions (triangles)")
+    par = result.pareto_rows()
+    if par:
+        ax.plot([r[mx] * fx for r in par], [r[my] * fy for r in par], "r-", lw=1.5, zorder=5,
+                label=f"Pareto front ({len(par)})")
+    if result.chosen is not None:
+        ch = rows[result.chosen]
+        ax.plot([ch[mx] * fx], [ch[my] * fy], "r*", ms=16, mec="k", zorder=6, label="chosen design")
+    ok = [r for r in rows if r["feasible"]]
+    if ok:   # frame the feasible designs; infeasible ones may lie far outside
+        for setlim, key, f in ((ax.set_xlim, mx, fx), (ax.set_ylim, my, fy)):
+            v = np.array([r[key] * f for r in ok])
+            pad = 0.08 * (np.ptp(v) or abs(v[0]) or 1.0)
+            setlim(v.min() - pad, v.max() + pad)
+    ax.set_xlabel(lx)
+    ax.set_ylabel(ly)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="best", ncol=2)
+    ax.set_title(f"{study.name}: {len(rows)} designs evaluated")
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+    return fig
+
+
+def plot_design_workspace(result, index, path=None):
+    """Tip workspace of design ``rows[index]`` (the model's own sampler and plot)."""
+    if index is None:
+        raise InputError("no feasible design: nothing to plot a workspace of")
+    study = result.study
+    problem = study.problem()
+    ints, cont = result.design_values(index)
+    ws = problem.workspace(ints, cont, samples=3000)
+    desc = ", ".join([f"{k}={v}" for k, v in ints.items()] + [f"{k}={v:.4g}" for k, v in cont.items()])
+    return ws.plot(path, title=f"{study.name}: chosen design ({desc})")
