@@ -275,7 +275,7 @@ def _parse_variables(src, table, cls, grid_default) -> dict[str, Variable]:
             out[name] = Variable(name, vs.kind, (val,))
             continue
         allowed = ("values", "min", "max") if integer else ("min", "max", "grid")
-        _check_keys(src, key.strip("[]"), spec, allowed)
+        _check_keys(src, f"variables.{name}", spec, allowed)
         if integer:
             if "values" in spec:
                 if "min" in spec or "max" in spec:
@@ -333,7 +333,7 @@ def _parse_constraints(src, table, cls) -> dict[str, tuple[float, float]]:
         key = f"[constraints].{m}"
         if not isinstance(spec, dict):
             raise _err(src, f"{key} = {spec!r} must be a table {{ min = ..., max = ... }}")
-        _check_keys(src, key.strip("[]"), spec, ("min", "max"))
+        _check_keys(src, f"constraints.{m}", spec, ("min", "max"))
         if not spec:
             raise _err(src, f"{key} needs min or max")
         lo = _number(src, f"{key}.min", spec["min"]) if "min" in spec else -math.inf
