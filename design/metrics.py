@@ -39,7 +39,7 @@ ExtenSA-type bellows arm (:class:`ExtensaDesign`)
   maximum-bend corner poses (both ties ``k = floor(n/2)`` and ``ceil(n/2)`` for
   odd ``n``; the smaller capacity counts). ``alpha'`` comes from the model's exact
   eq. 19 (``payload_model="exact"``); the capacity is a 1-D root find on top of
-  it (bracketed bisection, batched). In the NLP the payload is a decision
+  it (bracketed Illinois regula falsi, batched). In the NLP the payload is a decision
   variable ``m`` with the smooth constraints ``|b'(m)|^2 >= (1 - loss)^2 |b(0)|^2``
   at those poses, so maximising ``m`` gives the same capacity with exact gradients.
 * ``axial_stiffness`` (N/m): payload weight over the elongation it causes at the
@@ -68,6 +68,10 @@ Margins (feasible when >= 0):
   ``length_max_margin = length_max - l(all p_max)``: the pressure limits never
   drive the arm beyond its mechanical length limits (the model's ``length_min``
   and ``length_max``; a study overrides them in ``[params]``).
+* ``curl_margin = pi - max_bending`` (rad): beyond half a turn the constant-curvature
+  arc curls back through the base and eq. 19 has several solutions (checked against
+  the full force balance :func:`softctl.models.extensa.equilibrium`: the capacity
+  agrees to 1e-15 below 180 deg and not beyond), so such designs are infeasible.
 * Pressure limits: every metric is evaluated at pressures inside
   ``[p_min, p_max]`` only, so no design is credited with a pose it cannot reach.
 """
@@ -163,6 +167,7 @@ class ExtensaDesign(DesignProblem):
     }
     margins = {
         "fit_margin": "m",
+        "curl_margin": "rad",
         "length_min_margin": "m",
         "length_max_margin": "m",
     }
@@ -237,6 +242,7 @@ class ExtensaDesign(DesignProblem):
                        + 2 * self.opts["plate_areal_density"] * math.pi * (pv.radius + d_out / 2) ** 2)
         out["fit_margin"] = (2 * pv.radius * math.sin(math.pi / n)
                              - (d_out + self.opts["bellows_gap"]))
+        out["curl_margin"] = math.pi - out["max_bending"]
         out["length_min_margin"] = poses[0]["length"] - params.length_min
         out["length_max_margin"] = params.length_max - poses[n]["length"]
         return out, (params, pv, poses)
@@ -272,32 +278,59 @@ class ExtensaDesign(DesignProblem):
         out["payload_capacity"] = cap
         return {k: np.broadcast_to(np.asarray(v, float), (batch,)).copy() for k, v in out.items()}
 
-    def _capacity(self, params, pv, P, pose, batch, iters: int = 60):
-        """Bisection for ``1 - alpha'(m)/alpha = loss`` (alpha' decreases with m)."""
-        target = (1 - self.opts["payload_loss"]) ** 2
+    def _capacity(self, params, pv, P, pose, batch, iters: int = 40):
+        """Root of ``|b'(m)|^2 / |b(0)|^2 = (1 - loss)^2`` in ``m`` (the ratio decreases with m).
+
+        Bracketed from the eq. 20 estimate (widened until it brackets), then the
+        Illinois variant of regula falsi, vectorised over the batch; it stops when every
+        design's residual is below 1e-14 or its step below 1e-14 relative (superlinear:
+        about ten evaluations).
+        """
+        from softctl.models.extensa import extensa_equations
+
+        t = self.opts["payload_loss"]
+        target = (1 - t) ** 2
         n = params.n_bellows
         c1 = n * pv.stiffness * pv.radius / (2 * pv.area)
-        t = self.opts["payload_loss"]
-        # eq. 20 estimate as the bracket's centre
         m0 = 2 * c1 * pv.area * pv.radius * t / ((1 - t) * pv.gravity * pose["length"])
         m0 = np.broadcast_to(np.asarray(m0, float), (batch,)).copy()
+        b0 = pose["bend"]
+        free2 = b0[0] ** 2 + b0[1] ** 2
+        # eq. 19 has one solution only below half a turn (see curl_margin); the
+        # iteration's stopping test ignores the designs beyond it
+        valid = np.broadcast_to(free2 < math.pi ** 2, (batch,))
+
+        def f(m):
+            b = extensa_equations(NUMPY, P, pv, payload=m, payload_model="exact")["bend"]
+            return np.broadcast_to((b[0] ** 2 + b[1] ** 2) / free2 - target, (batch,))
+
         lo, hi = m0 / 2, m0 * 2
-
-        def ratio(m):
-            return np.broadcast_to(self._loss_ratio2(NUMPY, params, pv, P, m), (batch,))
-
-        for _ in range(60):   # widen until bracketed (ratio(lo) >= target >= ratio(hi))
-            bad_lo, bad_hi = ratio(lo) < target, ratio(hi) > target
+        flo, fhi = f(lo), f(hi)
+        for _ in range(60):   # widen until bracketed: f(lo) >= 0 >= f(hi)
+            bad_lo, bad_hi = flo < 0, fhi > 0
             if not (bad_lo.any() or bad_hi.any()):
                 break
             lo = np.where(bad_lo, lo / 4, lo)
             hi = np.where(bad_hi, hi * 4, hi)
+            flo, fhi = np.where(bad_lo, f(lo), flo), np.where(bad_hi, f(hi), fhi)
+        side = np.zeros(batch)
+        c = 0.5 * (lo + hi)
         for _ in range(iters):
-            mid = 0.5 * (lo + hi)
-            ok = ratio(mid) >= target
-            lo = np.where(ok, mid, lo)
-            hi = np.where(ok, hi, mid)
-        return 0.5 * (lo + hi)
+            denom = fhi - flo
+            prev = c
+            c = np.where(denom != 0, (lo * fhi - hi * flo) / np.where(denom != 0, denom, 1.0), lo)
+            fc = f(c)
+            done = (np.abs(fc) < 1e-14) | (np.abs(c - prev) < 1e-14 * c) | ~valid
+            if done.all():
+                break
+            left = fc >= 0
+            lo, flo_new = np.where(left, c, lo), np.where(left, fc, flo)
+            hi, fhi_new = np.where(left, hi, c), np.where(left, fhi, fc)
+            # Illinois: the end kept twice in a row gets its residual halved
+            fhi = np.where(left & (side == 1), fhi_new / 2, fhi_new)
+            flo = np.where(~left & (side == -1), flo_new / 2, flo_new)
+            side = np.where(left, 1.0, -1.0)
+        return c
 
     # -- CasADi --------------------------------------------------------------------------
     def symbolic(self, ints: dict[str, int], values: dict[str, Any], payload=None) -> dict[str, Any]:

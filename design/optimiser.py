@@ -62,8 +62,9 @@ def violations(study, problem, metrics: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def _margin_scale(name: str) -> float:
-    # margins are lengths (m) or areas (m^2); judge them relative to 1 mm / 1 mm^2
-    return 1e-3 if not name.startswith("validity") else 1e-6
+    # margins are lengths (m), areas (m^2) or angles (rad); judged relative to
+    # 1 mm, 1 mm^2 and 1 mrad
+    return 1e-6 if name.startswith("validity") else 1e-3
 
 
 def is_feasible(study, problem, metrics) -> np.ndarray:

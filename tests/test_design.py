@@ -109,12 +109,35 @@ def test_payload_capacity_meets_the_loss_threshold_in_the_model(n, R, A):
     assert caps["payload_capacity"][1] > caps["payload_capacity"][0]
 
 
+def test_payload_capacity_against_full_force_balance(rng):
+    """Random designs: at the capacity the model's general force balance (``equilibrium``,
+    Newton on the per-bellows forces, an implementation independent of eq. 19's closed
+    form) loses exactly ``payload_loss`` of the bending; designs past half a turn are
+    flagged infeasible by ``curl_margin``."""
+    from softctl.models.extensa import equilibrium
+
+    pb = problem()
+    for n in (3, 6, 8):
+        R, A = rng.uniform(0.05, 0.2, 40), rng.uniform(1e-3, 4e-3, 40)
+        m = pb.numeric({"n_bellows": n}, {"radius": R, "area": A})
+        np.testing.assert_allclose(m["curl_margin"], math.pi - m["max_bending"], rtol=1e-15)
+        for i in np.flatnonzero(m["curl_margin"] > 0):
+            p = BASE.replace(n_bellows=n, radius=float(R[i]), area=float(A[i]))
+            losses = []
+            for kk in sorted({n // 2, n - n // 2}):
+                P = np.array([p.p_max if j < kk else p.p_min for j in range(n)])
+                a0 = equilibrium(p, P)["alpha"]
+                losses.append(1 - equilibrium(p, P, payload=m["payload_capacity"][i])["alpha"] / a0)
+            assert abs(max(losses) - 0.1) < 1e-9
+
+
 # ----------------------------------------------------------------------------------
 # CasADi gradients of the metrics against finite differences of the numeric metrics
 # ----------------------------------------------------------------------------------
 
 NLP_METRICS = ["max_bending", "reach", "lateral_reach", "length_min", "length_max", "axial_stiffness",
-               "bending_stiffness", "mass", "fit_margin", "length_min_margin", "length_max_margin"]
+               "bending_stiffness", "mass", "fit_margin", "curl_margin", "length_min_margin",
+               "length_max_margin"]
 
 
 @pytest.mark.parametrize("n", [4, 6, 7])
