@@ -17,7 +17,8 @@ A *design problem* (one class per model type) declares
 * tunable settings of the metric definitions (:attr:`DesignProblem.settings`),
 
 and evaluates them with :meth:`DesignProblem.numeric` (numpy, batched) and
-:meth:`DesignProblem.symbolic` (CasADi).
+:meth:`DesignProblem.symbolic` (CasADi). Problems: :class:`ExtensaDesign` (below) and
+:class:`FoldableDesign` (see its docstring).
 
 ExtenSA-type bellows arm (:class:`ExtensaDesign`)
 -------------------------------------------------
@@ -367,6 +368,208 @@ class ExtensaDesign(DesignProblem):
         return self.model(ints, values).sample_workspace(samples=n, seed=seed)
 
 
+# --------------------------------------------------------------------------------------
+# foldable module
+# --------------------------------------------------------------------------------------
+
+#: numpy under another name: the foldable model refuses (raises) a call in which any
+#: sample breaks D <= a^2, which would sink a whole batch of designs for one bad one;
+#: under this name it computes every design and the validity margin flags the bad ones
+#: (the model's documented behaviour for non-numpy backends, NaN beyond the limit).
+_BATCH = None
+
+
+def _batch_ops():
+    global _BATCH
+    if _BATCH is None:
+        from types import SimpleNamespace
+
+        _BATCH = SimpleNamespace(**{**vars(NUMPY), "name": "numpy-design-batch"})
+    return _BATCH
+
+
+class FoldableDesign(DesignProblem):
+    """Design problem of the foldable module (model ``foldable``, paper 000).
+
+    Three bellows at the corners of an equilateral triangle of side ``a = sqrt(3) R``
+    (``R``: installation radius, the distance of each bellows axis from the centroid),
+    ``N`` slices, a straight arm of deployed length ``L_full`` that folds to
+    ``L_empty = arm_fold_ratio * L_full``. The bellows' inner (pressurised) diameter is
+    ``diameter`` (or ``area = pi d^2 / 4``), the outer one ``outer_diameter_ratio`` times it
+    (default 0.05/0.0488, Table 1). Metrics over the 8 corners of the pressure box
+    ``[p_min, p_max]^3``, from :func:`softctl.models.foldable.foldable_equations`:
+
+    * ``reach`` (m): largest distance of the arm tip from the base centroid (deployed arm);
+    * ``lateral_reach`` (m): largest distance of the tip from the module axis (the size of
+      the hexagonal workspace of section 3.3; its vertices are corners of the box);
+    * ``max_bending`` (rad): largest top-plate tilt ``N theta``;
+    * ``deployed_length`` / ``stowed_length`` (m): unpressurised module length with the arm
+      inflated / evacuated, ``N T + L_full`` / ``N T + L_empty`` (``T`` = slice height);
+      ``fold_ratio`` = stowed / deployed;
+    * ``axial_stiffness`` (N/m): the force ``3 S dP`` of a uniform pressure step over the
+      tip's rise, from the model's straight poses at ``p_min`` and ``p_max`` (= 3 k / N);
+    * ``bending_stiffness`` (N m/rad): the slice's bending moment ``W = R_2 L_2`` (the
+      model's lateral force on bellows B times its length, eq. 12) over the top-plate tilt,
+      at the one-bellows corner (= 1 / (1.5 N M), M of eq. 6);
+    * ``mass`` (kg): ``3 N sigma_b pi d_out L0 + (N + 1) sigma_p (sqrt(3)/4)(a + d_out)^2
+      + lambda_arm L_full``: bellows walls, triangular plates that clear the bellows, and
+      the arm. The paper gives no masses; the default densities (1.0 kg/m^2, 2.0 kg/m^2,
+      0.2 kg/m) are assumptions for relative comparisons;
+    * ``workspace_volume`` (m^3): convex hull of the sampled workspace (Pareto designs only).
+
+    Margins: ``validity_margin = min over the corners of (a^2 - D)`` (m^2, the paper's
+    validity condition, the model's ``margin`` output); ``fit_margin = a - (d_out + gap)``
+    (m): neighbouring bellows axes are ``a = 2 R sin(pi/3)`` apart, the same formula as the
+    bellows arm's with ``n = 3``.
+    """
+
+    model = "foldable"
+    variables = {
+        "n_bellows": VariableSpec("n_bellows", "int", "-", "number of bellows (exactly 3)", 3),
+        "radius": VariableSpec("radius", "float", "m", "installation radius R, side a = sqrt(3) R", 0.0),
+        "n_slices": VariableSpec("n_slices", "int", "-", "number of slices N (>= 1)", 1),
+        "diameter": VariableSpec("diameter", "float", "m", "inner bellows diameter d_in", 0.0),
+        "area": VariableSpec("area", "float", "m^2", "pressurised area S = pi d_in^2 / 4", 0.0),
+        "rest_length": VariableSpec("rest_length", "float", "m", "slice rest length L0", 0.0),
+        "stiffness": VariableSpec("stiffness", "float", "N/m", "spring rate k of one slice", 0.0),
+        "arm_length": VariableSpec("arm_length", "float", "m", "deployed straight-arm length L_full", 0.0),
+    }
+    exclusive = (("area", "diameter"),)
+    metrics = {
+        "reach": MetricSpec("reach", "m", "largest tip distance from the base centroid"),
+        "lateral_reach": MetricSpec("lateral_reach", "m", "largest tip distance from the axis"),
+        "max_bending": MetricSpec("max_bending", "rad", "largest top-plate tilt"),
+        "deployed_length": MetricSpec("deployed_length", "m", "module length, arm inflated"),
+        "stowed_length": MetricSpec("stowed_length", "m", "module length, arm folded"),
+        "fold_ratio": MetricSpec("fold_ratio", "-", "stowed / deployed length"),
+        "axial_stiffness": MetricSpec("axial_stiffness", "N/m", "axial force per tip rise"),
+        "bending_stiffness": MetricSpec("bending_stiffness", "N m/rad", "moment per top-plate tilt"),
+        "mass": MetricSpec("mass", "kg", "mass estimate: bellows, plates, arm"),
+        "workspace_volume": MetricSpec("workspace_volume", "m^3",
+                                       "convex-hull volume of the sampled tip workspace", nlp=False),
+    }
+    margins = {"validity_margin": "m^2", "fit_margin": "m"}
+    settings = {
+        "bellows_gap": (0.0, "m", "clearance between neighbouring bellows"),
+        "outer_diameter_ratio": (0.05 / 0.0488, "-", "outer over inner bellows diameter"),
+        "arm_fold_ratio": (0.2 / 0.442, "-", "folded over deployed straight-arm length"),
+        "bellows_areal_density": (1.0, "kg/m^2", "mass per wall area of a bellows slice"),
+        "plate_areal_density": (2.0, "kg/m^2", "mass per area of one constraint plate"),
+        "arm_linear_density": (0.2, "kg/m", "mass per length of the straight arm"),
+        "workspace_samples": (600, "-", "pressure samples of workspace_volume"),
+    }
+
+    @classmethod
+    def default_params(cls):
+        from softctl.models.foldable import FoldableParams
+
+        return FoldableParams()
+
+    def defaults(self):
+        b = self.base
+        return {"n_bellows": 3, "n_slices": b.n_slices, "radius": b.side / math.sqrt(3),
+                "diameter": b.d_in, "rest_length": b.rest_length, "stiffness": b.stiffness,
+                "arm_length": b.arm_length_full}
+
+    def arm_params(self, ints):
+        n_b = int(ints.get("n_bellows", 3))
+        if n_b != 3:
+            raise GeometryError(f"n_bellows = {n_b}: the foldable module has exactly 3 bellows")
+        return self.base.replace(n_slices=int(ints.get("n_slices", self.base.n_slices)))
+
+    def _view(self, ops, params, values):
+        over = {}
+        if "radius" in values:
+            over["side"] = math.sqrt(3) * values["radius"]
+        d = values.get("diameter")
+        if "area" in values:
+            d = ops.sqrt(4 * values["area"] / math.pi)
+        if d is not None:
+            over["d_in"] = d
+            over["d_out"] = self.opts["outer_diameter_ratio"] * d
+        for k in ("rest_length", "stiffness"):
+            if k in values:
+                over[k] = values[k]
+        full = values.get("arm_length", params.arm_length_full)
+        over.update(arm_length_full=full, arm_length=full,
+                    arm_length_empty=self.opts["arm_fold_ratio"] * full)
+        return params.view(**over)
+
+    def _common(self, ops, ints, values):
+        from softctl.models.foldable import foldable_equations
+
+        params = self.arm_params(ints)
+        pv = self._view(ops, params, values)
+        lo, hi = params.p_min, params.p_max
+        corners = [[hi if (c >> i) & 1 else lo for i in range(3)] for c in range(8)]
+        eq_ops = _batch_ops() if ops.name == "numpy" else ops
+        poses = [foldable_equations(eq_ops, P, pv) for P in corners]
+        fmax, fmin = _reduce_max(ops), _reduce_min(ops)
+        n = params.n_slices
+        tips = [q["tip"] for q in poses]
+        bent = poses[1:7]
+        out = {
+            "reach": ops.sqrt(fmax([t[0] ** 2 + t[1] ** 2 + t[2] ** 2 for t in tips])),
+            "lateral_reach": ops.sqrt(fmax([q["tip"][0] ** 2 + q["tip"][1] ** 2 for q in bent])),
+            "max_bending": ops.sqrt(fmax([q["bend"][0] ** 2 + q["bend"][1] ** 2 for q in bent])),
+            "deployed_length": n * pv.slice_height + pv.arm_length_full,
+            "stowed_length": n * pv.slice_height + pv.arm_length_empty,
+        }
+        out["fold_ratio"] = out["stowed_length"] / out["deployed_length"]
+        s_area = math.pi * pv.d_in * pv.d_in / 4
+        out["axial_stiffness"] = 3 * s_area * (hi - lo) / (poses[7]["tip"][2] - poses[0]["tip"][2])
+        one = poses[1]    # bellows 1 alone at p_max
+        moment = one["lateral_force"][1] * (pv.rest_length + one["elongations"][1])
+        out["bending_stiffness"] = moment / ops.sqrt(one["bend"][0] ** 2 + one["bend"][1] ** 2)
+        a = pv.side
+        out["mass"] = (3 * n * self.opts["bellows_areal_density"] * math.pi * pv.d_out * pv.rest_length
+                       + (n + 1) * self.opts["plate_areal_density"] * (math.sqrt(3) / 4) * (a + pv.d_out) ** 2
+                       + self.opts["arm_linear_density"] * pv.arm_length_full)
+        out["validity_margin"] = fmin([q["margin"] for q in poses])
+        out["fit_margin"] = a - (pv.d_out + self.opts["bellows_gap"])
+        return out, (params, pv, poses)
+
+    def numeric(self, ints, values):
+        """Metrics and margins of a batch of designs (arrays of shape (batch,)); designs
+        outside the model's validity get NaN metrics and a negative ``validity_margin``."""
+        vals = {k: np.asarray(v, float) for k, v in values.items()}
+        batch = max([v.size for v in vals.values()] + [1])
+        with np.errstate(invalid="ignore"):
+            out, _ = self._common(NUMPY, ints, vals)
+        return {k: np.broadcast_to(np.asarray(v, float), (batch,)).copy() for k, v in out.items()}
+
+    def symbolic(self, ints, values, payload=None):
+        """CasADi expressions of the metrics and margins (no payload metric here)."""
+        out, _ = self._common(CASADI, ints, values)
+        return out
+
+    def model(self, ints, values):
+        from softctl.models.foldable import FoldableModule
+
+        params = self.arm_params(ints)
+        v = {k: float(x) for k, x in values.items()}
+        pv = self._view(NUMPY, params, v)
+        fields = ("side", "d_in", "d_out", "rest_length", "stiffness", "arm_length_full",
+                  "arm_length", "arm_length_empty")
+        over = {k: float(getattr(pv, k)) for k in fields}
+        # arm_length_full first: the model checks arm_length <= arm_length_full
+        return FoldableModule(params.replace(arm_length=0.0).replace(**over))
+
+    def workspace(self, ints, values, samples=None, seed=0):
+        n = int(samples if samples is not None else self.opts["workspace_samples"])
+        return self.model(ints, values).sample_workspace(samples=n, seed=seed)
+
+
+def _reduce_min(ops):
+    def fmin(items):
+        items = list(items)
+        m = items[0]
+        for x in items[1:]:
+            m = ops.fmin(m, x)
+        return m
+    return fmin
+
+
 def _reduce_max(ops):
     def fmax(items):
         items = list(items)
@@ -388,7 +591,7 @@ def workspace_volume(ws) -> float:
 
 
 #: model name -> design problem class
-PROBLEMS: dict[str, type[DesignProblem]] = {"extensa": ExtensaDesign}
+PROBLEMS: dict[str, type[DesignProblem]] = {"extensa": ExtensaDesign, "foldable": FoldableDesign}
 
 
 def problem_class(model: str) -> type[DesignProblem]:

@@ -163,11 +163,12 @@ def _nlp_stage(study, problem, combo, fixed, grid, gmetrics) -> list[dict]:
     k = len(objs)
     sgn = np.array([1.0 if s == "max" else -1.0 for _, s in objs])
     viol = violations(study, problem, gmetrics)
+    viol = np.where(np.isnan(viol), np.inf, viol)      # NaN: outside the model's validity
     feas = viol <= FEAS_TOL
     ref = feas if feas.any() else np.ones_like(feas)
-    scale = np.array([max(float(np.max(np.abs(gmetrics[m][ref]))), 1e-12) for m, _ in objs])
+    scale = np.array([_finite_max(np.abs(gmetrics[m][ref]), 1e-12) for m, _ in objs])
     uses_payload = "payload_capacity" in study.metric_names
-    m_scale = max(float(np.max(gmetrics["payload_capacity"][ref])), 1e-3) if uses_payload else 1.0
+    m_scale = _finite_max(gmetrics["payload_capacity"][ref], 1e-3) if uses_payload else 1.0
 
     z = ca.SX.sym("z", nz)
     zm = ca.SX.sym("zm", 1 if uses_payload else 0)
@@ -271,6 +272,12 @@ def _nlp_stage(study, problem, combo, fixed, grid, gmetrics) -> list[dict]:
     metrics = problem.numeric(combo, values)
     feas_n = is_feasible(study, problem, metrics)
     return _rows(study, combo, values, metrics, feas_n, "nlp", statuses)
+
+
+def _finite_max(x, floor):
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    return max(float(x.max()), floor) if x.size else 1.0
 
 
 # --------------------------------------------------------------------------------------

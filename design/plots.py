@@ -40,7 +40,7 @@ def plot_pareto(result, path=None):
     if bad:
         ax.scatter([r[mx] * fx for r in bad], [r[my] * fy for r in bad], s=6, c="0.8",
                    label=f"infeasible ({len(bad)})")
-    names = study.integer_names
+    names = [n for n in study.integer_names if study.variables[n].free]
     combos = sorted({tuple(r[n] for n in names) for r in rows if r["feasible"]})
     cmap = plt.get_cmap("viridis", max(len(combos), 2))
     for c, combo in enumerate(combos):
@@ -87,5 +87,6 @@ def plot_design_workspace(result, index, path=None):
     problem = study.problem()
     ints, cont = result.design_values(index)
     ws = problem.workspace(ints, cont, samples=3000)
-    desc = ", ".join([f"{k}={v}" for k, v in ints.items()] + [f"{k}={v:.4g}" for k, v in cont.items()])
+    desc = ", ".join([f"{k}={v}" for k, v in ints.items() if study.variables[k].free]
+                     + [f"{k}={cont[k]:.4g}" for k in study.free_names])
     return ws.plot(path, title=f"{study.name}: chosen design ({desc})")

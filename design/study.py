@@ -18,8 +18,8 @@ Format (SI units; see ``design/studies/`` for complete examples)::
     max_bending = "max"
     payload_capacity = "max"
 
-    [constraints]                     # metric = { min = ..., max = ... } (either or both)
-    mass = { max = 1.5 }
+    [constraints]                     # metric = { min = ..., max = ... } (either or both);
+    mass = { max = 1.5 }              # built-in margins (>= 0 always) may be tightened too
 
     [params]                          # fixed model parameters (names as in `softctl models`)
     length_max = 0.55
@@ -326,7 +326,8 @@ def _parse_objectives(src, table, cls) -> list[tuple[str, str]]:
 
 
 def _parse_constraints(src, table, cls) -> dict[str, tuple[float, float]]:
-    usable = [m for m, s in cls.metrics.items() if s.nlp]
+    # any metric with a CasADi form, and the built-in margins (to tighten them)
+    usable = [m for m, s in cls.metrics.items() if s.nlp] + list(cls.margins)
     _check_keys(src, "constraints", table, usable)
     out = {}
     for m, spec in table.items():
