@@ -79,7 +79,7 @@ def run_cmd(
                f"{sum(r['feasible'] for r in result.rows)} feasible, "
                f"{len(result.pareto)} on the Pareto front ({result.elapsed:.1f} s, {result.executor})")
     names = [m for m, _ in s.objectives]
-    var = s.integer_names + s.free_names
+    var = [n for n in s.integer_names if s.variables[n].free] + s.free_names
     typer.echo("  " + "  ".join(f"{c:>16}" for c in var + names))
     for r in result.pareto_rows():
         mark = " *" if result.rows.index(r) == result.chosen else ""

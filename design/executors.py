@@ -32,9 +32,9 @@ def run_tasks(fn: Callable, args: Sequence[tuple], executor: str = "local", work
         raise InputError("--scheduler needs --executor dask")
     total = len(args)
     tick = progress or (lambda done, tot: None)
-    tick(0, total)
     if executor == "dask":
         return _run_dask(fn, args, workers, scheduler, tick)
+    tick(0, total)
     if workers == 1 or total <= 1:
         out = []
         for i, a in enumerate(args):
@@ -74,6 +74,7 @@ def _run_dask(fn, args, workers, scheduler, tick):
             client = Client(cluster)
             where = f"dask LocalCluster ({workers} workers)"
         try:
+            tick(0, len(args))
             futs = client.map(fn, *zip(*args), pure=False)
             index = {f.key: i for i, f in enumerate(futs)}
             results: list[Any] = [None] * len(args)
