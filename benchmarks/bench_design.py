@@ -13,6 +13,8 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import os
 import time
 
 import numpy as np
@@ -68,9 +70,16 @@ def main(argv=None):
 
     if args.no_dask:
         return
+    import warnings
+
     from distributed import LocalCluster
 
-    import dataclasses
+    # two clusters run side by side (interleaved timing); their schedulers' HTTP health
+    # endpoints (dashboard off) share the default port 8787 on 127.0.0.1, and the second
+    # one moving to another port is expected here
+    warnings.filterwarnings("ignore", message="Port .* is already in use")
+
+    from design.optimiser import evaluate_combination
 
     # the default study, and a heavier variant (finer grid, 4x the epsilon levels) in
     # which the per-task work outweighs the scheduling overhead
@@ -80,15 +89,35 @@ def main(argv=None):
                    "radius": dataclasses.replace(study.variables["radius"], grid=30),
                    "area": dataclasses.replace(study.variables["area"], grid=30)})
     for label, st in (("default study", study), ("heavy variant", heavy)):
-        times = {}
-        for nw in (1, 2):
-            with LocalCluster(n_workers=nw, threads_per_worker=1, processes=True, host="127.0.0.1",
-                              dashboard_address=None) as cluster:
-                run_study(st, executor="dask", scheduler=cluster.scheduler_address)   # warm the workers
-                times[nw], _ = timed(lambda: run_study(st, executor="dask",
-                                                       scheduler=cluster.scheduler_address), args.repeat)
-            print(f"dask LocalCluster, {label}, {nw} worker(s): {times[nw]:6.2f} s")
-        print(f"dask speed-up 1 -> 2 workers, {label}: {times[1] / times[2]:.2f}x")
+        # task sizes, serial: the best a 2-worker schedule of these tasks can do
+        sizes = []
+        cpu0, wall0 = os.times(), time.perf_counter()
+        for combo in st.integer_combinations():
+            t0 = time.perf_counter()
+            evaluate_combination(st, combo)
+            sizes.append(time.perf_counter() - t0)
+        cpu1 = os.times()
+        share = (cpu1.user + cpu1.system - cpu0.user - cpu0.system) / (time.perf_counter() - wall0)
+        loads = [0.0, 0.0]
+        for t in sorted(sizes, reverse=True):      # longest-task-first onto 2 workers
+            loads[loads.index(min(loads))] += t
+        print(f"{label}: {len(sizes)} tasks, serial {sum(sizes):.2f} s, longest {max(sizes):.2f} s; "
+              f"ideal 2-worker speed-up {sum(sizes) / max(loads):.2f}x; this process got "
+              f"{share:.2f} of a core (other load on the machine)")
+        with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                          dashboard_address=None) as c1, \
+                LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                             dashboard_address=None) as c2:
+            best = {1: float("inf"), 2: float("inf")}
+            for c in (c1, c2):                                      # warm the workers
+                run_study(st, executor="dask", scheduler=c.scheduler_address)
+            for _ in range(args.repeat):                            # interleaved, best of
+                for nw, c in ((1, c1), (2, c2)):
+                    t, _ = timed(lambda: run_study(st, executor="dask", scheduler=c.scheduler_address), 1)
+                    best[nw] = min(best[nw], t)
+        print(f"dask LocalCluster, {label}: 1 worker {best[1]:.2f} s, 2 workers {best[2]:.2f} s, "
+              f"speed-up {best[1] / best[2]:.2f}x  (load average {os.getloadavg()[0]:.1f} on "
+              f"{os.cpu_count()} cores)")
 
 
 if __name__ == "__main__":
