@@ -89,4 +89,8 @@ def plot_design_workspace(result, index, path=None):
     ws = problem.workspace(ints, cont, samples=3000)
     desc = ", ".join([f"{k}={v}" for k, v in ints.items() if study.variables[k].free]
                      + [f"{k}={cont[k]:.4g}" for k in study.free_names])
-    return ws.plot(path, title=f"{study.name}: chosen design ({desc})")
+    model = problem.model(ints, cont)
+    overlay, label = (model.workspace_overlay() if hasattr(model, "workspace_overlay")
+                      else (None, ""))
+    return ws.plot(path, overlay_xy=overlay, overlay_label=label,
+                   title=f"{study.name}: chosen design ({desc})")
