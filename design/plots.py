@@ -90,7 +90,9 @@ def plot_design_workspace(result, index, path=None):
     desc = ", ".join([f"{k}={v}" for k, v in ints.items() if study.variables[k].free]
                      + [f"{k}={cont[k]:.4g}" for k in study.free_names])
     model = problem.model(ints, cont)
-    overlay, label = (model.workspace_overlay() if hasattr(model, "workspace_overlay")
-                      else (None, ""))
+    overlay, label = None, ""
+    if hasattr(model, "workspace_overlay"):     # foldable: the hexagon's vertex poses
+        overlay, _ = model.workspace_overlay()
+        label = "tips at the Table 2 vertex pressure sets (p_min / p_max)"
     return ws.plot(path, overlay_xy=overlay, overlay_label=label,
                    title=f"{study.name}: chosen design ({desc})")
