@@ -121,9 +121,26 @@ class DesignProblem:
     exclusive: ClassVar[tuple[tuple[str, ...], ...]] = ()
 
     def __init__(self, base_params, settings: dict[str, float] | None = None):
+        from softctl.errors import ParameterError
+
         self.base = base_params
         self.opts = {k: v[0] for k, v in self.settings.items()}
+        bad = sorted(set(settings or {}) - set(self.opts))
+        if bad:
+            raise ParameterError(f"unknown setting {bad[0]!r} of {type(self).__name__}; "
+                                 f"allowed: {', '.join(self.settings)}")
         self.opts.update(settings or {})
+
+    def check_names(self, ints: dict, values: dict) -> None:
+        """Refuse misspelt variable names (a typo must not silently fall back to a default)."""
+        from softctl.errors import ParameterError
+
+        for name, kind in [(n, "int") for n in ints] + [(n, "float") for n in values]:
+            spec = self.variables.get(name)
+            if spec is None or spec.kind != kind:
+                allowed = [n for n, v in self.variables.items() if v.kind == kind]
+                raise ParameterError(f"unknown {'integer' if kind == 'int' else 'continuous'} "
+                                     f"design variable {name!r}; allowed: {', '.join(allowed)}")
 
     @classmethod
     def default_params(cls):  # pragma: no cover - overridden
@@ -212,6 +229,7 @@ class ExtensaDesign(DesignProblem):
         """Everything but the payload capacity: ``(dict of scalar-likes, (params, view, poses))``."""
         from softctl.models.extensa import extensa_equations, solve_wrench
 
+        self.check_names(ints, values)
         params = self.arm_params(ints)
         pv = self._view(ops, params, values)
         n = params.n_bellows
@@ -498,6 +516,7 @@ class FoldableDesign(DesignProblem):
     def _common(self, ops, ints, values):
         from softctl.models.foldable import foldable_equations
 
+        self.check_names(ints, values)
         params = self.arm_params(ints)
         pv = self._view(ops, params, values)
         lo, hi = params.p_min, params.p_max

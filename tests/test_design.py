@@ -398,3 +398,14 @@ def test_local_process_pool_matches_in_process(tmp_path):
                 assert rb[k] == pytest.approx(v, rel=1e-12, abs=1e-15), k
             else:
                 assert rb[k] == v, k
+
+
+def test_misspelt_names_are_not_silently_ignored():
+    from softctl.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="payload_los.*payload_loss"):
+        ExtensaDesign(BASE, {"payload_los": 0.2})
+    with pytest.raises(ParameterError, match="radious.*radius"):
+        problem().numeric({"n_bellows": 6}, {"radious": 0.1})
+    with pytest.raises(ParameterError, match="n_belows.*n_bellows"):
+        problem().numeric({"n_belows": 6}, {"radius": 0.1})
