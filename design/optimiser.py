@@ -292,7 +292,8 @@ class StudyResult:
     ----------
     study : the :class:`~design.study.Study`
     rows : one dict per evaluated design (variables in SI units, metrics, margins,
-        ``feasible``, ``source`` "grid"/"nlp", ``status`` of the NLP solve, ``pareto``)
+        ``feasible``, ``source`` "grid"/"nlp", ``status`` of the NLP solve, ``pareto``);
+        ``workspace_volume`` is computed for the Pareto designs only (NaN elsewhere)
     pareto : indices into ``rows`` of the Pareto set, sorted by the primary objective
     chosen : index into ``rows`` of the chosen (knee) design, or None if nothing is feasible
     elapsed : wall time of the run, s
