@@ -270,8 +270,10 @@ def _parse_variables(src, table, cls, grid_default) -> dict[str, Variable]:
         if not isinstance(spec, dict):
             val = _number(src, key, spec, integer)
             if val < vs.minimum or (not integer and val <= 0):
-                raise _err(src, f"{key} = {spec!r} is below the allowed minimum "
-                                f"{vs.minimum:g} {vs.unit}".rstrip())
+                unit = "" if vs.unit == "-" else f" {vs.unit}"
+                if integer:
+                    raise _err(src, f"{key} = {spec!r} is below the allowed minimum {vs.minimum:g}")
+                raise _err(src, f"{key} = {spec!r} must be > {vs.minimum:g}{unit}")
             out[name] = Variable(name, vs.kind, (val,))
             continue
         allowed = ("values", "min", "max") if integer else ("min", "max", "grid")

@@ -293,6 +293,8 @@ HEAD = '[study]\nname = "t"\nmodel = "extensa"\n[objectives]\nmax_bending = "max
      ["[objectives].bend", "max_bending", "payload_capacity"]),
     (HEAD + "[variables]\nn_bellows = { values = [2, 3] }\n", ["[variables].n_bellows", "2", "minimum 3"]),
     (HEAD + "[variables]\nn_bellows = { values = [3.5] }\n", ["[variables].n_bellows", "3.5", "integer"]),
+    (HEAD + "[variables]\nradius = -0.1\n", ["[variables].radius", "-0.1", "> 0 m"]),
+    (HEAD + "[variables]\nn_bellows = 2\n", ["[variables].n_bellows", "2", "minimum 3"]),
     (HEAD + "[variables]\nradius = { min = 0.2, max = 0.1 }\n", ["[variables].radius", "0.2", "0.1"]),
     (HEAD + "[variables]\nradius = { min = 0.1 }\n", ["[variables].radius", "min and max"]),
     (HEAD + "[variables]\nradius = { lo = 0.1, hi = 0.2 }\n", ["[variables.radius].lo", "min, max, grid"]),
