@@ -43,6 +43,11 @@ ExtenSA-type bellows arm (:class:`ExtensaDesign`)
   it (bracketed Illinois regula falsi, batched). In the NLP the payload is a decision
   variable ``m`` with the smooth constraints ``|b'(m)|^2 >= (1 - loss)^2 |b(0)|^2``
   at those poses, so maximising ``m`` gives the same capacity with exact gradients.
+* ``payload_capacity_approx`` (kg): the same with the paper's approximation eqs. 20-21
+  (``payload_model="approx"``), reported beside the exact value so that the
+  approximation's error is visible per design (eq. 20 ignores that the moment arm
+  ``l (1 - cos a)/a^2`` shrinks below ``l/2`` at large bending, so it underestimates the
+  capacity there); report-only, not for the NLP.
 * ``axial_stiffness`` (N/m): payload weight over the elongation it causes at the
   straight pose (all bellows at ``p_min``), from the exact loaded model with a
   1 kg probe (the elongation is exactly linear in the payload there: ``N k``).
@@ -173,6 +178,8 @@ class ExtensaDesign(DesignProblem):
         "max_bending": MetricSpec("max_bending", "rad", "largest bending angle at the pressure limits"),
         "payload_capacity": MetricSpec("payload_capacity", "kg",
                                        "largest hanging payload with bending loss <= payload_loss"),
+        "payload_capacity_approx": MetricSpec(
+            "payload_capacity_approx", "kg", "payload_capacity with the eq. 20 approximation", nlp=False),
         "reach": MetricSpec("reach", "m", "largest base-to-tip distance over the corner poses"),
         "lateral_reach": MetricSpec("lateral_reach", "m", "largest tip distance from the axis"),
         "length_min": MetricSpec("length_min", "m", "length with all bellows at p_min"),
@@ -291,13 +298,17 @@ class ExtensaDesign(DesignProblem):
         out, (params, pv, poses) = self._common(NUMPY, ints, vals)
         cap = None
         corners = self._corner_pressures(params)
+        approx = None
         for k in self._payload_poses(params):
             c = self._capacity(params, pv, corners[k], poses[k], batch)
             cap = c if cap is None else np.minimum(cap, c)
+            c = self._capacity(params, pv, corners[k], poses[k], batch, payload_model="approx")
+            approx = c if approx is None else np.minimum(approx, c)
         out["payload_capacity"] = cap
+        out["payload_capacity_approx"] = approx
         return {k: np.broadcast_to(np.asarray(v, float), (batch,)).copy() for k, v in out.items()}
 
-    def _capacity(self, params, pv, P, pose, batch, iters: int = 40):
+    def _capacity(self, params, pv, P, pose, batch, iters: int = 40, payload_model="exact"):
         """Root of ``|b'(m)|^2 / |b(0)|^2 = (1 - loss)^2`` in ``m`` (the ratio decreases with m).
 
         Bracketed from the eq. 20 estimate (widened until it brackets), then the
@@ -320,7 +331,7 @@ class ExtensaDesign(DesignProblem):
         valid = np.broadcast_to(free2 < math.pi ** 2, (batch,))
 
         def f(m):
-            b = extensa_equations(NUMPY, P, pv, payload=m, payload_model="exact")["bend"]
+            b = extensa_equations(NUMPY, P, pv, payload=m, payload_model=payload_model)["bend"]
             return np.broadcast_to((b[0] ** 2 + b[1] ** 2) / free2 - target, (batch,))
 
         lo, hi = m0 / 2, m0 * 2
@@ -424,7 +435,12 @@ class FoldableDesign(DesignProblem):
     * ``deployed_length`` / ``stowed_length`` (m): unpressurised module length with the arm
       inflated / evacuated, ``N T + L_full`` / ``N T + L_empty`` (``T`` = slice height);
       ``fold_ratio`` = stowed / deployed;
-    * ``axial_stiffness`` (N/m): the force ``3 S dP`` of a uniform pressure step over the
+    * ``payload_capacity_approx`` (kg): the same with the paper's approximation eqs. 20-21
+  (``payload_model="approx"``), reported beside the exact value so that the
+  approximation's error is visible per design (eq. 20 ignores that the moment arm
+  ``l (1 - cos a)/a^2`` shrinks below ``l/2`` at large bending, so it underestimates the
+  capacity there); report-only, not for the NLP.
+* ``axial_stiffness`` (N/m): the force ``3 S dP`` of a uniform pressure step over the
       tip's rise, from the model's straight poses at ``p_min`` and ``p_max`` (= 3 k / N);
     * ``bending_stiffness`` (N m/rad): the slice's bending moment ``W = R_2 L_2`` (the
       model's lateral force on bellows B times its length, eq. 12) over the top-plate tilt,

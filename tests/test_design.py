@@ -411,3 +411,19 @@ def test_misspelt_names_are_not_silently_ignored():
         problem().numeric({"n_bellows": 6}, {"radious": 0.1})
     with pytest.raises(ParameterError, match="n_belows.*n_bellows"):
         problem().numeric({"n_belows": 6}, {"radius": 0.1})
+
+
+def test_approximate_capacity_is_the_eq20_closed_form():
+    """With eq. 20 the scale alpha'/alpha = C1 / (C1 + m g l / (2 A R)) does not depend on
+    the bending, so the capacity has a closed form; the root find must reproduce it."""
+    t = 0.1
+    for n, R, A in [(6, 0.11, 2.8e-3), (5, 0.08, 1.5e-3)]:
+        m = problem(payload_loss=t).numeric({"n_bellows": n}, {"radius": R, "area": A})
+        c1 = n * BASE.stiffness * R / (2 * A)
+        caps = []
+        for kk in sorted({n // 2, n - n // 2}):
+            length = BASE.rest_length + A * (kk * BASE.p_max + (n - kk) * BASE.p_min) / (n * BASE.stiffness)
+            caps.append(2 * A * R * c1 * t / ((1 - t) * G * length))
+        np.testing.assert_allclose(m["payload_capacity_approx"], min(caps), rtol=1e-9)
+        # at these large bends (> 90 deg) the exact eq. 19 carries more than eq. 20 says
+        assert m["payload_capacity"][0] > m["payload_capacity_approx"][0]
