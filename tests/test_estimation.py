@@ -160,13 +160,32 @@ def test_predict_x_is_the_lag_model_not_filterpys_linear_default():
 
 def test_dead_time_delays_the_command():
     ekf = PayloadEKF(BellowsArm(), EKFConfig(dt=0.02, dead_time=0.04))
-    assert ekf.config.dead_steps == 2
+    assert ekf.config.dead_steps == 2 and ekf.config.dead_fraction == 0.0
     cmds = [np.full(6, v) for v in (1e3, 2e3, 3e3, 4e3)]
     seen = []
     for c in cmds:
         ekf.set_command(c)
         seen.append(ekf._command[0])
     assert seen == [1e3, 1e3, 1e3, 2e3]
+
+
+def test_fractional_dead_time_matches_exact_integration():
+    """Half a step of dead time: the pressure after a command step, integrated exactly
+    (old command for dt/2, new one for dt/2), equals the filter's prediction."""
+    dt, tau = 0.02, 0.1
+    ekf = PayloadEKF(BellowsArm(), EKFConfig(dt=dt, tau=tau, dead_time=0.01))
+    ekf.x[:6] = 0.0
+    ekf._initialised = True
+    ekf.set_command(np.zeros(6))
+    ekf.predict()
+    ekf.set_command(np.full(6, 100e3))
+    ekf.predict()
+    h = math.exp(-dt / 2 / tau)
+    exact = (1 - h) * 100e3                      # 0 Pa for dt/2, then toward 100 kPa for dt/2
+    np.testing.assert_allclose(ekf.x[:6], exact, rtol=1e-12)
+    ekf.set_command(np.full(6, 100e3))
+    ekf.predict()
+    np.testing.assert_allclose(ekf.x[:6], 100e3 + (exact - 100e3) * math.exp(-dt / tau), rtol=1e-12)
 
 
 # --- behaviour on the simulated plant --------------------------------------------------------

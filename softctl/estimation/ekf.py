@@ -4,7 +4,11 @@ State ``x = [P_1 .. P_N, m, (dl0)]``:
 
 * ``P_i`` (Pa): bellows pressures, a first-order lag toward the commanded pressure,
   ``P+ = a P + (1 - a) u`` with ``a = exp(-dt/tau)`` (exact discretisation), the
-  command delayed by ``dead_time`` (rounded to whole steps). Process noise
+  command delayed by ``dead_time``. A dead time of ``m + f`` steps (``0 <= f < 1``) means
+  the valve sees the command sent ``m + 1`` steps before for the first ``f dt`` of the
+  step and the one sent ``m`` steps before for the rest; exactly discretised, that is
+  the lag toward ``u = w u_old + (1 - w) u_new`` with
+  ``w = exp(-(1 - f) dt/tau) (1 - exp(-f dt/tau)) / (1 - a)``. Process noise
   ``pressure_process_noise`` (Pa/sqrt(s)) absorbs what the lag does not describe.
   Without a command (``set_command`` never called) the pressures are a random walk.
 * ``m`` (kg): payload at the end plate, a random walk (``payload_process_noise``
@@ -136,7 +140,14 @@ class EKFConfig:
 
     @property
     def dead_steps(self) -> int:
-        return int(round(self.dead_time / self.dt))
+        """Whole steps of the dead time (``floor(dead_time / dt)``)."""
+        return int(math.floor(self.dead_time / self.dt + 1e-9))
+
+    @property
+    def dead_fraction(self) -> float:
+        """Fraction of a step left of the dead time after :attr:`dead_steps`, in [0, 1)."""
+        f = self.dead_time / self.dt - self.dead_steps
+        return 0.0 if f < 1e-9 else float(f)
 
 
 def _finite(v) -> bool:
@@ -227,6 +238,9 @@ class PayloadEKF(ExtendedKalmanFilter):
         dim_z = len(self.pressure_channels) + ("length" in cfg.sensors) + 2 * ("imu" in cfg.sensors)
         super().__init__(dim_x=n, dim_z=max(dim_z, 1))
         self.a = fn.lag_factor(cfg.dt, cfg.tau)
+        f = cfg.dead_fraction
+        self._w_old = (math.exp(-(1 - f) * cfg.dt / cfg.tau) * (1 - math.exp(-f * cfg.dt / cfg.tau))
+                       / (1 - self.a)) if f else 0.0
         self._F_driven = fn.transition_matrix(n, N, self.a, True)
         self._F_free = np.eye(n)
         self._f_driven = np.diag(self._F_driven).copy()
@@ -344,10 +358,13 @@ class PayloadEKF(ExtendedKalmanFilter):
             raise InputError(f"command {u.tolist()} is not finite")
         self._queue.append(u)
         d = self.config.dead_steps
-        # The command in effect is the one sent d steps ago; before that, the oldest known.
-        while len(self._queue) > d + 1:
+        # commands sent d and d+1 steps ago; before that many are known, the oldest one
+        while len(self._queue) > d + 2:
             self._queue.popleft()
-        self._command = self._queue[0]
+        q = self._queue
+        new = q[-1 - d] if len(q) > d else q[0]
+        old = q[-2 - d] if len(q) > d + 1 else q[0]
+        self._command = new if self._w_old == 0.0 else self._w_old * old + (1.0 - self._w_old) * new
 
     # -- filterpy overrides ------------------------------------------------------------
     def predict_x(self, u=0):
