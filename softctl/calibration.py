@@ -359,6 +359,72 @@ class OutputCorrection:
                 for i, o in enumerate(self.outputs)}
 
 
+def calibrated_model(params=None, correction=None):
+    """The ExtenSA model with an :class:`OutputCorrection` built in (:class:`CalibratedBellowsArm`)."""
+    return CalibratedBellowsArm(params, correction)
+
+
+from .models.extensa import BellowsArm as _BellowsArm  # noqa: E402
+
+
+class CalibratedBellowsArm(_BellowsArm):
+    """ExtenSA model whose unloaded pose carries an affine :class:`OutputCorrection`.
+
+    The correction of the unloaded pose, ``(l, bx, by) += c0 + C P``, is written as
+    corrected force sums, ``Phi_c' = Phi_c - C1 (c0_bx + C_bx P)``,
+    ``Phi_s' = Phi_s - C1 (c0_by + C_by P)``, ``Phi_p' = Phi_p + (N k/A) C_l P`` and
+    ``l0' = l0 + c0_l``, and fed through the one model definition (as the pressures with
+    these sums of least norm), so the payload (eq. 19), the tip, and the CasADi
+    derivatives all follow from :func:`~softctl.models.extensa.extensa_equations`. The
+    ``phi`` output is the linear part ``Phi' P`` (the constant bend offset is inside the
+    pose map), so the pose depends on the pressures only through it, as for the plain
+    model. Unloaded, the output is exactly the plain model plus the correction.
+    Every consumer of a model (the MPC, the static inverse, the EKF) takes it as it is.
+    """
+
+    def __init__(self, params=None, correction=None):
+        super().__init__(params)
+        if correction is not None:
+            for name in correction.outputs:
+                row = correction.row(name)
+                if row[1].shape != (self.n_inputs,):
+                    raise ParameterError(f"correction of {name} has {row[1].size} gains; the model has "
+                                         f"{self.n_inputs} channels")
+        self.correction = correction
+
+    def equations(self, ops, pressures, p, payload=0.0, payload_model="exact"):
+        from types import SimpleNamespace
+
+        from .models.extensa import _phi, bellows_angles, extensa_equations
+
+        c = self.correction
+        if c is None:
+            return extensa_equations(ops, pressures, p, payload=payload, payload_model=payload_model)
+        n = p.n_bellows
+        th = bellows_angles(n)
+        c1 = n * p.stiffness * p.radius / (2 * p.area)
+
+        def lin(name):
+            row = c.row(name)
+            if row is None:
+                return 0.0, 0.0
+            return row[0], sum(float(g) * P for g, P in zip(row[1], pressures))
+
+        l0c, ll = lin("length")
+        x0, xl = lin("bx")
+        y0, yl = lin("by")
+        dc_lin, ds_lin, dp_lin = -c1 * xl, -c1 * yl, n * p.stiffness / p.area * ll
+        dc, ds = dc_lin - c1 * x0, ds_lin - c1 * y0
+        virtual = [P + dp_lin / n + (2.0 / n) * (dc * float(math.cos(t)) + ds * float(math.sin(t)))
+                   for P, t in zip(pressures, th)]
+        pv = SimpleNamespace(**vars(p))
+        pv.rest_length = p.rest_length + l0c
+        out = extensa_equations(ops, virtual, pv, payload=payload, payload_model=payload_model)
+        phi_c, phi_s, phi_p = _phi(pressures, n)
+        out["phi"] = [phi_c + dc_lin, phi_s + ds_lin, phi_p + dp_lin]
+        return out
+
+
 def load_correction(path, n_inputs: int) -> "OutputCorrection | None":
     """The ``[correction]`` table of a parameter file (None if it has none)."""
     from .io import read_toml

@@ -224,3 +224,47 @@ def test_correction_saved_loaded_and_ignored_by_load_params(tmp_path):
     bad.write_text(out.read_text().replace("length = [", "length = [1.0, "))
     with pytest.raises(FileFormatError, match=r"\[correction\].length must be a list of 7 numbers"):
         load_correction(bad, 6)
+
+
+def _some_correction(rng):
+    from softctl.calibration import OutputCorrection
+
+    return OutputCorrection(("length", "bx", "by"), np.array([1.5e-3, 0.02, -0.01]),
+                            rng.normal(0, 1, (3, 6)) * np.array([[2e-9], [5e-8], [5e-8]]))
+
+
+def test_calibrated_model_is_the_model_plus_the_correction_unloaded(rng):
+    from softctl.calibration import CalibratedBellowsArm
+
+    c = _some_correction(rng)
+    P = rng.uniform(-50e3, 150e3, (40, 6))
+    base = BellowsArm().raw(P)
+    cal = CalibratedBellowsArm(None, c).raw(P)
+    np.testing.assert_allclose(cal["length"], base["length"] + c.offset[0] + P @ c.gain[0], rtol=1e-13)
+    np.testing.assert_allclose(cal["bend"], base["bend"] + c.offset[1:] + P @ c.gain[1:].T,
+                               rtol=1e-11, atol=1e-14)
+    # the pose depends on the pressures only through the (corrected, linear) phi output
+    import casadi as ca
+
+    f = CalibratedBellowsArm(None, c).casadi_function(["phi", "tip"])
+    Pv = ca.SX.sym("p", 6)
+    Jphi = np.asarray(ca.Function("j", [Pv], [ca.jacobian(f(Pv, 0.5)[0], Pv)])(np.zeros(6)))
+    null = np.linalg.svd(Jphi)[2][-1]
+    t1 = np.asarray(f(P[0], 0.5)[1]).ravel()
+    t2 = np.asarray(f(P[0] + 20e3 * null, 0.5)[1]).ravel()
+    np.testing.assert_allclose(t1, t2, atol=1e-12)
+
+
+@pytest.mark.parametrize("payload", [0.0, 0.9])
+def test_loaded_inverse_with_correction_agrees_with_the_calibrated_model(rng, payload):
+    """Two derivations: the closed-form loaded inverse with the correction in its affine
+    pose map, and the calibrated model's forward map through the exact eq. 19."""
+    from softctl.calibration import CalibratedBellowsArm
+    from softctl.estimation.compensation import loaded_static_inverse
+
+    c = _some_correction(rng)
+    P = loaded_static_inverse(BellowsArmParams(), math.pi / 6, math.pi, 0.325, payload, correction=c)
+    pose = CalibratedBellowsArm(None, c).evaluate(P, payload=payload)
+    assert pose.alpha == pytest.approx(math.pi / 6, abs=1e-10)
+    assert pose.length == pytest.approx(0.325, abs=1e-12)
+    assert pose.beta == pytest.approx(math.pi, abs=1e-9)

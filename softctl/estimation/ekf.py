@@ -196,8 +196,9 @@ class PayloadEKF(ExtendedKalmanFilter):
     compile : compile the measurement model to C (needs a C compiler; cached on disk,
         :mod:`.codegen`): ~3x faster steps, for real-time loops
     correction : optional :class:`~softctl.calibration.OutputCorrection` (from
-        ``softctl calibrate --correction``): its affine terms are added to the modelled
-        length and bend vector (per-bellows differences the uniform model cannot hold)
+        ``softctl calibrate --correction``): the filter's model becomes the
+        :class:`~softctl.calibration.CalibratedBellowsArm` (per-bellows differences the
+        uniform model cannot hold); or pass that model directly
     command_source : optional callable returning the command (Pa, (N,)) last sent to the
         valves, or None; polled before every predict. In :func:`softctl.loop.run_loop`
         (estimate, control, then plant) use ``lambda: plant.safe.last_command``: it is
@@ -224,6 +225,11 @@ class PayloadEKF(ExtendedKalmanFilter):
             raise ParameterError("command_source must be a callable returning the last command or None")
         self.command_source = command_source
         self.correction = correction
+        if correction is not None:
+            from ..calibration import CalibratedBellowsArm
+
+            model = CalibratedBellowsArm(model.params, correction)
+            self.model = model
         N = self.n_pressures = model.n_inputs
         self.i_payload = N
         self.i_rest = N + 1 if cfg.estimate_rest_length else None
@@ -300,14 +306,6 @@ class PayloadEKF(ExtendedKalmanFilter):
             args.append(self.model.params.rest_length + X[self.i_rest])
         length, bend = f(*args)
         outs = [length, bend[0], bend[1]]
-        if self.correction is not None:
-            for i, name in enumerate(("length", "bx", "by")):
-                row = self.correction.row(name)
-                if row is not None:
-                    c0, c = row
-                    if c.shape != (N,):
-                        raise ShapeError(f"correction of {name} has {c.size} gains; the model has {N} channels")
-                    outs[i] = outs[i] + c0 + ca.dot(ca.DM(c), X[:N])
         h = ca.vertcat(*outs)
         self.h_function = ca.Function("payload_ekf_h", [X], [h, ca.densify(ca.jacobian(h, X))],
                                       ["x"], ["h", "H"])
