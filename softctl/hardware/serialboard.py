@@ -1,0 +1,253 @@
+"""``serial`` driver: a microcontroller pressure board on a serial line (pyserial).
+
+Speaks the softctl serial protocol, specified in :mod:`softctl.hardware.serial_protocol`
+(frames with sequence number and CRC-16/CCITT-FALSE, set-points and measurements as
+int32 Pa, ACK/NACK, heartbeat watchdog on the board). pyserial is imported by
+:meth:`SerialBoard.open`, not at module import.
+
+Options (keyword strings from ``--opt KEY=VALUE`` are converted):
+
+==================== ========== ===========================================================
+option               default    meaning
+==================== ========== ===========================================================
+port                 (required) device or pyserial URL: ``/dev/ttyACM0``, ``COM3``,
+                                ``/dev/pts/5``, ``loop://`` ...
+baud                 115200     baud rate
+timeout              0.1        reply timeout per try, s
+retries              2          retransmissions of a request (same SEQ) before failing
+heartbeat_timeout    0.25       board watchdog timeout sent in HELLO, s
+n_channels           3          channels expected; the board's INFO must agree
+p_min, p_max         -100e3,    host limits, Pa gauge (scalar or comma list per channel);
+                     200e3      narrowed at open to the board's own limits from INFO
+==================== ========== ===========================================================
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..errors import HardwareError, LimitError, ParameterError, ShapeError
+from . import serial_protocol as sp
+
+_OPTIONS = ("port", "baud", "timeout", "retries", "heartbeat_timeout", "n_channels",
+            "p_min", "p_max")
+
+
+def _number(name: str, value, kind=float, lo=None):
+    try:
+        v = float(value)
+        if kind is int:
+            if not v.is_integer():
+                raise ValueError
+            v = int(v)
+    except (TypeError, ValueError):
+        raise ParameterError(f"serial: option {name}={value!r} is not "
+                             f"{'an integer' if kind is int else 'a number'}") from None
+    if not math.isfinite(v) or (lo is not None and v < lo):
+        raise ParameterError(f"serial: option {name}={value!r} must be finite and >= {lo}")
+    return v
+
+
+def _per_channel(name: str, value, n: int) -> np.ndarray:
+    items = value.split(",") if isinstance(value, str) else np.atleast_1d(value)
+    arr = np.array([_number(name, v) for v in items], dtype=float)
+    if arr.size == 1:
+        arr = np.full(n, arr[0])
+    if arr.shape != (n,):
+        raise ParameterError(f"serial: option {name} has {arr.size} values, expected 1 or {n}")
+    return arr
+
+
+class SerialBoard:
+    """Pressure board on a serial line: a :class:`~softctl.hardware.PressureController`.
+
+    Parameters: see the module docstring (all accept strings).
+
+    Attributes
+    ----------
+    n_channels : int
+    limits : (min, max) arrays (n_channels,), Pa; narrowed to the board's limits at open
+    info : :class:`~softctl.hardware.serial_protocol.BoardInfo` from the last HELLO
+    last_ack : the last :class:`~softctl.hardware.serial_protocol.Ack`
+    retransmissions, stale_replies : link statistics
+    """
+
+    def __init__(self, port=None, baud=115200, timeout=0.1, retries=2, heartbeat_timeout=0.25,
+                 n_channels=3, p_min=-100e3, p_max=200e3, **unknown):
+        if unknown:
+            raise ParameterError(f"serial: unknown option {sorted(unknown)[0]!r}; "
+                                 f"known: {', '.join(_OPTIONS)}")
+        if port is None or str(port).strip() == "":
+            raise ParameterError("serial: option port is required (e.g. port=/dev/ttyACM0)")
+        self.port = str(port)
+        self.baud = _number("baud", baud, int, lo=1)
+        self.timeout = _number("timeout", timeout, lo=1e-3)
+        self.retries = _number("retries", retries, int, lo=0)
+        self.heartbeat_timeout = _number("heartbeat_timeout", heartbeat_timeout, lo=0.001)
+        if self.heartbeat_timeout > 65.535:
+            raise ParameterError(f"serial: heartbeat_timeout={heartbeat_timeout} s exceeds 65.535 s")
+        self.n_channels = _number("n_channels", n_channels, int, lo=1)
+        if self.n_channels > sp.MAX_PAYLOAD // 4:
+            raise ParameterError(f"serial: n_channels={self.n_channels} exceeds {sp.MAX_PAYLOAD // 4}")
+        lo = _per_channel("p_min", p_min, self.n_channels)
+        hi = _per_channel("p_max", p_max, self.n_channels)
+        if np.any(lo >= hi):
+            raise ParameterError(f"serial: p_min {lo.tolist()} must be below p_max {hi.tolist()} Pa")
+        self._host_limits = (lo, hi)
+        self.limits = (lo.copy(), hi.copy())
+        self.info: sp.BoardInfo | None = None
+        self.last_ack: sp.Ack | None = None
+        self.retransmissions = 0
+        self.stale_replies = 0
+        self._serial = None
+        self._decoder = sp.FrameDecoder()
+        self._seq = 0
+
+    def __repr__(self):
+        return f"SerialBoard(port={self.port!r}, baud={self.baud}, n_channels={self.n_channels})"
+
+    # -- PressureController ---------------------------------------------------------
+    def open(self) -> None:
+        """Open the port, send HELLO (arms the board, sets its watchdog), check INFO."""
+        if self._serial is None:
+            import serial  # pyserial, only when the driver is used
+
+            try:
+                self._serial = serial.serial_for_url(
+                    self.port, baudrate=self.baud, timeout=min(self.timeout, 0.01),
+                    write_timeout=max(self.timeout, 0.1))
+            except (serial.SerialException, OSError, ValueError) as e:
+                raise HardwareError(f"serial: cannot open {self.port}: {e}") from None
+            self._serial.reset_input_buffer()
+            self._decoder = sp.FrameDecoder()
+        reply = self._transact(sp.MsgType.HELLO, sp.encode_hello(self.heartbeat_timeout),
+                               sp.MsgType.INFO, new_session=True)
+        info = sp.BoardInfo.decode(reply.payload)
+        if info.version != sp.PROTOCOL_VERSION:
+            raise HardwareError(f"serial: board speaks protocol version {info.version}, "
+                                f"this driver version {sp.PROTOCOL_VERSION}")
+        if info.n_channels != self.n_channels:
+            raise HardwareError(f"serial: board on {self.port} has {info.n_channels} channels, "
+                                f"n_channels={self.n_channels} expected")
+        lo, hi = self._host_limits
+        self.limits = (np.maximum(lo, info.p_min), np.minimum(hi, info.p_max))
+        self.info = info
+
+    def close(self) -> None:
+        """Close the port (no vent: the context manager vents; the board's watchdog vents anyway)."""
+        if self._serial is not None:
+            try:
+                self._serial.close()
+            finally:
+                self._serial = None
+
+    def write(self, pressures) -> None:
+        """Send set-points, Pa, shape (n_channels,); NaN, wrong shape or beyond limits raise."""
+        p = self._check(pressures)
+        self._expect_ack(sp.MsgType.SETPOINT, sp.encode_pressures(p))
+
+    def read(self) -> np.ndarray:
+        """Measured pressures, Pa, shape (n_channels,)."""
+        reply = self._transact(sp.MsgType.READ, b"", sp.MsgType.PRESSURES)
+        return sp.decode_pressures(reply.payload, self.n_channels)
+
+    def vent(self) -> None:
+        """All channels to 0 Pa gauge."""
+        self._expect_ack(sp.MsgType.VENT, b"")
+
+    def heartbeat(self) -> None:
+        """Feed the board's watchdog; raises HardwareError if the board is no longer armed."""
+        ack = self._expect_ack(sp.MsgType.HEARTBEAT, b"")
+        if not ack.armed:
+            raise HardwareError(f"serial: board on {self.port} is not armed"
+                                f"{' (heartbeat watchdog vented it)' if ack.tripped else ''}; "
+                                "open() again to re-arm")
+
+    def __enter__(self):
+        self.open()
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        try:
+            if self._serial is not None:
+                self.vent()
+        except HardwareError:
+            if exc_type is None:
+                raise
+        finally:
+            self.close()
+        return False
+
+    # -- internals ------------------------------------------------------------------
+    def _check(self, pressures) -> np.ndarray:
+        p = np.asarray(pressures, dtype=float)
+        if p.shape != (self.n_channels,):
+            raise ShapeError(f"serial: pressures must have shape ({self.n_channels},), got {p.shape}")
+        if not np.all(np.isfinite(p)):
+            raise LimitError(f"serial: pressures must be finite, got {p.tolist()}")
+        lo, hi = self.limits
+        bad = np.flatnonzero((p < lo) | (p > hi))
+        if bad.size:
+            i = int(bad[0])
+            raise LimitError(f"serial: channel {i} set-point {p[i]:g} Pa outside "
+                             f"[{lo[i]:g}, {hi[i]:g}] Pa")
+        return p
+
+    def _expect_ack(self, msg_type: int, payload: bytes) -> sp.Ack:
+        reply = self._transact(msg_type, payload, sp.MsgType.ACK)
+        ack = sp.Ack.decode(reply.payload)
+        self.last_ack = ack
+        return ack
+
+    def _transact(self, msg_type: int, payload: bytes, expect: int, new_session: bool = False):
+        """Send one request, wait for its reply; retransmit (same SEQ) on timeout or damage."""
+        if self._serial is None:
+            raise HardwareError(f"serial: {sp.MsgType(msg_type).name} before open() on {self.port}")
+        self._seq = 0 if new_session else (self._seq + 1) % 256
+        seq = self._seq
+        frame = sp.encode_frame(seq, msg_type, payload)
+        name = sp.MsgType(msg_type).name
+        why = "no reply"
+        for attempt in range(self.retries + 1):
+            if attempt:
+                self.retransmissions += 1
+            try:
+                self._serial.write(frame)
+                reply, why = self._await(seq)
+            except OSError as e:  # pyserial's SerialException subclasses OSError
+                raise HardwareError(f"serial: {name} on {self.port} failed: {e}") from None
+            if reply is None:
+                continue
+            if reply.type == sp.MsgType.NACK:
+                code, _ = sp.decode_nack(reply.payload)
+                if code == sp.ErrorCode.BAD_CRC:
+                    why = "board NACK BAD_CRC"
+                    continue
+                raise HardwareError(f"serial: board on {self.port} refused {name} (seq {seq}): "
+                                    f"NACK {sp.error_name(code)}")
+            if reply.type != expect:
+                raise HardwareError(f"serial: {name} (seq {seq}) answered by "
+                                    f"{sp._type_name(reply.type)}, expected {sp.MsgType(expect).name}")
+            return reply
+        raise HardwareError(f"serial: {name} (seq {seq}) on {self.port} failed after "
+                            f"{self.retries + 1} tries of {self.timeout:g} s: {why}")
+
+    def _await(self, seq: int):
+        """(reply frame or None, reason) for the request ``seq``, within ``timeout``."""
+        deadline = time.monotonic() + self.timeout
+        while time.monotonic() < deadline:
+            data = self._serial.read(max(1, self._serial.in_waiting))
+            if not data:
+                continue
+            for item in self._decoder.feed(data):
+                if isinstance(item, sp.BadFrame):
+                    if item.seq == seq:
+                        return None, "reply failed its CRC"
+                    continue
+                if item.seq != seq:
+                    self.stale_replies += 1
+                    continue
+                return item, ""
+        return None, f"read timeout ({self.timeout:g} s)"
