@@ -1,0 +1,357 @@
+"""``modbus`` driver: a Festo VTEM-style valve terminal over Modbus TCP (pymodbus client).
+
+One channel per valve port. Set-points go to holding registers (function 16, write
+multiple registers), measured pressures come from input registers (function 4; or
+holding registers, function 3, with ``inputs=holding``). Both are **signed int16 in
+mbar** (two's complement in the 16-bit register; a negative value is vacuum), so the
+resolution is 100 Pa and the range -3276.8 .. +3276.7 kPa. The conversion and its
+range check happen here, at the edge: a value that is not representable raises
+:class:`~softctl.errors.LimitError`, it is never wrapped or clipped.
+
+Register map (all addresses 0-based, as on the wire; where the terminal's manual
+counts from 1, subtract 1). The start registers depend on the modules fitted to the
+terminal, so they are options:
+
+============== ========= ===============================================================
+option         default   meaning
+============== ========= ===============================================================
+host           (required) IP address or host name of the terminal
+port           502       TCP port
+unit           1         Modbus unit / device id (alias ``device_id``)
+n_channels     3         number of valve ports driven, channel i = i-th port
+output_start   0         holding register of channel 0's set-point
+output_stride  1         registers from one channel's set-point to the next
+input_start    0         register of channel 0's measured pressure
+input_stride   1         registers from one channel's measurement to the next
+inputs         input     ``input`` (function 4) or ``holding`` (function 3) registers
+timeout        0.5       connect and reply timeout per try, s
+retries        3         reconnect-and-retry attempts after a failed request
+backoff        0.1       wait before the first retry, s; doubles each retry ...
+backoff_max    2.0       ... up to this, s
+p_min, p_max   -100e3,   limits, Pa gauge (scalar or comma list per channel)
+               200e3
+============== ========= ===============================================================
+
+Channel i's set-point is register ``output_start + i * output_stride``; with stride 1
+all set-points go out in one request, otherwise one request per channel. The
+measurements are read in one request spanning ``input_start ..
+input_start + (n_channels - 1) * input_stride``.
+
+Failure handling: a request that fails (connection refused or lost, no reply within
+``timeout``) is retried up to ``retries`` times, each after closing the socket,
+waiting the backoff and reconnecting. When the budget is spent, or the terminal
+answers with a Modbus exception (wrong address or unit: retrying cannot help), the
+driver tries once to vent (zeros to every set-point) and raises
+:class:`~softctl.errors.HardwareError`; the message says whether venting worked, and
+``last_fault`` holds the details.
+
+pymodbus is imported when the driver connects, not at module import. Tested with
+pymodbus 3.10 - 3.16 (``device_id=`` keyword; older versions used ``slave=``).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import HardwareError, LimitError, ParameterError, ShapeError
+
+#: Pa per register count (1 mbar)
+PA_PER_COUNT = 100.0
+INT16_MIN, INT16_MAX = -32768, 32767
+
+_OPTIONS = ("host", "port", "unit", "device_id", "n_channels", "output_start", "output_stride",
+            "input_start", "input_stride", "inputs", "timeout", "retries", "backoff",
+            "backoff_max", "p_min", "p_max")
+
+
+def pa_to_registers(pressures) -> list[int]:
+    """Pa gauge (n,) -> register words (0..65535): mbar as two's-complement int16.
+
+    Rounds to the nearest mbar. NaN/inf or a value outside -3276800 .. 3276700 Pa
+    raises :class:`LimitError` (never wrapped).
+    """
+    p = np.asarray(pressures, dtype=float)
+    if not np.all(np.isfinite(p)):
+        raise LimitError(f"modbus: pressures must be finite, got {p.tolist()}")
+    counts = np.rint(p / PA_PER_COUNT)
+    bad = np.flatnonzero((counts < INT16_MIN) | (counts > INT16_MAX))
+    if bad.size:
+        i = int(bad[0])
+        raise LimitError(f"modbus: set-point {p.flat[i]:g} Pa is not representable as int16 mbar "
+                         f"({INT16_MIN * PA_PER_COUNT:g} .. {INT16_MAX * PA_PER_COUNT:g} Pa)")
+    return [int(c) & 0xFFFF for c in counts.ravel()]
+
+
+def registers_to_pa(words) -> np.ndarray:
+    """Register words (0..65535), two's-complement int16 mbar -> Pa gauge, float array."""
+    w = np.asarray(words, dtype=np.int64)
+    if np.any((w < 0) | (w > 0xFFFF)):
+        raise HardwareError(f"modbus: register values {w.tolist()} outside 0..65535")
+    return np.where(w >= 0x8000, w - 0x10000, w).astype(float) * PA_PER_COUNT
+
+
+@dataclass(frozen=True)
+class ModbusFault:
+    """What went wrong in the last failed operation.
+
+    Attributes
+    ----------
+    operation : ``"write"``, ``"read"``, ``"vent"`` or ``"open"``
+    attempts : tries made (1 + retries at most)
+    error : the last error, as text
+    vent_attempted : whether the driver then tried to vent
+    vent_ok : whether that vent succeeded (None when not attempted)
+    """
+
+    operation: str
+    attempts: int
+    error: str
+    vent_attempted: bool
+    vent_ok: bool | None
+
+
+class _Rejected(Exception):
+    """The terminal answered with a Modbus exception response (not a link problem)."""
+
+
+def _number(name: str, value, kind=float, lo=None, hi=None):
+    try:
+        v = float(value)
+        if kind is int:
+            if not v.is_integer():
+                raise ValueError
+            v = int(v)
+    except (TypeError, ValueError):
+        raise ParameterError(f"modbus: option {name}={value!r} is not "
+                             f"{'an integer' if kind is int else 'a number'}") from None
+    if not math.isfinite(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
+        raise ParameterError(f"modbus: option {name}={value!r} outside {lo}..{hi}")
+    return v
+
+
+def _per_channel(name: str, value, n: int) -> np.ndarray:
+    items = value.split(",") if isinstance(value, str) else np.atleast_1d(value)
+    arr = np.array([_number(name, v) for v in items], dtype=float)
+    if arr.size == 1:
+        arr = np.full(n, arr[0])
+    if arr.shape != (n,):
+        raise ParameterError(f"modbus: option {name} has {arr.size} values, expected 1 or {n}")
+    return arr
+
+
+class ModbusController:
+    """Valve terminal over Modbus TCP: a :class:`~softctl.hardware.PressureController`.
+
+    Parameters: see the module docstring (all accept strings, as ``--opt`` gives them).
+
+    Attributes
+    ----------
+    n_channels : int
+    limits : (min, max) arrays (n_channels,), Pa
+    last_fault : :class:`ModbusFault` of the last failed operation, or None
+    vent_attempts : how often the fail-safe path tried to vent
+    reconnects : successful reconnections after a failure
+    """
+
+    def __init__(self, host=None, port=502, unit=None, n_channels=3, output_start=0,
+                 output_stride=1, input_start=0, input_stride=1, inputs="input", timeout=0.5,
+                 retries=3, backoff=0.1, backoff_max=2.0, p_min=-100e3, p_max=200e3,
+                 device_id=None, **unknown):
+        if unknown:
+            raise ParameterError(f"modbus: unknown option {sorted(unknown)[0]!r}; "
+                                 f"known: {', '.join(_OPTIONS)}")
+        if host is None or str(host).strip() == "":
+            raise ParameterError("modbus: option host is required (e.g. host=192.168.0.1)")
+        if unit is not None and device_id is not None and str(unit) != str(device_id):
+            raise ParameterError(f"modbus: unit={unit!r} and device_id={device_id!r} disagree")
+        self.host = str(host).strip()
+        self.port = _number("port", port, int, 1, 65535)
+        self.unit = _number("unit", unit if unit is not None else
+                            (device_id if device_id is not None else 1), int, 0, 255)
+        self.n_channels = _number("n_channels", n_channels, int, 1, 123)
+        self.output_start = _number("output_start", output_start, int, 0, 65535)
+        self.output_stride = _number("output_stride", output_stride, int, 1, 65535)
+        self.input_start = _number("input_start", input_start, int, 0, 65535)
+        self.input_stride = _number("input_stride", input_stride, int, 1, 65535)
+        span_in = (self.n_channels - 1) * self.input_stride + 1
+        if self.output_start + (self.n_channels - 1) * self.output_stride > 65535 \
+                or self.input_start + span_in - 1 > 65535:
+            raise ParameterError("modbus: register map runs past register 65535")
+        if span_in > 125:
+            raise ParameterError(f"modbus: reading {span_in} input registers in one request "
+                                 "exceeds the Modbus limit of 125")
+        self.inputs = str(inputs).strip().lower()
+        if self.inputs not in ("input", "holding"):
+            raise ParameterError(f"modbus: option inputs={inputs!r}; allowed: input, holding")
+        self.timeout = _number("timeout", timeout, float, 1e-3)
+        self.retries = _number("retries", retries, int, 0, 100)
+        self.backoff = _number("backoff", backoff, float, 0.0)
+        self.backoff_max = _number("backoff_max", backoff_max, float, 0.0)
+        lo = _per_channel("p_min", p_min, self.n_channels)
+        hi = _per_channel("p_max", p_max, self.n_channels)
+        if np.any(lo >= hi):
+            raise ParameterError(f"modbus: p_min {lo.tolist()} must be below p_max {hi.tolist()} Pa")
+        try:
+            pa_to_registers(np.concatenate([lo, hi]))
+        except LimitError as e:
+            raise ParameterError(f"modbus: limits not representable: {e}") from None
+        self.limits = (lo, hi)
+        self.last_fault: ModbusFault | None = None
+        self.vent_attempts = 0
+        self.reconnects = 0
+        self._client = None
+        self._opened = False
+        self._sleep = time.sleep  # replaceable in tests to record the backoff
+
+    def __repr__(self):
+        return (f"ModbusController(host={self.host!r}, port={self.port}, unit={self.unit}, "
+                f"n_channels={self.n_channels})")
+
+    # -- PressureController ---------------------------------------------------------
+    def open(self) -> None:
+        """Connect and read the measurements once (checks the register map and unit id)."""
+        self._opened = True
+        self._run("open", self._do_read, vent_on_failure=False)
+
+    def close(self) -> None:
+        """Close the connection (no vent here: the context manager vents first)."""
+        self._opened = False
+        self._drop()
+
+    def write(self, pressures) -> None:
+        """Send set-points, Pa, shape (n_channels,); NaN, wrong shape or beyond limits raise."""
+        words = pa_to_registers(self._check(pressures))
+        self._run("write", lambda c: self._do_write(c, words))
+
+    def read(self) -> np.ndarray:
+        """Measured pressures, Pa, shape (n_channels,), from the input registers."""
+        return self._run("read", self._do_read)
+
+    def vent(self) -> None:
+        """All set-points to 0 Pa gauge (with the full retry budget)."""
+        zeros = [0] * self.n_channels
+        self._run("vent", lambda c: self._do_write(c, zeros), vent_on_failure=False)
+
+    def __enter__(self):
+        self.open()
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        try:
+            self.vent()
+        except HardwareError:
+            if exc_type is None:
+                raise
+        finally:
+            self.close()
+        return False
+
+    # -- internals ------------------------------------------------------------------
+    def _check(self, pressures) -> np.ndarray:
+        if not self._opened:
+            raise HardwareError(f"modbus: command before open() on {self.host}:{self.port}")
+        p = np.asarray(pressures, dtype=float)
+        if p.shape != (self.n_channels,):
+            raise ShapeError(f"modbus: pressures must have shape ({self.n_channels},), got {p.shape}")
+        if not np.all(np.isfinite(p)):
+            raise LimitError(f"modbus: pressures must be finite, got {p.tolist()}")
+        lo, hi = self.limits
+        bad = np.flatnonzero((p < lo) | (p > hi))
+        if bad.size:
+            i = int(bad[0])
+            raise LimitError(f"modbus: channel {i} set-point {p[i]:g} Pa outside "
+                             f"[{lo[i]:g}, {hi[i]:g}] Pa")
+        return p
+
+    def _connect(self):
+        from pymodbus.client import ModbusTcpClient
+        from pymodbus.exceptions import ConnectionException
+
+        if self._client is None:
+            # retries=0: this driver owns the retry policy (reconnect + backoff)
+            self._client = ModbusTcpClient(self.host, port=self.port, timeout=self.timeout,
+                                           retries=0)
+        if not self._client.connect():
+            raise ConnectionException(f"cannot connect to {self.host}:{self.port}")
+        return self._client
+
+    def _drop(self) -> None:
+        if self._client is not None:
+            try:
+                self._client.close()
+            finally:
+                self._client = None
+
+    def _checked(self, response, what: str):
+        if response is None or response.isError():
+            code = getattr(response, "exception_code", None)
+            raise _Rejected(f"{what} (unit {self.unit}) answered with Modbus exception "
+                            f"{code if code is not None else response}")
+        return response
+
+    def _do_write(self, client, words: list[int]) -> None:
+        if self.output_stride == 1:
+            self._checked(client.write_registers(self.output_start, words, device_id=self.unit),
+                          f"write registers {self.output_start}..{self.output_start + len(words) - 1}")
+            return
+        for i, w in enumerate(words):
+            addr = self.output_start + i * self.output_stride
+            self._checked(client.write_registers(addr, [w], device_id=self.unit),
+                          f"write register {addr}")
+
+    def _do_read(self, client) -> np.ndarray:
+        count = (self.n_channels - 1) * self.input_stride + 1
+        fn = client.read_input_registers if self.inputs == "input" else client.read_holding_registers
+        resp = self._checked(fn(self.input_start, count=count, device_id=self.unit),
+                             f"read {self.inputs} registers {self.input_start}.."
+                             f"{self.input_start + count - 1}")
+        regs = list(resp.registers)
+        if len(regs) != count:
+            raise _Rejected(f"read returned {len(regs)} registers, expected {count}")
+        return registers_to_pa(regs[::self.input_stride])
+
+    def _run(self, operation: str, fn, vent_on_failure: bool = True):
+        from pymodbus.exceptions import ModbusException
+
+        error = "not attempted"
+        attempts = 0
+        for attempt in range(self.retries + 1):
+            if attempt:
+                self._sleep(min(self.backoff * 2 ** (attempt - 1), self.backoff_max))
+            attempts += 1
+            try:
+                result = fn(self._connect())
+                if attempt:
+                    self.reconnects += 1
+                return result
+            except _Rejected as e:
+                error = str(e)
+                break
+            except (ModbusException, OSError) as e:
+                error = f"{type(e).__name__}: {e}"
+                self._drop()
+        self._fail(operation, attempts, error, vent_on_failure)
+
+    def _fail(self, operation: str, attempts: int, error: str, vent: bool):
+        vent_ok = None
+        if vent:
+            self.vent_attempts += 1
+            vent_ok = self._try_vent_once()
+        self.last_fault = ModbusFault(operation, attempts, error, vent, vent_ok)
+        vented = ("" if not vent else
+                  "; tried to vent: " + ("done" if vent_ok else "failed, pressures unknown"))
+        raise HardwareError(f"modbus {self.host}:{self.port}: {operation} failed after "
+                            f"{attempts} attempt(s): {' '.join(error.split())}{vented}")
+
+    def _try_vent_once(self) -> bool:
+        from pymodbus.exceptions import ModbusException
+
+        try:
+            self._do_write(self._connect(), [0] * self.n_channels)
+            return True
+        except (_Rejected, ModbusException, OSError):
+            self._drop()
+            return False

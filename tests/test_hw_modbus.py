@@ -1,0 +1,314 @@
+"""The ``modbus`` driver against a real pymodbus TCP server on 127.0.0.1 (no mocked client)."""
+from __future__ import annotations
+
+import asyncio
+import logging
+import socket
+import struct
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from softctl.errors import HardwareError, LimitError, ParameterError, ShapeError
+from softctl.hardware import PressureController
+from softctl.hardware.modbus import ModbusController, pa_to_registers, registers_to_pa
+
+pytest.importorskip("pymodbus")
+logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
+
+SENTINEL = 0x1234  # what unused holding registers hold, to catch writes that stray
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class LoopbackTerminal:
+    """A pymodbus TCP server in a thread, standing in for the valve terminal.
+
+    Channel i's input register (``input_start + i * input_stride``) reports what was
+    last written to its holding register (``output_start + i * output_stride``), after
+    ``lag_reads`` further reads of the input registers (a slow pressure loop).
+    """
+
+    def __init__(self, n=3, output_start=0, output_stride=1, input_start=0, input_stride=1,
+                 unit=1, lag_reads=0, size=200, reject_above=None):
+        self.chan_of = {output_start + i * output_stride: input_start + i * input_stride
+                        for i in range(n)}
+        self.unit, self.lag_reads, self.size = unit, lag_reads, size
+        self.reject_above = reject_above  # mbar: the terminal's own range check
+        self.port = free_port()
+        self.holding: dict[int, int] = {}   # raw words written, by address
+        self.measured: dict[int, int] = {}  # raw words reported, by input address
+        self._pending: list[tuple[int, dict[int, int]]] = []
+        self.reads = 0
+        self.write_requests = 0
+        self._loop = self._thread = self._server = None
+
+    async def _action(self, fc, start, address, count, regs, values):
+        if values is not None and fc in (6, 16):
+            self.write_requests += 1
+            if self.reject_above is not None and any(
+                    (v - 0x10000 if v >= 0x8000 else v) > self.reject_above for v in values):
+                from pymodbus.constants import ExcCodes
+
+                return ExcCodes.ILLEGAL_VALUE
+            update = {}
+            for k, v in enumerate(values):
+                self.holding[address + k] = v
+                if address + k in self.chan_of:
+                    update[self.chan_of[address + k]] = v
+            self._pending.append((self.reads + self.lag_reads, update))
+        if fc == 4:
+            for due, update in [p for p in self._pending if p[0] <= self.reads]:
+                self.measured.update(update)
+                self._pending.remove((due, update))
+            self.reads += 1
+            for a in range(address, address + count):
+                regs[a - start] = self.measured.get(a, 0)
+        return None
+
+    def start(self):
+        from pymodbus.server import ModbusTcpServer
+        from pymodbus.simulator import DataType, SimData, SimDevice
+
+        bits = [SimData(0, count=16, datatype=DataType.BITS)]
+        device = SimDevice(
+            id=self.unit, action=self._action,
+            simdata=(bits, list(bits),
+                     [SimData(0, count=self.size, values=SENTINEL, datatype=DataType.REGISTERS)],
+                     [SimData(0, count=self.size, datatype=DataType.REGISTERS)]))
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
+        self._thread.start()
+
+        async def serve():
+            self._server = ModbusTcpServer(device, address=("127.0.0.1", self.port))
+            await self._server.serve_forever(background=True)
+
+        asyncio.run_coroutine_threadsafe(serve(), self._loop).result(5)
+        return self
+
+    def stop(self):
+        if self._loop is None:
+            return
+        asyncio.run_coroutine_threadsafe(self._server.shutdown(), self._loop).result(5)
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(5)
+        self._loop.close()
+        self._loop = None
+
+    def words(self, addrs):
+        return [self.holding.get(a, SENTINEL) for a in addrs]
+
+
+@pytest.fixture
+def terminal():
+    made = []
+
+    def make(**kw):
+        t = LoopbackTerminal(**kw).start()
+        made.append(t)
+        return t
+
+    yield make
+    for t in made:
+        t.stop()
+
+
+def _driver(t, **kw):
+    kw = {"unit": t.unit, "timeout": 0.2, "retries": 2, "backoff": 0.01, **kw}
+    return ModbusController(host="127.0.0.1", port=t.port, **kw)
+
+
+# -- the int16 mbar edge ------------------------------------------------------------------
+
+def test_int16_mbar_conversion_boundaries():
+    assert pa_to_registers([-3276800.0, 3276700.0, -100.0, 0.0, 149.0, 151.0]) == \
+        [0x8000, 0x7FFF, 0xFFFF, 0, 1, 2]
+    np.testing.assert_array_equal(registers_to_pa([0x8000, 0x7FFF, 0xFFFF, 0xFE0C]),
+                                  [-3276800.0, 3276700.0, -100.0, -50000.0])
+    for bad in ([3276800.0], [-3276900.0], [np.nan], [np.inf]):
+        with pytest.raises(LimitError):
+            pa_to_registers(bad)
+
+
+@settings(derandomize=True, max_examples=300)
+@given(st.integers(-32768, 32767))
+def test_int16_conversion_matches_struct(mbar):
+    # struct's two's-complement packing is the independent reference
+    (word,) = struct.unpack(">H", struct.pack(">h", mbar))
+    assert pa_to_registers([mbar * 100.0]) == [word]
+    assert registers_to_pa([word])[0] == mbar * 100.0
+
+
+# -- against the server ---------------------------------------------------------------------
+
+def test_write_read_round_trip_in_mbar(terminal):
+    t = terminal()
+    d = _driver(t)
+    assert isinstance(d, PressureController)
+    d.open()
+    d.write([12340.0, -50e3, 150e3])  # 123.4 mbar rounds to 123
+    assert t.words([0, 1, 2]) == [123, 0x10000 - 500, 1500]
+    np.testing.assert_array_equal(d.read(), [12300.0, -50e3, 150e3])
+    d.close()
+
+
+def test_register_map_offsets_and_strides(terminal):
+    t = terminal(n=4, output_start=40, output_stride=2, input_start=7, input_stride=3)
+    d = _driver(t, n_channels=4, output_start=40, output_stride=2, input_start=7, input_stride=3)
+    d.open()
+    d.write([1e3, -2e3, 3e3, -4e3])
+    assert t.words([40, 42, 44, 46]) == [10, 0x10000 - 20, 30, 0x10000 - 40]
+    assert t.words([39, 41, 43, 45, 47]) == [SENTINEL] * 5  # registers between ports untouched
+    np.testing.assert_array_equal(d.read(), [1e3, -2e3, 3e3, -4e3])
+    assert t.measured == {7: 10, 10: 0x10000 - 20, 13: 30, 16: 0x10000 - 40}
+    d.close()
+    # a terminal that reports through holding registers: read back the set-points
+    h = _driver(t, n_channels=4, output_start=40, output_stride=2, input_start=40,
+                input_stride=2, inputs="holding")
+    h.open()
+    np.testing.assert_array_equal(h.read(), [1e3, -2e3, 3e3, -4e3])
+    h.close()
+
+
+def test_read_reports_the_measured_registers_not_the_command(terminal):
+    t = terminal(lag_reads=1)
+    with _driver(t) as d:
+        d.write([5e4, 6e4, 7e4])
+        np.testing.assert_array_equal(d.read(), [0.0, 0.0, 0.0])  # the loop has not followed yet
+        np.testing.assert_array_equal(d.read(), [5e4, 6e4, 7e4])
+
+
+def test_vent_writes_zeros(terminal):
+    t = terminal()
+    d = _driver(t)
+    d.open()
+    d.write([1e5, -3e4, 2e4])
+    d.vent()
+    assert t.words([0, 1, 2]) == [0, 0, 0]
+    d.close()
+
+
+def test_out_of_range_and_bad_commands_never_reach_the_terminal(terminal):
+    t = terminal()
+    d = _driver(t, p_min=-5e4, p_max=1e5)
+    d.open()
+    before = t.write_requests
+    for bad, err in [([0, 0, 1.5e5], LimitError), ([-6e4, 0, 0], LimitError),
+                     ([np.nan, 0, 0], LimitError), ([0, 0], ShapeError), ([[0, 0, 0]], ShapeError)]:
+        with pytest.raises(err):
+            d.write(bad)
+    assert t.write_requests == before and t.words([0, 1, 2]) == [SENTINEL] * 3
+    d.close()
+    with pytest.raises(ParameterError, match="not representable"):
+        _driver(t, p_max=4e6)  # beyond int16 mbar: refused before anything is sent
+
+
+def test_options_as_strings(terminal):
+    t = terminal(unit=7)
+    d = ModbusController(host="127.0.0.1", port=str(t.port), device_id="7", n_channels="3",
+                         timeout="0.2", retries="1", backoff="0.01", p_min="-5e4",
+                         p_max="1e5,1.5e5,2e5")
+    assert (d.port, d.unit, d.retries) == (t.port, 7, 1)
+    assert d.limits[1].tolist() == [1e5, 1.5e5, 2e5]
+    with d:
+        d.write([1e5, 1.5e5, 2e5])
+        np.testing.assert_array_equal(d.read(), [1e5, 1.5e5, 2e5])
+    with pytest.raises(ParameterError, match="slave"):
+        ModbusController(host="127.0.0.1", slave=1)
+    with pytest.raises(ParameterError, match="port"):
+        ModbusController(host="127.0.0.1", port="http")
+    with pytest.raises(ParameterError, match="host"):
+        ModbusController()
+    with pytest.raises(ParameterError, match="inputs"):
+        ModbusController(host="127.0.0.1", inputs="coils")
+
+
+def test_wrong_unit_id_fails_at_open_without_retries(terminal):
+    t = terminal(unit=3)
+    d = _driver(t, unit=4, retries=3)
+    with pytest.raises(HardwareError, match="exception"):
+        d.open()
+    assert d.last_fault.attempts == 1 and d.last_fault.operation == "open"
+
+
+def test_terminal_refusal_fails_safe_with_a_successful_vent(terminal):
+    t = terminal(reject_above=1000)  # the terminal refuses more than 1 bar
+    d = _driver(t, retries=3)
+    d.open()
+    d.write([5e4, 5e4, 5e4])
+    with pytest.raises(HardwareError, match=r"exception 3.*tried to vent: done"):
+        d.write([5e4, 1.5e5, 5e4])
+    f = d.last_fault
+    assert (f.attempts, f.vent_attempted, f.vent_ok) == (1, True, True)  # refusals are not retried
+    assert t.words([0, 1, 2]) == [0, 0, 0]
+    d.close()
+
+
+def test_server_dies_bounded_retries_then_vent_attempt_and_error(terminal):
+    t = terminal()
+    d = _driver(t, retries=3, backoff=0.01, backoff_max=0.03)
+    sleeps = []
+    d._sleep = sleeps.append
+    d.open()
+    d.write([1e4, 1e4, 1e4])
+    t.stop()
+    with pytest.raises(HardwareError, match=r"write failed after 4 attempt.*tried to vent: failed"):
+        d.write([2e4, 2e4, 2e4])
+    assert sleeps == [0.01, 0.02, 0.03]  # exponential backoff, capped
+    f = d.last_fault
+    assert (f.operation, f.attempts, f.vent_attempted, f.vent_ok) == ("write", 4, True, False)
+    assert d.vent_attempts == 1
+    with pytest.raises(HardwareError, match="read failed after 4"):
+        d.read()
+    assert d.vent_attempts == 2
+    d.close()
+
+
+def test_reconnects_after_a_brief_server_restart(terminal):
+    t = terminal()
+    d = _driver(t, retries=4, backoff=0.01)
+    d.open()
+    d.write([1e4, 1e4, 1e4])
+    t.stop()
+    t.holding.clear()
+
+    def sleep_and_restart(s):
+        if len(restarts) == 1:  # the server is back before the second retry
+            t.start()
+        restarts.append(s)
+
+    restarts = []
+    d._sleep = sleep_and_restart
+    d.write([3e4, -3e4, 0.0])
+    assert t.words([0, 1, 2]) == [300, 0x10000 - 300, 0]  # it reached the restarted server
+    assert d.reconnects == 1 and d.last_fault is None and len(restarts) == 2
+    np.testing.assert_array_equal(d.read(), [3e4, -3e4, 0.0])
+    d.close()
+
+
+def test_context_manager_vents_and_closes_on_exception(terminal):
+    t = terminal()
+    with pytest.raises(KeyError):
+        with _driver(t) as d:
+            d.write([9e4, 9e4, 9e4])
+            raise KeyError("in the loop")
+    assert t.words([0, 1, 2]) == [0, 0, 0]
+    with pytest.raises(HardwareError, match="before open"):
+        d.write([0.0, 0.0, 0.0])
+
+
+def test_importing_softctl_and_the_drivers_imports_neither_pymodbus_nor_pyserial():
+    code = ("import sys, softctl, softctl.hardware, softctl.hardware.modbus, "
+            "softctl.hardware.serialboard, softctl.hardware.serial_protocol; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('pymodbus', 'serial')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
