@@ -41,7 +41,7 @@ class LoopbackTerminal:
                  unit=1, lag_reads=0, size=200, reject_above=None):
         self.chan_of = {output_start + i * output_stride: input_start + i * input_stride
                         for i in range(n)}
-        self.unit, self.lag_reads, self.size = unit, lag_reads, size
+        self.n, self.unit, self.lag_reads, self.size = n, unit, lag_reads, size
         self.reject_above = reject_above  # mbar: the terminal's own range check
         self.port = free_port()
         self.holding: dict[int, int] = {}   # raw words written, by address
@@ -123,7 +123,7 @@ def terminal():
 
 
 def _driver(t, **kw):
-    kw = {"unit": t.unit, "timeout": 0.2, "retries": 2, "backoff": 0.01, **kw}
+    kw = {"unit": t.unit, "n_channels": t.n, "timeout": 0.2, "retries": 2, "backoff": 0.01, **kw}
     return ModbusController(host="127.0.0.1", port=t.port, **kw)
 
 

@@ -141,6 +141,7 @@ def board_on_pty():
     made = []
 
     def make(**kw):
+        kw.setdefault("n_channels", 3)
         master, slave = os.openpty()
         tty.setraw(slave)
         emu = sp.BoardEmulator(master, **kw).start()
@@ -156,6 +157,7 @@ def board_on_pty():
 
 def _open(path, **kw):
     kw.setdefault("timeout", 0.1)
+    kw.setdefault("n_channels", 3)
     b = SerialBoard(port=path, **kw)
     b.open()
     return b
@@ -301,7 +303,7 @@ def test_sequence_numbers_wrap_without_gaps(board_on_pty):
 def test_context_manager_vents_and_closes_on_exception(board_on_pty):
     emu, path = board_on_pty()
     with pytest.raises(RuntimeError, match="boom"):
-        with SerialBoard(port=path, timeout=0.1) as b:
+        with SerialBoard(port=path, timeout=0.1, n_channels=3) as b:
             b.write([7e4, 7e4, 7e4])
             raise RuntimeError("boom")
     assert emu.setpoints.tolist() == [0.0] * 3 and emu.requests["VENT"] == 1

@@ -18,7 +18,8 @@ option         default   meaning
 host           (required) IP address or host name of the terminal
 port           502       TCP port
 unit           1         Modbus unit / device id (alias ``device_id``)
-n_channels     3         number of valve ports driven, channel i = i-th port
+n_channels     6         number of valve ports driven, channel i = i-th port
+                         (6: the default model, ExtenSA, has six bellows)
 output_start   0         holding register of channel 0's set-point
 output_stride  1         registers from one channel's set-point to the next
 input_start    0         register of channel 0's measured pressure
@@ -28,8 +29,8 @@ timeout        0.5       connect and reply timeout per try, s
 retries        3         reconnect-and-retry attempts after a failed request
 backoff        0.1       wait before the first retry, s; doubles each retry ...
 backoff_max    2.0       ... up to this, s
-p_min, p_max   -100e3,   limits, Pa gauge (scalar or comma list per channel)
-               200e3
+p_min, p_max   -100e3,   limits, Pa gauge (scalar or comma list per channel); the
+               200e3     defaults are the ExtenSA model's pressure limits
 ============== ========= ===============================================================
 
 Channel i's set-point is register ``output_start + i * output_stride``; with stride 1
@@ -45,8 +46,11 @@ driver tries once to vent (zeros to every set-point) and raises
 :class:`~softctl.errors.HardwareError`; the message says whether venting worked, and
 ``last_fault`` holds the details.
 
-pymodbus is imported when the driver connects, not at module import. Tested with
-pymodbus 3.10 - 3.16 (``device_id=`` keyword; older versions used ``slave=``).
+pymodbus is imported when the driver connects, not at module import. The client calls
+use the ``device_id=`` keyword of pymodbus >= 3.10 (before 3.10 it was ``slave=``, before
+3.0 ``unit=``); the ``hardware`` extra pins ``pymodbus>=3.13,<3.17``, the versions the test
+suite ran on (3.13.1, 3.14.0, 3.15.0, 3.16.1; its loopback server needs the SimDevice
+API of >= 3.13).
 """
 from __future__ import annotations
 
@@ -156,7 +160,7 @@ class ModbusController:
     reconnects : successful reconnections after a failure
     """
 
-    def __init__(self, host=None, port=502, unit=None, n_channels=3, output_start=0,
+    def __init__(self, host=None, port=502, unit=None, n_channels=6, output_start=0,
                  output_stride=1, input_start=0, input_stride=1, inputs="input", timeout=0.5,
                  retries=3, backoff=0.1, backoff_max=2.0, p_min=-100e3, p_max=200e3,
                  device_id=None, **unknown):

@@ -408,7 +408,7 @@ class BoardEmulator:
     requests : per type name, how many requests were executed
     """
 
-    def __init__(self, port=None, n_channels: int = 3, p_min: float = -100e3, p_max: float = 200e3,
+    def __init__(self, port=None, n_channels: int = 6, p_min: float = -100e3, p_max: float = 200e3,
                  default_timeout: float = 0.25, tau: float = 0.0, clock=time.monotonic):
         if not 1 <= int(n_channels) <= MAX_PAYLOAD // 4:
             raise LimitError(f"n_channels {n_channels} outside 1..{MAX_PAYLOAD // 4}")

@@ -16,9 +16,11 @@ baud                 115200     baud rate
 timeout              0.1        reply timeout per try, s
 retries              2          retransmissions of a request (same SEQ) before failing
 heartbeat_timeout    0.25       board watchdog timeout sent in HELLO, s
-n_channels           3          channels expected; the board's INFO must agree
+n_channels           6          channels expected; the board's INFO must agree
+                                (6: the default model, ExtenSA, has six bellows)
 p_min, p_max         -100e3,    host limits, Pa gauge (scalar or comma list per channel);
-                     200e3      narrowed at open to the board's own limits from INFO
+                     200e3      narrowed at open to the board's own limits from INFO;
+                                the defaults are the ExtenSA model's pressure limits
 ==================== ========== ===========================================================
 """
 from __future__ import annotations
@@ -75,7 +77,7 @@ class SerialBoard:
     """
 
     def __init__(self, port=None, baud=115200, timeout=0.1, retries=2, heartbeat_timeout=0.25,
-                 n_channels=3, p_min=-100e3, p_max=200e3, **unknown):
+                 n_channels=6, p_min=-100e3, p_max=200e3, **unknown):
         if unknown:
             raise ParameterError(f"serial: unknown option {sorted(unknown)[0]!r}; "
                                  f"known: {', '.join(_OPTIONS)}")
