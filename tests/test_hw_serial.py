@@ -165,10 +165,14 @@ def _open(path, **kw):
 
 def test_round_trip_and_protocol_conformance(board_on_pty):
     emu, path = board_on_pty(n_channels=3, p_max=150e3)
-    b = _open(path)
+    wide = SerialBoard(port=path, n_channels=3, timeout=0.1)  # default p_max 200 kPa > board's
+    with pytest.raises(HardwareError, match="narrower"):
+        wide.open()
+    assert wide._serial is None  # a failed open leaves the port closed
+    b = _open(path, p_max=150e3)
     try:
         assert isinstance(b, PressureController)
-        assert b.limits[1].tolist() == [150e3] * 3  # narrowed to the board's own limits
+        assert b.info.p_max == 150e3 and b.info.n_channels == 3
         b.write([12345.4, -50e3, 0.0])
         assert emu.setpoints.tolist() == [12345.0, -50e3, 0.0]  # int32 Pa on the wire
         np.testing.assert_array_equal(b.read(), [12345.0, -50e3, 0.0])

@@ -160,10 +160,16 @@ class ModbusController:
     reconnects : successful reconnections after a failure
     """
 
-    def __init__(self, host=None, port=502, unit=None, n_channels=6, output_start=0,
-                 output_stride=1, input_start=0, input_stride=1, inputs="input", timeout=0.5,
-                 retries=3, backoff=0.1, backoff_max=2.0, p_min=-100e3, p_max=200e3,
-                 device_id=None, **unknown):
+    # The annotations tell the plug-in loader (softctl.hardware.plugins) to hand strings
+    # through where a plain type would reject a valid value ("5e4,6e4"); this class
+    # converts and checks every option itself.
+    def __init__(self, host: str | None = None, port: int | str = 502,
+                 unit: int | str | None = None, n_channels: int | str = 6,
+                 output_start: int | str = 0, output_stride: int | str = 1,
+                 input_start: int | str = 0, input_stride: int | str = 1, inputs: str = "input",
+                 timeout: float | str = 0.5, retries: int | str = 3, backoff: float | str = 0.1,
+                 backoff_max: float | str = 2.0, p_min: float | str = -100e3,
+                 p_max: float | str = 200e3, device_id: int | str | None = None, **unknown):
         if unknown:
             raise ParameterError(f"modbus: unknown option {sorted(unknown)[0]!r}; "
                                  f"known: {', '.join(_OPTIONS)}")

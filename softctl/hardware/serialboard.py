@@ -18,9 +18,9 @@ retries              2          retransmissions of a request (same SEQ) before f
 heartbeat_timeout    0.25       board watchdog timeout sent in HELLO, s
 n_channels           6          channels expected; the board's INFO must agree
                                 (6: the default model, ExtenSA, has six bellows)
-p_min, p_max         -100e3,    host limits, Pa gauge (scalar or comma list per channel);
-                     200e3      narrowed at open to the board's own limits from INFO;
-                                the defaults are the ExtenSA model's pressure limits
+p_min, p_max         -100e3,    limits, Pa gauge (scalar or comma list per channel); the
+                     200e3      defaults are the ExtenSA model's pressure limits. They must
+                                lie within the board's own limits (INFO), else open fails
 ==================== ========== ===========================================================
 """
 from __future__ import annotations
@@ -70,14 +70,19 @@ class SerialBoard:
     Attributes
     ----------
     n_channels : int
-    limits : (min, max) arrays (n_channels,), Pa; narrowed to the board's limits at open
+    limits : (min, max) arrays (n_channels,), Pa; open() checks them against the board's
     info : :class:`~softctl.hardware.serial_protocol.BoardInfo` from the last HELLO
     last_ack : the last :class:`~softctl.hardware.serial_protocol.Ack`
     retransmissions, stale_replies : link statistics
     """
 
-    def __init__(self, port=None, baud=115200, timeout=0.1, retries=2, heartbeat_timeout=0.25,
-                 n_channels=6, p_min=-100e3, p_max=200e3, **unknown):
+    # The annotations tell the plug-in loader (softctl.hardware.plugins) to hand strings
+    # through where a plain type would reject a valid value ("5e4,6e4"); this class
+    # converts and checks every option itself.
+    def __init__(self, port: str | None = None, baud: int | str = 115200,
+                 timeout: float | str = 0.1, retries: int | str = 2,
+                 heartbeat_timeout: float | str = 0.25, n_channels: int | str = 6,
+                 p_min: float | str = -100e3, p_max: float | str = 200e3, **unknown):
         if unknown:
             raise ParameterError(f"serial: unknown option {sorted(unknown)[0]!r}; "
                                  f"known: {', '.join(_OPTIONS)}")
@@ -97,8 +102,7 @@ class SerialBoard:
         hi = _per_channel("p_max", p_max, self.n_channels)
         if np.any(lo >= hi):
             raise ParameterError(f"serial: p_min {lo.tolist()} must be below p_max {hi.tolist()} Pa")
-        self._host_limits = (lo, hi)
-        self.limits = (lo.copy(), hi.copy())
+        self.limits = (lo, hi)
         self.info: sp.BoardInfo | None = None
         self.last_ack: sp.Ack | None = None
         self.retransmissions = 0
@@ -122,8 +126,16 @@ class SerialBoard:
                     write_timeout=max(self.timeout, 0.1))
             except (serial.SerialException, OSError, ValueError) as e:
                 raise HardwareError(f"serial: cannot open {self.port}: {e}") from None
-            self._serial.reset_input_buffer()
-            self._decoder = sp.FrameDecoder()
+        try:
+            self.info = self._hello()
+        except BaseException:
+            self.close()
+            raise
+
+    def _hello(self) -> sp.BoardInfo:
+        # a new session: late replies of the old one must not be taken for INFO
+        self._serial.reset_input_buffer()
+        self._decoder = sp.FrameDecoder()
         reply = self._transact(sp.MsgType.HELLO, sp.encode_hello(self.heartbeat_timeout),
                                sp.MsgType.INFO, new_session=True)
         info = sp.BoardInfo.decode(reply.payload)
@@ -133,9 +145,15 @@ class SerialBoard:
         if info.n_channels != self.n_channels:
             raise HardwareError(f"serial: board on {self.port} has {info.n_channels} channels, "
                                 f"n_channels={self.n_channels} expected")
-        lo, hi = self._host_limits
-        self.limits = (np.maximum(lo, info.p_min), np.minimum(hi, info.p_max))
-        self.info = info
+        lo, hi = self.limits
+        if np.any(lo < info.p_min) or np.any(hi > info.p_max):
+            # The safety layer reads `limits` once, before open: narrowing them now would
+            # leave it clamping to the wrong range, so a mismatch is an error.
+            raise HardwareError(
+                f"serial: board on {self.port} allows [{info.p_min:g}, {info.p_max:g}] Pa, "
+                f"narrower than the driver's limits [{lo.min():g}, {hi.max():g}] Pa; "
+                f"set the options p_min and p_max within the board's range")
+        return info
 
     def close(self) -> None:
         """Close the port (no vent: the context manager vents; the board's watchdog vents anyway)."""
