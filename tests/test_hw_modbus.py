@@ -312,3 +312,16 @@ def test_importing_softctl_and_the_drivers_imports_neither_pymodbus_nor_pyserial
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('pymodbus', 'serial')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_a_peer_that_never_answers_times_out_within_the_retry_budget():
+    # a TCP listener that accepts but never replies: a hung terminal or a wrong port
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        srv.listen(4)
+        port = srv.getsockname()[1]
+        d = ModbusController(host="127.0.0.1", port=port, n_channels=3, timeout=0.05, retries=1,
+                             backoff=0.0)
+        with pytest.raises(HardwareError, match="open failed after 2 attempt"):
+            d.open()
+        assert d.last_fault.attempts == 2 and not d.last_fault.vent_attempted
