@@ -54,6 +54,7 @@ API of >= 3.13).
 """
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import dataclass
@@ -144,6 +145,18 @@ def _per_channel(name: str, value, n: int) -> np.ndarray:
     if arr.shape != (n,):
         raise ParameterError(f"modbus: option {name} has {arr.size} values, expected 1 or {n}")
     return arr
+
+
+def _quiet_pymodbus() -> None:
+    """Give pymodbus's logger a NullHandler, as a library's logger should have.
+
+    Without one, Python's last-resort handler prints every pymodbus warning to stderr
+    ("Connection to ... failed"), doubling the one-line error the CLI prints. Records
+    still propagate to handlers an application configures.
+    """
+    logger = logging.getLogger("pymodbus")
+    if not any(isinstance(h, logging.NullHandler) for h in logger.handlers):
+        logger.addHandler(logging.NullHandler())
 
 
 class ModbusController:
@@ -280,6 +293,7 @@ class ModbusController:
         from pymodbus.client import ModbusTcpClient
         from pymodbus.exceptions import ConnectionException
 
+        _quiet_pymodbus()
         if self._client is None:
             # retries=0: this driver owns the retry policy (reconnect + backoff)
             self._client = ModbusTcpClient(self.host, port=self.port, timeout=self.timeout,
