@@ -160,9 +160,9 @@ def _quiet_pymodbus() -> None:
 
 
 class ModbusController:
-    """Valve terminal over Modbus TCP: a :class:`~softctl.hardware.PressureController`.
+    """Festo VTEM-style valve terminal over Modbus TCP, one channel per valve port.
 
-    Parameters: see the module docstring (all accept strings, as ``--opt`` gives them).
+    A :class:`~softctl.hardware.PressureController`. Parameters: see the module docstring (all accept strings, as ``--opt`` gives them).
 
     Attributes
     ----------

@@ -63,9 +63,9 @@ def _per_channel(name: str, value, n: int) -> np.ndarray:
 
 
 class SerialBoard:
-    """Pressure board on a serial line: a :class:`~softctl.hardware.PressureController`.
+    """Microcontroller pressure board on a serial line (softctl serial protocol v1).
 
-    Parameters: see the module docstring (all accept strings).
+    A :class:`~softctl.hardware.PressureController`. Parameters: see the module docstring (all accept strings).
 
     Attributes
     ----------
