@@ -183,6 +183,36 @@ def test_round_trip_and_protocol_conformance(board_on_pty):
         b.close()
 
 
+class _FdPort:
+    """A pyserial-like object (read with a timeout, write) over a file descriptor."""
+
+    def __init__(self, fd):
+        self.fd = fd
+
+    def read(self, n):
+        import select
+
+        return os.read(self.fd, n) if select.select([self.fd], [], [], 0.005)[0] else b""
+
+    def write(self, data):
+        os.write(self.fd, data)
+
+
+def test_emulator_on_a_port_object():
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    try:
+        with sp.BoardEmulator(_FdPort(master), n_channels=2) as emu:
+            b = _open(os.ttyname(slave), n_channels=2)
+            b.write([1e3, -1e3])
+            np.testing.assert_array_equal(b.read(), [1e3, -1e3])
+            b.close()
+        assert emu.requests == {"HELLO": 1, "SETPOINT": 1, "READ": 1}
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
 def test_options_as_strings_and_bad_options(board_on_pty):
     emu, path = board_on_pty(n_channels=2)
     b = SerialBoard(port=path, baud="57600", timeout="0.05", retries="1", n_channels="2",
