@@ -325,3 +325,66 @@ def test_a_peer_that_never_answers_times_out_within_the_retry_budget():
         with pytest.raises(HardwareError, match="open failed after 2 attempt"):
             d.open()
         assert d.last_fault.attempts == 2 and not d.last_fault.vent_attempted
+# -- end to end: safety layer, run loop and CLI of the hardware branch ------------------------
+
+class _Hold:
+    """Controller: a constant command; kills the terminal's server after ``kill_at`` steps."""
+
+    def __init__(self, target, kill_at=None, terminal=None):
+        self.target, self.kill_at, self.terminal, self.k = np.asarray(target, float), kill_at, terminal, 0
+
+    def make_step(self, x):
+        if self.k == self.kill_at:
+            self.terminal.stop()
+        self.k += 1
+        return self.target
+
+
+def test_run_loop_on_modbus_then_the_server_dies(terminal, tmp_path):
+    from softctl.hardware.plant import HardwarePlant
+    from softctl.hardware.safety import SafetyConfig
+    from softctl.loop import read_log, run_loop
+
+    t = terminal()
+    drv = _driver(t, retries=2, backoff=0.01)
+    plant = HardwarePlant(drv, rate=200, safety=SafetyConfig(slew_rate=float("inf")))
+    ctrl = _Hold([2e4, -1e4, 3e4], kill_at=6, terminal=t)
+    log = tmp_path / "run.csv"
+    with pytest.raises(HardwareError, match="tried to vent"):
+        run_loop(plant, ctrl, steps=50, log=log)
+    assert t.words([0, 1, 2]) == [200, 0x10000 - 100, 300]  # what reached the terminal in mbar
+    assert drv.vent_attempts == 1                  # the driver's own fail-safe vent, then ...
+    assert drv.last_fault.operation == "vent"      # ... the safety layer's vent on close: both tried
+    assert not plant.safe.is_open and drv._client is None     # closed after the fault
+    rows = read_log(log)
+    assert list(rows["step"]) == list(range(7))               # every step up to the fault logged
+    np.testing.assert_array_equal(rows["sent_0"][:6], [2e4] * 6)
+    np.testing.assert_array_equal(rows["meas_2"][1:6], [3e4] * 5)  # read back from input registers
+    assert "HardwareError" in str(rows["fault"][-1]) and "tried to vent" in str(rows["fault"][-1])
+
+
+def _softctl(*args, timeout=60):
+    return subprocess.run([sys.executable, "-m", "softctl.cli.main", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_cli_hw_check_against_the_loopback_terminal(terminal):
+    import json
+
+    listed = [json.loads(line) for line in _softctl("hw", "list", "--json").stdout.splitlines()]
+    assert {p["name"]: p["error"] for p in listed if p["name"] in ("modbus", "serial")} == \
+        {"modbus": "", "serial": ""}
+    t = terminal(n=6)  # the driver's default channel count
+    r = _softctl("hw", "check", "--controller", "modbus", "--opt", "host=127.0.0.1",
+                 "--opt", f"port={t.port}", "--settle", "0.1", "--json")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    assert rep["ok"] and rep["n_channels"] == 6
+    np.testing.assert_allclose(rep["readback_pa"], rep["target_pa"], atol=100.0)  # 1 mbar
+    assert t.words(range(6)) == [0] * 6                                          # vented at the end
+    assert t.write_requests >= 3  # vent at open, the test pressure, the vents at the end
+    t.stop()
+    r = _softctl("hw", "check", "--controller", "modbus", "--opt", "host=127.0.0.1",
+                 "--opt", f"port={t.port}", "--opt", "retries=1", "--opt", "backoff=0.01")
+    assert r.returncode == 2 and r.stderr.startswith("softctl: error: modbus 127.0.0.1")
+    assert len(r.stderr.strip().splitlines()) == 1

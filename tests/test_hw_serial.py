@@ -349,3 +349,52 @@ def test_context_manager_vents_and_closes_on_exception(board_on_pty):
 def test_unopenable_port_is_a_hardware_error(tmp_path):
     with pytest.raises(HardwareError, match="cannot open"):
         SerialBoard(port=str(tmp_path / "no-such-tty")).open()
+# -- end to end: safety layer, run loop and CLI of the hardware branch ------------------------
+
+class _Hold:
+    """Controller: a constant command; from step ``mute_at`` on the board stops answering."""
+
+    def __init__(self, target, mute_at, board):
+        self.target, self.mute_at, self.board, self.k = np.asarray(target, float), mute_at, board, 0
+
+    def make_step(self, x):
+        if self.k == self.mute_at:
+            self.board.drop_replies = 10 ** 6  # it still hears and obeys, but its replies are lost
+        self.k += 1
+        return self.target
+
+
+def test_run_loop_on_the_serial_board_then_its_replies_stop(board_on_pty, tmp_path):
+    from softctl.hardware.plant import HardwarePlant
+    from softctl.hardware.safety import SafetyConfig
+    from softctl.loop import read_log, run_loop
+
+    emu, path = board_on_pty(n_channels=3)
+    drv = SerialBoard(port=path, n_channels=3, timeout=0.03, retries=1)
+    plant = HardwarePlant(drv, rate=200, safety=SafetyConfig(slew_rate=float("inf")))
+    log = tmp_path / "run.csv"
+    with pytest.raises(HardwareError, match="read timeout"):
+        run_loop(plant, _Hold([4e4, 0.0, -2e4], mute_at=5, board=emu), steps=50, log=log)
+    # the vent of the shutdown reached the board although its ACK was lost
+    assert emu.setpoints.tolist() == [0.0] * 3 and emu.requests["VENT"] >= 2
+    assert not plant.safe.is_open and drv._serial is None
+    rows = read_log(log)
+    assert list(rows["step"]) == list(range(6))
+    np.testing.assert_array_equal(rows["meas_0"][1:5], [4e4] * 4)
+    assert "read timeout" in str(rows["fault"][-1])
+
+
+def test_cli_hw_check_against_the_emulated_board(board_on_pty):
+    import json
+    import subprocess
+    import sys
+
+    emu, path = board_on_pty(n_channels=3)
+    r = subprocess.run([sys.executable, "-m", "softctl.cli.main", "hw", "check", "--controller",
+                        "serial", "--opt", f"port={path}", "--opt", "n_channels=3",
+                        "--settle", "0.1", "--json"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    assert rep["ok"] and emu.requests["SETPOINT"] >= 1
+    np.testing.assert_array_equal(rep["readback_pa"], rep["target_pa"])  # 1 Pa resolution
+    assert emu.setpoints.tolist() == [0.0] * 3
