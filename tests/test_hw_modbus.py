@@ -43,6 +43,8 @@ class LoopbackTerminal:
                         for i in range(n)}
         self.n, self.unit, self.lag_reads, self.size = n, unit, lag_reads, size
         self.reject_above = reject_above  # mbar: the terminal's own range check
+        self.slow_writes = 0.0            # s: a non-zero write hangs this long (a stuck terminal)
+        self.write_started = threading.Event()
         self.port = free_port()
         self.holding: dict[int, int] = {}   # raw words written, by address
         self.measured: dict[int, int] = {}  # raw words reported, by input address
@@ -54,6 +56,9 @@ class LoopbackTerminal:
     async def _action(self, fc, start, address, count, regs, values):
         if values is not None and fc in (6, 16):
             self.write_requests += 1
+            if self.slow_writes and any(values):
+                self.write_started.set()
+                await asyncio.sleep(self.slow_writes)
             if self.reject_above is not None and any(
                     (v - 0x10000 if v >= 0x8000 else v) > self.reject_above for v in values):
                 from pymodbus.constants import ExcCodes
@@ -295,6 +300,32 @@ def test_reconnects_after_a_brief_server_restart(terminal):
     d.close()
 
 
+def test_vent_from_another_thread_during_a_hung_write_goes_out_at_once(terminal):
+    t = terminal()
+    d = _driver(t, timeout=2.0, retries=0)
+    d.open()
+    d.write([1e4, 1e4, 1e4])
+    t.slow_writes = 0.4
+    errors = []
+
+    def write():
+        try:
+            d.write([5e4, 5e4, 5e4])
+        except HardwareError as e:
+            errors.append(e)
+
+    th = threading.Thread(target=write)
+    th.start()
+    assert t.write_started.wait(2.0)
+    d.vent()  # the safety layer's watchdog thread does this when a call hangs
+    assert d.side_vents == 1
+    assert t.words([0, 1, 2]) == [0, 0, 0] and th.is_alive()  # vented while the write still hangs
+    th.join(5.0)
+    assert len(errors) == 1 and "second connection" in str(errors[0]) and "tried to vent: done" in str(errors[0])
+    assert t.words([0, 1, 2]) == [0, 0, 0]  # the late set-points were vented again
+    d.close()
+
+
 def test_context_manager_vents_and_closes_on_exception(terminal):
     t = terminal()
     with pytest.raises(KeyError):
@@ -388,3 +419,20 @@ def test_cli_hw_check_against_the_loopback_terminal(terminal):
                  "--opt", f"port={t.port}", "--opt", "retries=1", "--opt", "backoff=0.01")
     assert r.returncode == 2 and r.stderr.startswith("softctl: error: modbus 127.0.0.1")
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_safety_watchdog_vents_a_hung_terminal_on_a_second_connection(terminal):
+    from softctl.hardware.safety import SafeController, SafetyConfig
+
+    t = terminal()
+    d = _driver(t, timeout=3.0, retries=0)
+    safe = SafeController(d, SafetyConfig(watchdog=0.1, slew_rate=float("inf")))
+    safe.open()
+    safe.write([1e4, 1e4, 1e4])
+    t.slow_writes = 0.8  # the next write hangs far beyond the watchdog period
+    with pytest.raises(HardwareError, match="second connection"):
+        safe.write([2e4, 2e4, 2e4])
+    assert safe.emergency_vents == 1 and d.side_vents == 1
+    assert t.words([0, 1, 2]) == [0, 0, 0]
+    safe.close()
+    assert d._client is None

@@ -299,6 +299,25 @@ def test_read_timeout_raises_after_bounded_retries(board_on_pty):
     b.close()
 
 
+def test_vent_from_another_thread_waits_for_the_request_in_progress(board_on_pty):
+    import threading
+
+    emu, path = board_on_pty()
+    b = _open(path, timeout=0.1, retries=1)
+    b.write([3e4, 3e4, 3e4])
+    emu.drop_replies = 1  # the next read needs its retransmission, 0.1 s later
+    got = []
+    th = threading.Thread(target=lambda: got.append(b.read()))
+    th.start()
+    while emu.requests.get("READ", 0) == 0:
+        pass
+    b.vent()  # as the safety layer's watchdog thread would
+    th.join(5.0)
+    np.testing.assert_array_equal(got[0], [3e4] * 3)  # the read finished first, then the vent
+    assert emu.requests["VENT"] == 1 and emu.crc_errors == 0 and emu.setpoints.tolist() == [0.0] * 3
+    b.close()
+
+
 def test_host_silence_makes_the_board_vent(board_on_pty):
     emu, path = board_on_pty()
     b = _open(path, heartbeat_timeout=0.05)

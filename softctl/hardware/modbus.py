@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from dataclasses import dataclass
 
@@ -171,6 +172,7 @@ class ModbusController:
     last_fault : :class:`ModbusFault` of the last failed operation, or None
     vent_attempts : how often the fail-safe path tried to vent
     reconnects : successful reconnections after a failure
+    side_vents : vents sent on a second connection while another call was in progress
     """
 
     # The annotations tell the plug-in loader (softctl.hardware.plugins) to hand strings
@@ -227,7 +229,10 @@ class ModbusController:
         self.reconnects = 0
         self._client = None
         self._opened = False
+        self.side_vents = 0
         self._sleep = time.sleep  # replaceable in tests to record the backoff
+        self._lock = threading.Lock()  # one call at a time on the connection
+        self._vent_gen = 0             # counts vents made on a second connection
 
     def __repr__(self):
         return (f"ModbusController(host={self.host!r}, port={self.port}, unit={self.unit}, "
@@ -254,7 +259,16 @@ class ModbusController:
         return self._run("read", self._do_read)
 
     def vent(self) -> None:
-        """All set-points to 0 Pa gauge (with the full retry budget)."""
+        """All set-points to 0 Pa gauge (with the full retry budget).
+
+        Safe to call from another thread while a call is in progress (the safety layer's
+        watchdog does when a call hangs): the vent then goes out on a second connection
+        at once, and the interrupted write raises :class:`HardwareError` after venting
+        again on its own connection, so the last word is always the vent.
+        """
+        if self._lock.locked():  # another thread's call holds the connection
+            self._side_vent()
+            return
         zeros = [0] * self.n_channels
         self._run("vent", lambda c: self._do_write(c, zeros), vent_on_failure=False)
 
@@ -337,7 +351,8 @@ class ModbusController:
             raise _Rejected(f"read returned {len(regs)} registers, expected {count}")
         return registers_to_pa(regs[::self.input_stride])
 
-    def _run(self, operation: str, fn, vent_on_failure: bool = True):
+    def _attempts(self, fn, connect, drop, abandon=None):
+        """Run ``fn(client)`` with the retry policy: (ok, result, attempts, last error)."""
         from pymodbus.exceptions import ModbusException
 
         error = "not attempted"
@@ -345,19 +360,67 @@ class ModbusController:
         for attempt in range(self.retries + 1):
             if attempt:
                 self._sleep(min(self.backoff * 2 ** (attempt - 1), self.backoff_max))
+                if abandon is not None and abandon():
+                    return False, None, attempts, f"{error}; abandoned: vented meanwhile"
             attempts += 1
             try:
-                result = fn(self._connect())
-                if attempt:
-                    self.reconnects += 1
-                return result
+                return True, fn(connect()), attempts, ""
             except _Rejected as e:
-                error = str(e)
-                break
+                return False, None, attempts, str(e)
             except (ModbusException, OSError) as e:
                 error = f"{type(e).__name__}: {e}"
-                self._drop()
-        self._fail(operation, attempts, error, vent_on_failure)
+                drop()
+        return False, None, attempts, error
+
+    def _run(self, operation: str, fn, vent_on_failure: bool = True):
+        with self._lock:
+            gen = self._vent_gen
+            vented_meanwhile = lambda: self._vent_gen != gen  # noqa: E731
+            ok, result, attempts, error = self._attempts(
+                fn, self._connect, self._drop,
+                abandon=vented_meanwhile if operation == "write" else None)
+            if ok and operation == "write" and vented_meanwhile():
+                # the set-points may have landed after the vent on the second connection
+                ok, error = False, "a vent ran on a second connection while this write was in flight"
+            if ok:
+                self.reconnects += attempts > 1
+                return result
+            self._fail(operation, attempts, error, vent_on_failure)
+
+    def _side_vent(self) -> None:
+        """Vent on a second connection: another thread's call holds the first one.
+
+        That call may block for the whole retry budget (a hung terminal), and the
+        safety layer's watchdog vents without waiting for it. A write that was in flight
+        notices the vent, vents again on its own connection and raises.
+        """
+        from pymodbus.client import ModbusTcpClient
+        from pymodbus.exceptions import ConnectionException
+
+        self._vent_gen += 1
+        self.side_vents += 1
+        side = []
+
+        def connect():
+            if not side:
+                side.append(ModbusTcpClient(self.host, port=self.port, timeout=self.timeout,
+                                            retries=0))
+            if not side[0].connect():
+                raise ConnectionException(f"cannot connect to {self.host}:{self.port}")
+            return side[0]
+
+        def drop():
+            while side:
+                side.pop().close()
+
+        try:
+            ok, _, attempts, error = self._attempts(
+                lambda c: self._do_write(c, [0] * self.n_channels), connect, drop)
+        finally:
+            drop()
+        if not ok:
+            raise HardwareError(f"modbus {self.host}:{self.port}: vent on a second connection failed "
+                                f"after {attempts} attempt(s): {' '.join(error.split())}")
 
     def _fail(self, operation: str, attempts: int, error: str, vent: bool):
         vent_ok = None

@@ -26,6 +26,7 @@ p_min, p_max         -100e3,    limits, Pa gauge (scalar or comma list per chann
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import numpy as np
@@ -110,6 +111,7 @@ class SerialBoard:
         self._serial = None
         self._decoder = sp.FrameDecoder()
         self._seq = 0
+        self._lock = threading.RLock()  # one request at a time on the line
 
     def __repr__(self):
         return f"SerialBoard(port={self.port!r}, baud={self.baud}, n_channels={self.n_channels})"
@@ -157,11 +159,12 @@ class SerialBoard:
 
     def close(self) -> None:
         """Close the port (no vent: the context manager vents; the board's watchdog vents anyway)."""
-        if self._serial is not None:
-            try:
-                self._serial.close()
-            finally:
-                self._serial = None
+        with self._lock:
+            if self._serial is not None:
+                try:
+                    self._serial.close()
+                finally:
+                    self._serial = None
 
     def write(self, pressures) -> None:
         """Send set-points, Pa, shape (n_channels,); NaN, wrong shape or beyond limits raise."""
@@ -174,7 +177,13 @@ class SerialBoard:
         return sp.decode_pressures(reply.payload, self.n_channels)
 
     def vent(self) -> None:
-        """All channels to 0 Pa gauge."""
+        """All channels to 0 Pa gauge.
+
+        Thread-safe: called from another thread (the safety layer's watchdog) while a
+        request is in progress, it waits for that request, at most ``(retries + 1) *
+        timeout``, so frames never interleave on the line; the board's heartbeat covers
+        a host that hangs for longer.
+        """
         self._expect_ack(sp.MsgType.VENT, b"")
 
     def heartbeat(self) -> None:
@@ -223,6 +232,10 @@ class SerialBoard:
 
     def _transact(self, msg_type: int, payload: bytes, expect: int, new_session: bool = False):
         """Send one request, wait for its reply; retransmit (same SEQ) on timeout or damage."""
+        with self._lock:
+            return self._transact_locked(msg_type, payload, expect, new_session)
+
+    def _transact_locked(self, msg_type, payload, expect, new_session):
         if self._serial is None:
             raise HardwareError(f"serial: {sp.MsgType(msg_type).name} before open() on {self.port}")
         self._seq = 0 if new_session else (self._seq + 1) % 256
