@@ -1,7 +1,7 @@
 """Sampled tip workspaces and their plots."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -55,14 +55,15 @@ API of >= 3.13).
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
+from functools import partial
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import HardwareError, LimitError, ParameterError, ShapeError
+from .options import number as _opt_number, per_channel as _opt_per_channel
 
 #: Pa per register count (1 mbar)
 PA_PER_COUNT = 100.0
@@ -119,33 +120,12 @@ class ModbusFault:
     vent_ok: bool | None
 
 
+_number = partial(_opt_number, "modbus")
+_per_channel = partial(_opt_per_channel, "modbus")
+
+
 class _Rejected(Exception):
     """The terminal answered with a Modbus exception response (not a link problem)."""
-
-
-def _number(name: str, value, kind=float, lo=None, hi=None):
-    try:
-        v = float(value)
-        if kind is int:
-            if not v.is_integer():
-                raise ValueError
-            v = int(v)
-    except (TypeError, ValueError):
-        raise ParameterError(f"modbus: option {name}={value!r} is not "
-                             f"{'an integer' if kind is int else 'a number'}") from None
-    if not math.isfinite(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise ParameterError(f"modbus: option {name}={value!r} outside {lo}..{hi}")
-    return v
-
-
-def _per_channel(name: str, value, n: int) -> np.ndarray:
-    items = value.split(",") if isinstance(value, str) else np.atleast_1d(value)
-    arr = np.array([_number(name, v) for v in items], dtype=float)
-    if arr.size == 1:
-        arr = np.full(n, arr[0])
-    if arr.shape != (n,):
-        raise ParameterError(f"modbus: option {name} has {arr.size} values, expected 1 or {n}")
-    return arr
 
 
 def _quiet_pymodbus() -> None:

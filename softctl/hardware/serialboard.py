@@ -25,42 +25,22 @@ p_min, p_max         -100e3,    limits, Pa gauge (scalar or comma list per chann
 """
 from __future__ import annotations
 
-import math
 import threading
 import time
+from functools import partial
 
 import numpy as np
 
 from ..errors import HardwareError, LimitError, ParameterError, ShapeError
+from .options import number as _opt_number, per_channel as _opt_per_channel
 from . import serial_protocol as sp
 
 _OPTIONS = ("port", "baud", "timeout", "retries", "heartbeat_timeout", "n_channels",
             "p_min", "p_max")
 
 
-def _number(name: str, value, kind=float, lo=None):
-    try:
-        v = float(value)
-        if kind is int:
-            if not v.is_integer():
-                raise ValueError
-            v = int(v)
-    except (TypeError, ValueError):
-        raise ParameterError(f"serial: option {name}={value!r} is not "
-                             f"{'an integer' if kind is int else 'a number'}") from None
-    if not math.isfinite(v) or (lo is not None and v < lo):
-        raise ParameterError(f"serial: option {name}={value!r} must be finite and >= {lo}")
-    return v
-
-
-def _per_channel(name: str, value, n: int) -> np.ndarray:
-    items = value.split(",") if isinstance(value, str) else np.atleast_1d(value)
-    arr = np.array([_number(name, v) for v in items], dtype=float)
-    if arr.size == 1:
-        arr = np.full(n, arr[0])
-    if arr.shape != (n,):
-        raise ParameterError(f"serial: option {name} has {arr.size} values, expected 1 or {n}")
-    return arr
+_number = partial(_opt_number, "serial")
+_per_channel = partial(_opt_per_channel, "serial")
 
 
 class SerialBoard:

@@ -19,7 +19,8 @@ from typing import Any, ClassVar, Sequence
 import numpy as np
 
 from ..backend import CASADI, NUMPY
-from ..errors import GeometryError, LimitError, ParameterError, ShapeError, InputError
+from ..errors import (GeometryError, InputError, LimitError, ParameterError, ShapeError,
+                      UnknownNameError)
 
 
 def param(default, unit: str, doc: str):
@@ -238,16 +239,11 @@ class ArmModel:
         outputs = list(res) if outputs is None else list(outputs)
         for o in outputs:
             if o not in res:
-                raise UnknownNameError_(o, res)
+                raise UnknownNameError(f"unknown model output {o!r}; available: {', '.join(res)}")
         exprs = [_to_sx(res[o]) for o in outputs]
         ins = [P, *scal.values()] + ([theta] if symbolic else [])
         names = ["p", *scal.keys()] + (["theta"] if symbolic else [])
         return ca.Function(name or f"{self.name}_model", ins, exprs, names, outputs)
-
-
-def UnknownNameError_(o, res):
-    from ..errors import UnknownNameError
-    return UnknownNameError(f"unknown model output {o!r}; available: {', '.join(res)}")
 
 
 def _to_sx(v):
