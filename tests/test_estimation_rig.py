@@ -58,3 +58,31 @@ def test_without_dither_a_static_light_payload_hides_in_one_count(calibrated):
     plain = run_on_sim_rig("length", False, model, cal.correction, seed=1, phase=PHASE, settle=SETTLE)
     est = plain.phase_for(0.51).payload_estimate
     assert abs(est - 0.51) > 0.2
+
+
+def test_ekf_for_plant_reads_the_rig_configuration():
+    from softctl.estimation.ekf import PayloadEKF
+    from softctl.hardware.plant import HardwarePlant
+    from softctl.hardware.safety import SafetyConfig
+    from softctl.hardware.sim import SimIMU, SimLengthEncoder, SimRig
+    from softctl.loop import run_loop
+
+    rig = SimRig(seed=2, payload=0.9, offset_scale=0.0, rest_length_offset=0.0, dead_time=0.02)
+    plant = HardwarePlant(rig, [("enc", SimLengthEncoder(rig, noise=0.5e-3)), ("imu", SimIMU(rig))],
+                          rate=100.0, safety=SafetyConfig(thread=False))
+    ekf = PayloadEKF.for_plant(BellowsArm(), plant)
+    c = ekf.config
+    assert c.dt == 0.01 and c.sensors == ("pressures", "length", "imu")
+    assert c.dead_time == pytest.approx(0.02) and c.tau == pytest.approx(0.1) and c.length_noise == 0.5e-3
+    assert c.alpha_noise == pytest.approx(math.radians(0.5)) and c.beta_noise == 0.0
+    assert c.pressure_noise == pytest.approx(math.sqrt(50 ** 2 + 100 ** 2 / 12))
+
+    class Hold:
+        def make_step(self, x):
+            return np.array([90e3, 70e3, 30e3, 10e3, 30e3, 70e3])
+
+    rows = []
+    run_loop(plant, Hold(), ekf, duration=6.0, observer=rows.append)
+    est = [r["est_payload"] for r in rows[-100:]]
+    assert abs(np.mean(est) - 0.9) < 0.1
+    assert ekf.stats.used["imu"] > 500 and ekf.stats.used["length"] > 500

@@ -34,7 +34,9 @@ Measurements (chosen by :attr:`EKFConfig.sensors`; any subset):
 * ``"imu"``: ``alpha``, ``beta`` (rad), converted to the bend vector
   ``alpha (cos beta, sin beta)`` for the update, because beta is undefined when the
   arm is straight; its covariance is ``sigma_alpha^2`` radially and
-  ``max(alpha sigma_beta, sigma_alpha)^2`` tangentially (isotropic at the straight pose).
+  ``max(alpha sigma_beta, sigma_alpha)^2`` tangentially (isotropic at the straight pose;
+  ``beta_noise = 0`` for an accelerometer-type IMU whose noise is on the tilt vector,
+  isotropic ``sigma_alpha`` per component).
 
 A measurement that is missing from :class:`~softctl.interfaces.Measurement` (key
 absent, or ``pressures`` empty) is skipped, never fed as zero. A value that is stale
@@ -89,7 +91,7 @@ class EKFConfig:
     length_resolution: float = 1e-3        #: m, length encoder quantisation step
     length_noise: float = 0.5e-3           #: m, std of the encoder noise before quantisation
     alpha_noise: float = math.radians(1.0)  #: rad, IMU bending angle std
-    beta_noise: float = math.radians(2.0)   #: rad, IMU bending-plane angle std
+    beta_noise: float = math.radians(2.0)   #: rad, IMU bending-plane angle std (0: noise on the tilt vector)
     pressure_process_noise: float = 5e3    #: Pa/sqrt(s), pressure model error
     payload_process_noise: float = 0.05    #: kg/sqrt(s), payload random walk
     payload_init: float = 0.0              #: kg, initial payload estimate
@@ -105,10 +107,10 @@ class EKFConfig:
 
     def __post_init__(self):
         for name in ("dt", "tau", "pressure_noise", "length_resolution", "alpha_noise",
-                     "beta_noise", "payload_init_std", "pressure_init_std",
+                     "payload_init_std", "pressure_init_std",
                      "rest_length_init_std"):
             _positive(name, getattr(self, name))
-        for name in ("dead_time", "length_noise", "pressure_process_noise",
+        for name in ("dead_time", "length_noise", "beta_noise", "pressure_process_noise",
                      "payload_process_noise", "rest_length_process_noise", "payload_init"):
             v = getattr(self, name)
             if not _finite(v) or v < 0:
@@ -277,6 +279,36 @@ class PayloadEKF(ExtendedKalmanFilter):
         self._use_length = "length" in cfg.sensors
         self._use_imu = "imu" in cfg.sensors
         self._build_measurement_model(compile)
+
+    @classmethod
+    def for_plant(cls, model, plant, payload: float = 0.0, correction=None, compile: bool = False,
+                  **config) -> "PayloadEKF":
+        """An EKF configured for a :class:`~softctl.hardware.plant.HardwarePlant`.
+
+        ``dt`` from the plant's rate; the sensors it has (pressures always, ``length`` and
+        the IMU's ``alpha``/``beta`` if a sensor declares them); for the simulated rig its
+        documented pressure noise and quantisation, valve lag and dead time, and encoder
+        noise; the command from the safety layer's last sent command. ``payload`` (kg) is
+        the initial estimate; ``config`` overrides :class:`EKFConfig` fields.
+        """
+        keys = set(plant.sensor_keys())
+        sensors = ["pressures"] + (["length"] if "length" in keys else []) + \
+            (["imu"] if {"alpha", "beta"} <= keys else [])
+        kw = {"dt": plant.dt, "sensors": tuple(sensors), "payload_init": float(payload)}
+        rig = getattr(getattr(plant, "safe", None), "inner", None)
+        if hasattr(rig, "pressure_noise") and hasattr(rig, "tau"):
+            kw.update(pressure_noise=max(math.sqrt(rig.pressure_noise ** 2 + rig.pressure_resolution ** 2 / 12),
+                                         1.0),
+                      tau=float(np.mean(rig.tau)), dead_time=float(np.mean(rig.dead_time)))
+        for _, s in getattr(plant, "sensors", ()):
+            keys_s = getattr(s, "keys", ())
+            if "length" in keys_s and hasattr(s, "resolution"):
+                kw.update(length_resolution=max(float(s.resolution), 1e-6), length_noise=float(s.noise))
+            if "alpha" in keys_s and hasattr(s, "noise"):
+                kw.update(alpha_noise=max(float(s.noise), 1e-6), beta_noise=0.0)   # noise on the tilt vector
+        kw.update(config)
+        return cls(model, EKFConfig(**kw), compile=compile, correction=correction,
+                   command_source=lambda: plant.safe.last_command)
 
     @property
     def pressure_channels(self) -> np.ndarray:
