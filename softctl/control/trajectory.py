@@ -1,0 +1,204 @@
+"""Reference trajectories for tracking: built-in shapes, CSV files, preview, workspace check.
+
+A :class:`Trajectory` holds sample times and tip positions (m, base frame), and is
+interpolated linearly at any time (held at its ends). It serves the MPC's reference
+preview (:meth:`Trajectory.preview`).
+
+Built-ins (:func:`builtin`):
+
+* ``figure8``: for ExtenSA-type arms (models with ``bend``/``length`` outputs) the
+  benchmark shape of the MPC issue, in pose space: bend vector
+  ``b = (40 + 20 sin wt, 15 sin 2wt)`` deg (bending 20-60 deg, a 1:2 Lissajous
+  figure-eight), length ``0.35 + 0.03 sin 2wt`` m (0.32-0.38 m), one loop per
+  ``period``; for other models a 1:2 Lissajous path generated in pressure space
+  (around the middle of the pressure box, along the directions that move the tip in
+  x and in y), so that it is reachable by construction;
+* ``circle``: as figure8 with a 1:1 Lissajous (a loop at constant bending);
+* ``step``: hold the first pose of ``figure8`` for a quarter period, then step to its
+  point at a quarter period.
+
+A CSV file has a header and columns ``t,x,y,z`` (tip, m) or ``t,alpha,beta,length``
+(rad, rad, m; converted to the tip with the constant-curvature map of the model's
+``length``/``bend`` outputs, i.e. for ExtenSA-type arms); time must increase strictly.
+Errors name the file, line and column (:func:`softctl.io.read_numeric_csv`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import kinematics as kin
+from ..backend import NUMPY
+from ..errors import FileFormatError, InputError, UnknownNameError
+
+BUILTINS = ("figure8", "circle", "step")
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Tip reference over time.
+
+    Attributes
+    ----------
+    t : (T,) strictly increasing times, s
+    tip : (T, 3) tip positions, m
+    name : where it came from
+    pose : (T, 3) ``(bx, by, length)`` (rad, rad, m) when defined in pose space, else None
+    """
+
+    t: np.ndarray
+    tip: np.ndarray
+    name: str = ""
+    pose: np.ndarray | None = None
+
+    def __post_init__(self):
+        t = np.asarray(self.t, float)
+        if t.ndim != 1 or t.size < 1:
+            raise InputError("trajectory needs at least one sample time")
+        if np.any(np.diff(t) <= 0):
+            i = int(np.argmax(np.diff(t) <= 0))
+            raise InputError(f"trajectory time must increase: t[{i + 1}] = {t[i + 1]} <= t[{i}] = {t[i]}")
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    def at(self, times) -> np.ndarray:
+        """Tip positions (len(times), 3), m, linearly interpolated, held at the ends."""
+        times = np.atleast_1d(np.asarray(times, float))
+        return np.stack([np.interp(times, self.t, self.tip[:, i]) for i in range(3)], axis=1)
+
+    def preview(self, t: float, dt: float, n: int) -> np.ndarray:
+        """Reference at ``t + dt, ..., t + n dt`` (n, 3), m: the MPC's horizon preview."""
+        return self.at(t + dt * np.arange(1, n + 1))
+
+    def resample(self, dt: float, duration: float | None = None) -> "Trajectory":
+        """Samples every ``dt`` s from ``t[0]`` over ``duration`` (default: the whole)."""
+        dur = self.duration if duration is None else float(duration)
+        times = self.t[0] + dt * np.arange(int(math.floor(dur / dt + 1e-9)) + 1)
+        return Trajectory(times, self.at(times), self.name)
+
+
+def _has_pose(model) -> bool:
+    f = model.casadi_function(None, **_opts(model))
+    names = {f.name_out(i) for i in range(f.n_out())}
+    return {"bend", "length"} <= names
+
+
+def _opts(model):
+    return {}
+
+
+def pose_to_tip(bx, by, length) -> np.ndarray:
+    """CC tip (T, 3) m of bend vectors (rad) and lengths (m) (ExtenSA-type arms)."""
+    return np.stack(kin.cc_tip(NUMPY, np.asarray(length, float), np.asarray(bx, float),
+                               np.asarray(by, float)), axis=1)
+
+
+def figure8_pose(t, period: float = 10.0, ratio: int = 2):
+    """The benchmark figure-eight in pose space: ``(bx, by, length)`` arrays (rad, rad, m)."""
+    w = 2 * math.pi / period
+    bx = np.radians(40.0 + 20.0 * np.sin(w * t))
+    by = np.radians(15.0 * np.sin(ratio * w * t)) if ratio == 2 else np.radians(20.0 * np.cos(w * t))
+    length = 0.35 + 0.03 * np.sin(2 * w * t)
+    return bx, by, length
+
+
+def _pressure_lissajous(model, t, period, ratio):
+    """A tip path traced by pressures p(t) = p_mid + A1 sin(wt) v1 + A2 sin(r wt) v2.
+
+    v1, v2: pressure directions of least norm that move the tip along x and y at
+    p_mid (from the model's CasADi Jacobian); amplitudes use 35 % of the room to the
+    pressure bounds, so the path is reachable.
+    """
+    import casadi as ca
+
+    lo, hi = (np.asarray(v, float) for v in model.pressure_limits())
+    mid = 0.5 * (lo + hi)
+    f = model.casadi_function(["tip"])
+    P = ca.SX.sym("p", model.n_inputs)
+    extra = [0.0] * (f.n_in() - 1)
+    J = np.asarray(ca.Function("j", [P], [ca.jacobian(f(P, *extra), P)])(mid))
+    pinv = np.linalg.pinv(J)
+    v1, v2 = pinv[:, 0], pinv[:, 1]
+    room = 0.5 * (hi - lo)
+
+    def amp(v):
+        m = np.max(np.abs(v) / room)
+        return 0.35 / m if m > 0 else 0.0
+
+    w = 2 * math.pi / period
+    P = (mid[None, :] + amp(v1) * np.sin(w * t)[:, None] * v1[None, :]
+         + amp(v2) * (np.sin(ratio * w * t) if ratio != 1 else np.cos(w * t))[:, None] * v2[None, :])
+    return np.asarray(model.raw(P)["tip"], float), P
+
+
+def builtin(name: str, model, duration: float = 10.0, dt: float = 0.02,
+            period: float | None = None) -> Trajectory:
+    """Built-in trajectory ``name`` (figure8, circle, step) for ``model``, sampled every dt."""
+    if name not in BUILTINS:
+        raise UnknownNameError(f"unknown trajectory {name!r}; built-in: {', '.join(BUILTINS)}, "
+                               "or a CSV file t,x,y,z / t,alpha,beta,length")
+    if not (math.isfinite(duration) and duration > 0):
+        raise InputError(f"duration = {duration!r} s must be > 0")
+    period = float(period if period is not None else max(duration, 1e-9))
+    t = dt * np.arange(int(math.floor(duration / dt + 1e-9)) + 1)
+    ratio = 1 if name == "circle" else 2
+    ts = t
+    if name == "step":
+        ts = np.where(t < period / 4, 0.0, period / 4)
+    if _has_pose(model):
+        bx, by, length = figure8_pose(ts, period, ratio)
+        pose = np.stack([bx, by, length], axis=1)
+        return Trajectory(t, pose_to_tip(bx, by, length), name, pose)
+    tip, _ = _pressure_lissajous(model, ts, period, ratio)
+    return Trajectory(t, tip, name)
+
+
+def from_csv(path, model=None) -> Trajectory:
+    """Trajectory from a CSV with header ``t,x,y,z`` or ``t,alpha,beta,length``.
+
+    Raises
+    ------
+    FileFormatError : missing column, non-numeric cell (line and column named),
+        non-increasing time (line named), pose columns for a model without a pose.
+    """
+    from ..io import read_numeric_csv
+
+    data, header = read_numeric_csv(path)
+    if header is None:
+        raise FileFormatError(f"{path} line 1: a header is required: t,x,y,z or t,alpha,beta,length")
+    if {"alpha", "beta", "length"} & set(header) and not {"x", "y", "z"} <= set(header):
+        cols = ["t", "alpha", "beta", "length"]
+    else:
+        cols = ["t", "x", "y", "z"]
+    data, _ = read_numeric_csv(path, required=cols)
+    t = data[:, 0]
+    bad = np.nonzero(np.diff(t) <= 0)[0]
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise FileFormatError(f"{path} line {i + 2}, column 1: time {t[i]:g} s does not increase "
+                              f"(previous {t[i - 1]:g} s)")
+    if cols[1] == "x":
+        return Trajectory(t, data[:, 1:4].copy(), str(path))
+    if model is not None and not _has_pose(model):
+        raise FileFormatError(f"{path}: columns alpha,beta,length need a model with a pose "
+                              f"(bend, length); {model.name} has none: give t,x,y,z")
+    alpha, beta, length = data[:, 1], data[:, 2], data[:, 3]
+    bx, by = alpha * np.cos(beta), alpha * np.sin(beta)
+    return Trajectory(t, pose_to_tip(bx, by, length), str(path), np.stack([bx, by, length], axis=1))
+
+
+def load(spec: str, model, duration: float | None = None, dt: float = 0.02,
+         period: float | None = None) -> Trajectory:
+    """``spec`` is a built-in name or a CSV path."""
+    if spec in BUILTINS:
+        return builtin(spec, model, duration if duration is not None else 10.0, dt, period)
+    from pathlib import Path
+
+    if not Path(spec).exists():
+        raise UnknownNameError(f"unknown trajectory {spec!r}: not a built-in "
+                               f"({', '.join(BUILTINS)}) and no such file")
+    return from_csv(spec, model)
