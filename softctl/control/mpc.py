@@ -233,8 +233,11 @@ class MPCBase:
                 u = self.u_last
             self._reject()
         rmax = self.settings.rate_max
-        u_sent = np.clip(np.clip(u, self.u_last - rmax, self.u_last + rmax), self.lo, self.hi)
-        self.hist = np.vstack([self.hist[1:], u_sent]) if self.n_hist > 1 else u_sent[None, :]
+        u_sent = np.minimum(np.maximum(u, self.u_last - rmax), self.u_last + rmax)
+        np.minimum(np.maximum(u_sent, self.lo, out=u_sent), self.hi, out=u_sent)
+        if self.n_hist > 1:
+            self.hist[:-1] = self.hist[1:]
+        self.hist[-1] = u_sent
         self.u_last = u_sent
         self.steps += 1
         self.info = {"status": status, "solve_time_s": time.perf_counter() - t0,
@@ -301,12 +304,13 @@ class MPCBase:
 
 def _vector(v, n, what) -> np.ndarray:
     try:
-        a = np.asarray(v, float).reshape(-1)
+        a = np.asarray(v, float)
     except (TypeError, ValueError):
         raise InputError(f"{what} must be numbers, got {v!r}") from None
     if a.shape != (n,):
         raise ShapeError(f"{what} must have shape ({n},); got {np.shape(v)}")
-    if not np.all(np.isfinite(a)):
+    # a finite sum means every entry is finite; only an inf/NaN sum needs the full check
+    if not math.isfinite(float(a.sum())) and not np.all(np.isfinite(a)):
         raise InputError(f"{what} = {a.tolist()} contains NaN or inf")
     return a
 
@@ -459,6 +463,7 @@ class RTIController(MPCBase):
         self.side_scale = np.array([lims[j].scale for j, _ in sides], float)
         self.soft_stages = np.unique(np.clip(self.knots + 1, 0, N - 1)) if ns else np.zeros(0, int)
         self.Ts = self.T * self.pscale                           # (N, K, n)
+        self.Ts_soft = self.Ts[self.soft_stages]
         DB = self.B - np.vstack([np.zeros((1, K)), self.B[:-1]])  # step differences of knots
         self.DB0 = DB[0].copy()
         R = np.kron(DB.T @ DB, np.eye(n)) * (s.w_rate * self.pscale ** 2)
@@ -470,6 +475,7 @@ class RTIController(MPCBase):
         self.R = R / self.cscale
         self.r_rate = s.w_rate * self.pscale ** 2 / self.cscale
         self.wsq = math.sqrt(s.w_tip / self.cscale)
+        self.Tsw = (self.Ts * self.wsq)[:, None, :, :]          # weighted, for the tip rows
         self.mu = s.w_prox
         gaps = np.diff(self.knots)
         self.rate_bound = np.concatenate([np.full(n, s.rate_max),
@@ -493,8 +499,7 @@ class RTIController(MPCBase):
         Ts = self.Ts
         Xbar = F + np.einsum("kjc,jc->kc", Ts, Ubar)                   # (N, n) Pa
         tip, jt, cons, jct = self.pred.evaluate_stages(Xbar, payload)
-        L = (jt.transpose(0, 2, 1)[:, :, None, :] * Ts[:, None, :, :]).reshape(3 * N, nu)
-        L *= self.wsq
+        L = (jt.transpose(0, 2, 1)[:, :, None, :] * self.Tsw).reshape(3 * N, nu)
         ub = Ubar.reshape(nu)
         c0 = (tip + self.disturbance - ref).reshape(3 * N) * self.wsq
         H = np.dot(L.T, L, out=self._H)
@@ -503,8 +508,8 @@ class RTIController(MPCBase):
         H *= 2.0
         up = self.u_last / self.pscale
         # the QP is in absolute knots U: residual c0 + L (U - Ubar); proximal mu |U - Ubar|^2
-        g = 2.0 * (L.T @ (c0 - L @ ub) - self.mu * ub) \
-            - 2.0 * self.r_rate * np.outer(self.DB0, up).reshape(nu)
+        g = 2.0 * (L.T @ (c0 - L @ ub) - self.mu * ub)
+        g[: self.n] -= (2.0 * self.r_rate) * up          # u_0 - u_{-1}: knot 0 is step 0
         qf = self.qp_free
         qf.x_warm[:nu] = ub
         ok, z, status, iters = qf.solve(H, g, up, self.rate_bound[: self.n])
@@ -512,21 +517,22 @@ class RTIController(MPCBase):
         self.soft_used = False
         if self.qp_soft is not None and ok:
             ks = self.soft_stages
-            Ac = jct[ks].transpose(0, 2, 1)[:, self.side_lim, None, :] * Ts[ks][:, None, :, :]
-            Ac = Ac.reshape(ks.size, self.side_lim.size, nu) / self.side_scale[None, :, None]
-            gbar = cons[ks][:, self.side_lim] / self.side_scale - Ac @ ub       # (S, ns)
-            glin = gbar + Ac @ z[:nu]
-            sl, sh = self.side_lo / self.side_scale, self.side_hi / self.side_scale
-            if np.any(glin < sl - 1e-9) or np.any(glin > sh + 1e-9):
+            # linearised soft outputs at the solution: cons + Jc Ts (U - Ubar), soft stages
+            dX = np.einsum("kjc,jc->kc", self.Ts_soft, (z[:nu] - ub).reshape(self.K, self.n))
+            glin = (cons[ks] + np.einsum("kcj,kc->kj", jct[ks], dX))[:, self.side_lim]
+            if np.maximum(self.side_lo - glin, glin - self.side_hi).max() > 1e-12:
+                Ac = jct[ks].transpose(0, 2, 1)[:, self.side_lim, None, :] * Ts[ks][:, None, :, :]
+                Ac = Ac.reshape(ks.size, self.side_lim.size, nu) / self.side_scale[None, :, None]
+                gbar = cons[ks][:, self.side_lim] / self.side_scale - Ac @ ub       # (S, ns)
+                sl, sh = self.side_lo / self.side_scale, self.side_hi / self.side_scale
                 lo = np.where(self.side_sign < 0, sl - gbar, -np.inf).ravel()
                 hi = np.where(self.side_sign > 0, sh - gbar, np.inf).ravel()
                 qs = self.qp_soft
                 qs.x_warm[:nu] = ub
                 it0 = iters
-                ok, zs, status, iters = qs.solve(H, g, up, self.rate_bound[: self.n],
-                                                 (Ac.reshape(-1, nu), lo, hi))
+                ok, z, status, iters = qs.solve(H, g, up, self.rate_bound[: self.n],
+                                                (Ac.reshape(-1, nu), lo, hi))
                 iters += it0
-                z = zs
                 self._used = qs
                 self.soft_used = True
         return ok, z[:nu] * self.pscale, status, iters

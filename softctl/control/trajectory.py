@@ -68,11 +68,22 @@ class Trajectory:
     def at(self, times) -> np.ndarray:
         """Tip positions (len(times), 3), m, linearly interpolated, held at the ends."""
         times = np.atleast_1d(np.asarray(times, float))
-        return np.stack([np.interp(times, self.t, self.tip[:, i]) for i in range(3)], axis=1)
+        t = self.t
+        if t.size == 1:
+            return np.repeat(self.tip, times.size, axis=0)
+        tc = np.clip(times, t[0], t[-1])
+        i = np.clip(np.searchsorted(t, tc, side="right") - 1, 0, t.size - 2)
+        w = ((tc - t[i]) / (t[i + 1] - t[i]))[:, None]
+        return self.tip[i] * (1 - w) + self.tip[i + 1] * w
 
     def preview(self, t: float, dt: float, n: int) -> np.ndarray:
         """Reference at ``t + dt, ..., t + n dt`` (n, 3), m: the MPC's horizon preview."""
-        return self.at(t + dt * np.arange(1, n + 1))
+        key = (dt, n)
+        steps = self.__dict__.get("_steps")
+        if steps is None or steps[0] != key:
+            steps = (key, dt * np.arange(1, n + 1))
+            object.__setattr__(self, "_steps", steps)
+        return self.at(t + steps[1])
 
     def resample(self, dt: float, duration: float | None = None) -> "Trajectory":
         """Samples every ``dt`` s from ``t[0]`` over ``duration`` (default: the whole)."""
