@@ -1,0 +1,403 @@
+"""Static inverse: a target tip position or pose -> bellows pressures, with OSQP.
+
+The open-loop baseline of the papers: the pressures whose static equilibrium puts the
+tip (or the pose) on the target, for a given payload.
+
+Targets
+-------
+* ``kind="tip"``: tip position (x, y, z), m, base frame;
+* ``kind="pose"`` (models with ``bend`` and ``length`` outputs, e.g. ExtenSA): the bend
+  vector and length ``(bx, by, l)`` (rad, rad, m), smooth at a straight arm;
+  :meth:`StaticInverse.solve_pose` takes ``(alpha, beta, length)``.
+
+Which solution
+--------------
+Pressure bounds are hard. Among the pressures that reach the target exactly, the one
+of least Euclidean norm (the lowest pressures) is returned. A target that cannot be
+reached (outside the pressure box or the length/bending/validity limits) returns the
+nearest reachable point and its distance, with ``reachable=False``; with
+``exact=True`` it raises :class:`~softctl.errors.UnreachableError` instead. Never a
+silent wrong answer: ``distance`` is always measured by the forward model.
+
+Distances: for tip targets the tip distance (m); for pose targets
+``|(l (bx - bx*), l (by - by*), l - l*)|`` (m: bend error as the arc displacement it
+causes, plus the length error) -- that is also the metric of "nearest".
+
+Methods
+-------
+*Linear-feature path* (models with a ``phi`` output that is linear in the pressures,
+ExtenSA's ``(Phi_c, Phi_s, Phi_p)``): the pose depends on the pressures only through
+``phi = Phi p``. The target ``phi*`` is found by Newton's method on the 3-D map
+``phi -> output`` (one step for the unloaded arm, whose pose is affine in ``phi``), then
+one QP gives the exact min-norm pressures: ``min |p|^2  s.t.  Phi p = phi*, bounds``.
+The QP's matrices never change, so OSQP solves it without refactoring.
+
+*General path* (foldable, manipulator, and unreachable targets): a Levenberg-Marquardt
+SQP on ``|W (y(p) - y*)|^2`` with the pressure bounds and the linearised limits as hard
+QP constraints gives the nearest point; if its distance is below ``tol`` the target is
+reachable and an SQP on ``min |p|^2  s.t.  y(p) = y*`` (linearised, bounds) moves to the
+min-norm solution.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError, UnreachableError, UnknownNameError
+from .prediction import check_payload
+
+
+def _show(name: str, v: float) -> str:
+    """A limit value in words: bending is carried as |bend|^2 (rad^2), shown in degrees."""
+    if name == "bending":
+        return f"{math.degrees(math.sqrt(max(v, 0.0))):.4g} deg"
+    if name == "length":
+        return f"{v:.4g} m"
+    return f"{v:.4g}"
+
+
+@dataclass(frozen=True)
+class InverseResult:
+    """Result of a static inverse.
+
+    Attributes
+    ----------
+    pressures : (n,) Pa, within the pressure bounds
+    reachable : the target is reached (to ``tol``) inside all limits
+    distance : distance from the target to what ``pressures`` achieve, m (see module doc)
+    target : (3,) the target (tip in m, or bend vector rad and length m)
+    achieved : (3,) what the pressures achieve, same kind as the target
+    tip : (3,) achieved tip, m
+    kind : "tip" or "pose"
+    iterations : solver iterations used
+    method : "linear-feature QP" or "SQP"
+    message : what limited the solution when not reachable
+    """
+
+    pressures: np.ndarray
+    reachable: bool
+    distance: float
+    target: np.ndarray
+    achieved: np.ndarray
+    tip: np.ndarray
+    kind: str
+    iterations: int
+    method: str
+    message: str = ""
+
+    def as_dict(self) -> dict:
+        return {"pressures": self.pressures.tolist(), "reachable": bool(self.reachable),
+                "distance_m": float(self.distance), "target": self.target.tolist(),
+                "achieved": self.achieved.tolist(), "tip": self.tip.tolist(),
+                "kind": self.kind, "iterations": int(self.iterations), "method": self.method,
+                "message": self.message}
+
+
+class StaticInverse:
+    """Static inverse of one model at one payload (see the module docstring).
+
+    Parameters
+    ----------
+    model : arm model (``ArmModel`` interface)
+    payload : kg (models that take a payload)
+    payload_model : "exact" or "approx" (ExtenSA)
+    tol : distance below which a target counts as reached, m
+    """
+
+    def __init__(self, model, payload: float = 0.0, payload_model: str = "exact",
+                 tol: float = 1e-8):
+        import casadi as ca
+
+        self.model = model
+        self.payload = check_payload(payload)
+        self.tol = float(tol)
+        self.n = int(model.n_inputs)
+        lo, hi = model.pressure_limits()
+        self.lo, self.hi = np.asarray(lo, float), np.asarray(hi, float)
+        scal = tuple(getattr(model, "casadi_scalar_inputs", ()))
+        opts = {"payload_model": payload_model} if "payload" in scal else {}
+        if self.payload == 0 and "payload" in scal:
+            opts = {"payload_model": "none"}        # identical at zero payload, cheaper
+        f_all = model.casadi_function(None, **opts)
+        names = [f_all.name_out(i) for i in range(f_all.n_out())]
+        self.has_pose = "bend" in names and "length" in names
+        P = ca.SX.sym("p", self.n)
+        sc = [self.payload if s == "payload" else 0.0 for s in scal]
+        res = f_all(P, *sc)
+        res = dict(zip(names, res if isinstance(res, (list, tuple)) else [res]))
+        tip = res["tip"]
+        funs = {"tip": tip}
+        if self.has_pose:
+            funs["pose"] = ca.vertcat(res["bend"], res["length"])
+        params = model.params
+        lim_expr, lim_lo, lim_hi, lim_names = [], [], [], []
+        if self.has_pose and hasattr(params, "length_min") and hasattr(params, "length_max"):
+            lim_expr.append(res["length"]); lim_lo.append(params.length_min)
+            lim_hi.append(params.length_max); lim_names.append("length")
+        if self.has_pose and hasattr(params, "alpha_max"):
+            lim_expr.append(ca.sumsqr(res["bend"])); lim_lo.append(-np.inf)
+            lim_hi.append(params.alpha_max ** 2); lim_names.append("bending")
+        if "margin" in names:
+            lim_expr.append(res["margin"]); lim_lo.append(0.0); lim_hi.append(np.inf)
+            lim_names.append("validity margin")
+        self.lim_lo, self.lim_hi, self.lim_names = np.array(lim_lo), np.array(lim_hi), lim_names
+        g = ca.vertcat(*lim_expr) if lim_expr else ca.SX(0, 1)
+        self._f = {k: ca.Function(f"inv_{k}", [P], [e, ca.jacobian(e, P), tip, g, ca.jacobian(g, P)])
+                   for k, e in funs.items()}
+        self.Phi = None
+        if "phi" in names:
+            Jphi = ca.Function("jphi", [P], [ca.jacobian(res["phi"], P)])
+            rng = np.random.default_rng(0)
+            J1 = np.asarray(Jphi(self.lo + (self.hi - self.lo) * rng.random(self.n)))
+            J2 = np.asarray(Jphi(self.lo + (self.hi - self.lo) * rng.random(self.n)))
+            if np.allclose(J1, J2, rtol=0, atol=1e-12 * max(1.0, np.abs(J1).max())) \
+                    and np.linalg.matrix_rank(J1) == J1.shape[0]:
+                self.Phi = J1
+                self._Phi_pinv = np.linalg.pinv(J1)
+                self._setup_feature_qp()
+
+    # -- evaluation ---------------------------------------------------------------------
+    def _eval(self, kind, p):
+        y, J, tip, g, Jg = self._f[kind](p)
+        return (np.asarray(y).ravel(), np.asarray(J), np.asarray(tip).ravel(),
+                np.asarray(g).ravel(), np.asarray(Jg))
+
+    def _weights(self, kind, y):
+        if kind == "tip":
+            return np.ones(3)
+        length = max(abs(float(y[2])), 1e-3)
+        return np.array([length, length, 1.0])
+
+    def _limit_violation(self, g) -> str:
+        msgs = []
+        for name, v, lo, hi in zip(self.lim_names, g, self.lim_lo, self.lim_hi):
+            if v < lo - 1e-9 * max(1, abs(lo)):
+                msgs.append(f"{name} {_show(name, v)} below its limit {_show(name, lo)}")
+            if v > hi + 1e-9 * max(1, abs(hi)):
+                msgs.append(f"{name} {_show(name, v)} above its limit {_show(name, hi)}")
+        return "; ".join(msgs)
+
+    # -- public ------------------------------------------------------------------------------
+    def solve_tip(self, tip, p0=None, exact: bool = False) -> InverseResult:
+        """Pressures for a tip position (3,), m."""
+        return self.solve(tip, "tip", p0=p0, exact=exact)
+
+    def solve_pose(self, alpha: float, beta: float, length: float, p0=None,
+                   exact: bool = False) -> InverseResult:
+        """Pressures for bending angle alpha (rad), bending-plane angle beta (rad), length (m)."""
+        return self.solve([alpha * math.cos(beta), alpha * math.sin(beta), length], "pose",
+                          p0=p0, exact=exact)
+
+    def solve(self, target, kind: str = "tip", p0=None, exact: bool = False) -> InverseResult:
+        """Pressures for ``target`` of ``kind`` "tip" (x, y, z) m or "pose" (bx, by, l).
+
+        ``p0``: start for the general path (n,) Pa (default: middle of the bounds).
+        ``exact=True``: raise :class:`UnreachableError` instead of returning the nearest.
+        """
+        if kind not in self._f:
+            avail = ", ".join(self._f)
+            raise UnknownNameError(f"target kind {kind!r} is not available for {self.model.name}; "
+                                   f"available: {avail}")
+        y_star = np.asarray(target, float).reshape(-1)
+        if y_star.shape != (3,) or not np.all(np.isfinite(y_star)):
+            raise InputError(f"target must be 3 finite numbers; got {target!r}")
+        res = None
+        if self.Phi is not None:
+            res = self._solve_feature(kind, y_star)
+        if res is None or not res.reachable:
+            start = res.pressures if res is not None else p0
+            res2 = self._solve_general(kind, y_star, start)
+            if res is None or res2.distance < res.distance or res2.reachable:
+                res = res2
+        if exact and not res.reachable:
+            raise UnreachableError(
+                f"{kind} target {np.round(y_star, 6).tolist()} is unreachable for {self.model.name}: "
+                f"nearest reachable is {res.distance * 1e3:.4g} mm away"
+                + (f" ({res.message})" if res.message else ""))
+        return res
+
+    # -- linear-feature path --------------------------------------------------------------
+    def _setup_feature_qp(self):
+        import osqp
+        import scipy.sparse as sp
+
+        n, Phi = self.n, self.Phi
+        self._fscale = float(max(np.max(np.abs(self.lo)), np.max(np.abs(self.hi)), 1.0))
+        # rows scaled to unit norm: Phi p = phi* is solved to eps relative to |phi|
+        self._rowscale = np.linalg.norm(Phi, axis=1)
+        A = sp.csc_matrix(np.vstack([Phi / self._rowscale[:, None], np.eye(n)]))
+        l = np.concatenate([np.zeros(Phi.shape[0]), self.lo / self._fscale])
+        u = np.concatenate([np.zeros(Phi.shape[0]), self.hi / self._fscale])
+        self._fqp = osqp.OSQP()
+        self._fqp.setup(sp.csc_matrix(np.eye(n)), np.zeros(n), A, l, u, verbose=False,
+                        eps_abs=1e-12, eps_rel=1e-12, polishing=False, max_iter=20000,
+                        warm_starting=True, eps_prim_inf=1e-9)
+        self._fl, self._fu = l, u
+
+    def _solve_feature(self, kind, y_star):
+        """Newton on phi -> y, then the min-norm QP; None when Newton does not converge."""
+        phi = self.Phi @ np.clip(np.zeros(self.n), self.lo, self.hi)
+        W = self._weights(kind, y_star)
+        it = 0
+        ok = False
+        for it in range(1, 30):
+            p = self._Phi_pinv @ phi
+            y, J, _, _, _ = self._eval(kind, p)
+            r = y - y_star
+            if np.linalg.norm(W * r) < 1e-3 * self.tol:
+                ok = True
+                break
+            Jf = J @ self._Phi_pinv             # d y / d phi
+            try:
+                step = np.linalg.solve(Jf, r)
+            except np.linalg.LinAlgError:
+                return None
+            phi = phi - step
+        if not ok:
+            return None
+        m = self.Phi.shape[0]
+        self._fl[:m] = phi / self._rowscale / self._fscale
+        self._fu[:m] = phi / self._rowscale / self._fscale
+        self._fqp.update(l=self._fl, u=self._fu)
+        sol = self._fqp.solve(raise_error=False)
+        if sol.info.status not in ("solved", "solved inaccurate") or not np.all(np.isfinite(sol.x)):
+            return None
+        p = np.clip(sol.x * self._fscale, self.lo, self.hi)
+        return self._result(kind, y_star, p, it + sol.info.iter, "linear-feature QP")
+
+    def _result(self, kind, y_star, p, iters, method, note=""):
+        y, _, tip, g, _ = self._eval(kind, p)
+        W = self._weights(kind, y_star)
+        dist = float(np.linalg.norm(W * (y - y_star)))
+        lim = self._limit_violation(g)
+        reachable = dist <= self.tol and not lim
+        msg = lim or note
+        if not reachable and not msg:
+            msg = self._active(p, g)
+        return InverseResult(pressures=p, reachable=reachable, distance=dist, target=y_star.copy(),
+                             achieved=y, tip=tip, kind=kind, iterations=int(iters), method=method,
+                             message="" if reachable else msg)
+
+    # -- general path ----------------------------------------------------------------------------
+    def _qp(self, Hd, g, A_extra, l_extra, u_extra, lo, hi, eq=None):
+        """Solve min 0.5 x'Hx + g'x over box [lo, hi] and rows A_extra (dense small QP)."""
+        import osqp
+        import scipy.sparse as sp
+
+        n = self.n
+        rows = [np.eye(n)]
+        l = [lo]
+        u = [hi]
+        if A_extra is not None and A_extra.size:
+            rows.append(A_extra); l.append(l_extra); u.append(u_extra)
+        if eq is not None:
+            rows.append(eq[0]); l.append(eq[1]); u.append(eq[1])
+        A = sp.csc_matrix(np.vstack(rows))
+        qp = osqp.OSQP()
+        qp.setup(sp.csc_matrix(np.triu(Hd)), g, A, np.concatenate(l), np.concatenate(u),
+                 verbose=False, eps_abs=1e-10, eps_rel=1e-10, polishing=False, max_iter=20000)
+        r = qp.solve(raise_error=False)
+        ok = r.info.status in ("solved", "solved inaccurate") and np.all(np.isfinite(r.x))
+        return ok, r.x, r.info.status
+
+    def _solve_general(self, kind, y_star, p0):
+        s = float(max(np.max(np.abs(self.lo)), np.max(np.abs(self.hi)), 1.0))
+        lo, hi = self.lo / s, self.hi / s
+        x = (np.clip(np.asarray(p0, float), self.lo, self.hi) / s if p0 is not None
+             else 0.5 * (lo + hi))
+        lam = 1e-6
+        iters = 0
+
+        def merit(xv):
+            y, J, _, g, Jg = self._eval(kind, xv * s)
+            W = self._weights(kind, y_star)
+            return float(np.sum((W * (y - y_star)) ** 2)), y, J, g, Jg, W
+
+        f, y, J, gv, Jg, W = merit(x)
+        for iters in range(1, 101):
+            Jw = (W[:, None] * J) * s                       # scaled
+            r = W * (y - y_star)
+            scale = max(np.trace(Jw.T @ Jw) / self.n, 1e-30)
+            H = Jw.T @ Jw + lam * scale * np.eye(self.n)
+            grad = Jw.T @ r
+            # linearised limits: lo <= g + Jg s dx <= hi, dx = x_new - x
+            Al = Jg * s if Jg.size else None
+            ok, xn, _ = self._qp(H, grad - H @ x, Al,
+                                 (self.lim_lo - gv + (Al @ x if Al is not None else 0)),
+                                 (self.lim_hi - gv + (Al @ x if Al is not None else 0)), lo, hi)
+            if not ok:
+                lam *= 10
+                if lam > 1e6:
+                    break
+                continue
+            fn, yn, Jn, gn, Jgn, Wn = merit(xn)
+            viol_n = self._viol(gn)
+            if fn <= f or (viol_n < self._viol(gv) - 1e-12):
+                step = np.linalg.norm(xn - x)
+                x, f, y, J, gv, Jg, W = xn, fn, yn, Jn, gn, Jgn, Wn
+                lam = max(lam / 10, 1e-12)
+                if step < 1e-13 or math.sqrt(f) < 1e-3 * self.tol:
+                    break
+            else:
+                lam *= 10
+                if lam > 1e6:
+                    break
+        res = self._result(kind, y_star, np.clip(x * s, self.lo, self.hi), iters, "SQP")
+        if res.distance <= self.tol and not self._limit_violation(gv):
+            res = self._min_norm(kind, y_star, x, s, lo, hi, iters) or res
+        return res
+
+    def _active(self, p, g) -> str:
+        """The bounds and limits the (nearest) solution sits on, as words."""
+        span = self.hi - self.lo
+        at_lo = np.nonzero(p <= self.lo + 1e-6 * span)[0]
+        at_hi = np.nonzero(p >= self.hi - 1e-6 * span)[0]
+        parts = []
+        if at_hi.size:
+            parts.append("channels " + ", ".join(str(i + 1) for i in at_hi) + " at p_max")
+        if at_lo.size:
+            parts.append("channels " + ", ".join(str(i + 1) for i in at_lo) + " at p_min")
+        for name, v, lo, hi in zip(self.lim_names, g, self.lim_lo, self.lim_hi):
+            for b in (lo, hi):
+                if math.isfinite(b) and abs(v - b) <= 1e-6 * max(1.0, abs(b)):
+                    parts.append(f"{name} at its limit {_show(name, b)}")
+        return "; ".join(parts) if parts else "no exact solution inside the bounds"
+
+    def _viol(self, g) -> float:
+        if not g.size:
+            return 0.0
+        return float(np.sum(np.maximum(0, self.lim_lo - g) + np.maximum(0, g - self.lim_hi)))
+
+    def _min_norm(self, kind, y_star, x, s, lo, hi, iters):
+        """SQP towards the least-norm exact solution, from an exact one (scaled x)."""
+        best = None
+        for k in range(30):
+            y, J, _, g, Jg = self._eval(kind, x * s)
+            Js = J * s
+            Al = Jg * s if Jg.size else None
+            ok, xn, _ = self._qp(np.eye(self.n), np.zeros(self.n), Al,
+                                 (self.lim_lo - g + (Al @ x if Al is not None else 0)),
+                                 (self.lim_hi - g + (Al @ x if Al is not None else 0)),
+                                 lo, hi, eq=(Js, Js @ x - (y - y_star)))
+            if not ok:
+                break
+            res = self._result(kind, y_star, np.clip(xn * s, self.lo, self.hi), iters + k + 1, "SQP")
+            if res.reachable and (best is None or np.linalg.norm(res.pressures)
+                                  <= np.linalg.norm(best.pressures) + 1e-9):
+                best = res
+            done = np.linalg.norm(xn - x) < 1e-12
+            x = xn
+            if done:
+                break
+        return best
+
+    def solve_many(self, targets, kind: str = "tip") -> list[InverseResult]:
+        """Static inverse of each row of ``targets`` (T, 3), warm-started along the rows."""
+        out, p = [], None
+        for t in np.asarray(targets, float):
+            r = self.solve(t, kind, p0=p)
+            p = r.pressures
+            out.append(r)
+        return out
