@@ -95,7 +95,7 @@ class MPCSettings:
     disturbance_gain: float = 0.2
     payload_model: str = "exact"
     deadline_s: float | None = None
-    w_prox: float = 1e-2
+    w_prox: float = 1e-4
     eps: float = 1e-6
     max_iter: int = 400
     check_termination: int = 5
@@ -376,6 +376,8 @@ class _CondensedQP:
                                  np.full(ns, np.inf)])
         self.q = np.concatenate([np.zeros(nu), np.full(ns, q_slack)])
         self.m, self.nz = m, nz
+        self.q_slack = q_slack
+        self.cs_last = 1.0
         self.qp = osqp.OSQP()
         s = settings
         self.qp.setup(Pm, self.q, A, self.l, self.u, verbose=False, warm_starting=True,
@@ -388,16 +390,24 @@ class _CondensedQP:
         self.y_warm = np.zeros(m)
         self.y_last = self.y_warm
 
-    def assemble_P(self, H):
-        """Px in CSC order from the dense knot Hessian H (nu, nu); slack diagonal constant."""
+    def assemble_P(self, H, cs: float = 1.0):
+        """Px in CSC order from the dense knot Hessian H (nu, nu); slack diagonal / cs."""
         out = H.ravel()[self.P_flat]
-        out[self.P_slack] = self.P_slack_val
+        out[self.P_slack] = self.P_slack_val / cs
         return out
 
-    def solve(self, H, g, up, rate0, soft=None):
-        """Update in place and solve; returns (ok, z, status, iterations)."""
+    def solve(self, H, g, up, rate0, cs, soft=None):
+        """Update in place and solve; returns (ok, z, status, iterations).
+
+        ``cs``: the step's cost normalisation (slack weights are divided by it, and the
+        dual warm start is rescaled from the previous normalisation).
+        """
         nu, n = self.nu, up.size
         self.q[:nu] = g
+        self.q[nu:] = self.q_slack / cs
+        if self.cs_last != cs:
+            self.y_warm *= self.cs_last / cs
+            self.cs_last = cs
         l, u = self.l, self.u
         l[nu: nu + n] = up - rate0
         u[nu: nu + n] = up + rate0
@@ -408,9 +418,9 @@ class _CondensedQP:
             r0 = 2 * nu
             l[r0: r0 + lo.size] = lo
             u[r0: r0 + hi.size] = hi
-            self.qp.update(Px=self.assemble_P(H), Ax=self.Ax, q=self.q, l=l, u=u)
+            self.qp.update(Px=self.assemble_P(H, cs), Ax=self.Ax, q=self.q, l=l, u=u)
         else:
-            self.qp.update(Px=self.assemble_P(H), q=self.q, l=l, u=u)
+            self.qp.update(Px=self.assemble_P(H, cs), q=self.q, l=l, u=u)
         self.qp.warm_start(x=self.x_warm, y=self.y_warm)
         res = self.qp.solve(raise_error=False)
         status = res.info.status
@@ -476,7 +486,8 @@ class RTIController(MPCBase):
         self.r_rate = s.w_rate * self.pscale ** 2 / self.cscale
         self.wsq = math.sqrt(s.w_tip / self.cscale)
         self.Tsw = (self.Ts * self.wsq)[:, None, :, :]          # weighted, for the tip rows
-        self.mu = s.w_prox
+        self.mu_max = max(0.1, s.w_prox)
+        self.mu = max(1e-2, s.w_prox)  # cold start: the first steps are the hardest
         gaps = np.diff(self.knots)
         self.rate_bound = np.concatenate([np.full(n, s.rate_max),
                                           np.repeat(gaps, n) * s.rate_max]) / self.pscale
@@ -504,15 +515,22 @@ class RTIController(MPCBase):
         c0 = (tip + self.disturbance - ref).reshape(3 * N) * self.wsq
         H = np.dot(L.T, L, out=self._H)
         H += self.R
-        H.flat[:: nu + 1] += self.mu
-        H *= 2.0
+        # per-step normalisation: the QP OSQP sees has a mean Hessian diagonal of 1, however
+        # strongly the pressure law's slope varies over the operating range
+        cs = float(np.trace(H)) / nu or 1.0
+        H.flat[:: nu + 1] += self.mu * cs
         up = self.u_last / self.pscale
         # the QP is in absolute knots U: residual c0 + L (U - Ubar); proximal mu |U - Ubar|^2
-        g = 2.0 * (L.T @ (c0 - L @ ub) - self.mu * ub)
-        g[: self.n] -= (2.0 * self.r_rate) * up          # u_0 - u_{-1}: knot 0 is step 0
+        g = L.T @ (c0 - L @ ub) - (self.mu * cs) * ub
+        g[: self.n] -= self.r_rate * up                 # u_0 - u_{-1}: knot 0 is step 0
+        f = 2.0 / cs
+        H *= f
+        g *= f
+        self._cs = cs
+        mu_used = self.mu
         qf = self.qp_free
         qf.x_warm[:nu] = ub
-        ok, z, status, iters = qf.solve(H, g, up, self.rate_bound[: self.n])
+        ok, z, status, iters = qf.solve(H, g, up, self.rate_bound[: self.n], cs)
         self._used = qf
         self.soft_used = False
         if self.qp_soft is not None and ok:
@@ -530,11 +548,18 @@ class RTIController(MPCBase):
                 qs = self.qp_soft
                 qs.x_warm[:nu] = ub
                 it0 = iters
-                ok, z, status, iters = qs.solve(H, g, up, self.rate_bound[: self.n],
+                ok, z, status, iters = qs.solve(H, g, up, self.rate_bound[: self.n], cs,
                                                 (Ac.reshape(-1, nu), lo, hi))
                 iters += it0
                 self._used = qs
                 self.soft_used = True
+        # adaptive proximal weight (Levenberg-Marquardt style): a hard QP (many ADMM
+        # iterations, typical of rate-limited transients) raises it for the next step,
+        # an easy one lowers it back towards w_prox, where it barely biases the plan
+        if not ok or iters > self.settings.max_iter // 4:
+            self.mu = min(mu_used * 10.0, self.mu_max)
+        elif iters <= 50:
+            self.mu = max(mu_used / 3.0, self.settings.w_prox)
         return ok, z[:nu] * self.pscale, status, iters
 
     def make_step(self, x: Estimate) -> np.ndarray:
@@ -576,7 +601,17 @@ class IpoptController(MPCBase):
         if "knots" not in overrides and settings.knots == "default":
             overrides["knots"] = None
         super().__init__(model, settings, reference, u_init, **overrides)
-        self._build()
+        self._solvers = {}
+        self._solver(zero=True)
+
+    def _solver(self, zero: bool):
+        """The NLP solver for zero payload (the model's cheaper "none" payload model,
+        identical there) or for a general payload; built on first use."""
+        key = bool(zero) and "payload" in self.pred.scalar_inputs
+        if key not in self._solvers:
+            self._payload_model = "none" if key else self.settings.payload_model
+            self._solvers[key] = self._build()
+        return self._solvers[key]
 
     def _build(self):
         import casadi as ca
@@ -607,15 +642,17 @@ class IpoptController(MPCBase):
                     xk = xk + ca.DM(coef) * U[:, j]
             X.append(xk)
         Xm = ca.horzcat(*X)
-        f = self.model.casadi_function(["tip"] + (["bend", "length"] if self.pred.has_pose else []),
-                                       **({"payload_model": s.payload_model}
-                                          if "payload" in self.pred.scalar_inputs else {}))
+        outs_names = self.pred._outs
+        f = self.model.casadi_function(outs_names, **({"payload_model": self._payload_model}
+                                                      if "payload" in self.pred.scalar_inputs
+                                                      else {}))
         scal_names = self.pred.scalar_inputs
         fm = f.map(N, "serial")
         scal = [ca.repmat(mp, 1, N) if nm == "payload" else ca.DM.zeros(1, N) for nm in scal_names]
         outs = fm(Xm, *scal)
         outs = outs if isinstance(outs, (list, tuple)) else [outs]
-        tips = outs[0]
+        named = dict(zip(outs_names, outs))
+        tips = named["tip"]
         e = tips + ca.repmat(dp, 1, N) - Rm
         J = s.w_tip * ca.sumsqr(e)
         Uf = ca.mtimes(U, ca.DM(self.B.T)) * self.pscale           # (n, N) per-step inputs
@@ -628,7 +665,7 @@ class IpoptController(MPCBase):
         ubg += [s.rate_max / self.pscale] * (n * N)
         for j, lim in enumerate(soft):
             sl_lo, sl_hi = Z[nu + 2 * j], Z[nu + 2 * j + 1]
-            val = outs[2] if lim.name == "length" else ca.sum1(outs[1] ** 2)
+            val = (ca.sum1(named["bend"] ** 2) if lim.name == "bend_sq" else named[lim.name])
             val = ca.reshape(val, -1, 1) / lim.scale
             if math.isfinite(lim.lo):
                 g.append(val + sl_lo); lbg += [lim.lo / lim.scale] * N; ubg += [ca.inf] * N
@@ -645,15 +682,17 @@ class IpoptController(MPCBase):
             opts["ipopt.max_wall_time"] = float(s.deadline_s)
         opts.update({k if k.startswith(("ipopt.", "print")) else f"ipopt.{k}": v
                      for k, v in self._ipopt_options.items()})
-        self.solver = ca.nlpsol("softctl_nmpc", "ipopt", nlp, opts)
+        solver = ca.nlpsol("softctl_nmpc", "ipopt", nlp, opts)
         self.lbx = np.concatenate([np.tile(self.lo / self.pscale, K), np.zeros(2 * ns)])
         self.ubx = np.concatenate([np.tile(self.hi / self.pscale, K), np.full(2 * ns, np.inf)])
         self.lbg = np.array(lbg, float)
         self.ubg = np.array(ubg, float)
-        self.zw = np.concatenate([np.tile(self.u_last / self.pscale, K), np.zeros(2 * ns)])
+        if getattr(self, "zw", None) is None:
+            self.zw = np.concatenate([np.tile(self.u_last / self.pscale, K), np.zeros(2 * ns)])
         self.lam_g = None
         self.lam_x = None
         self._nu = nu
+        return solver
 
     def _solve(self, F, ref, payload):
         p = np.concatenate([F.reshape(-1), ref.reshape(-1), self.disturbance, [payload], self.u_last])
@@ -661,8 +700,9 @@ class IpoptController(MPCBase):
         if self.lam_g is not None:
             args["lam_g0"] = self.lam_g
             args["lam_x0"] = self.lam_x
-        r = self.solver(**args)
-        st = self.solver.stats()
+        solver = self._solver(payload == 0)
+        r = solver(**args)
+        st = solver.stats()
         status = st.get("return_status", "unknown")
         ok = bool(st.get("success", False)) or status == "Solved_To_Acceptable_Level"
         z = np.asarray(r["x"]).reshape(-1)

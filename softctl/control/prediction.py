@@ -199,6 +199,13 @@ class PredictionModel:
             if hasattr(params, "alpha_max"):
                 self.soft_limits.append(SoftLimit("bend_sq", -math.inf, params.alpha_max ** 2,
                                                   params.alpha_max ** 2))
+        if "margin" in names:
+            # validity margin of the model (foldable: a^2 - D >= 0); beyond it the CasADi
+            # expression is NaN, so keep the prediction inside
+            outs.append("margin")
+            mid = 0.5 * (self.lo + self.hi)
+            scale = abs(float(np.asarray(model.raw(mid)["margin"]).ravel()[0])) or 1.0
+            self.soft_limits.append(SoftLimit("margin", 0.0, math.inf, scale))
         self._outs = outs
         self.n_soft = len(self.soft_limits)
         self._payload_model = payload_model
@@ -224,15 +231,19 @@ class PredictionModel:
         res = res if isinstance(res, (list, tuple)) else [res]
         tip = res[0]
         cons = []
-        if self.has_pose:
-            bend, length = res[1], res[2]
-            for s in self.soft_limits:
-                cons.append(length if s.name == "length" else ca.sumsqr(bend))
+        named = dict(zip(self._outs, res))
+        for s in self.soft_limits:
+            if s.name == "length":
+                cons.append(named["length"])
+            elif s.name == "bend_sq":
+                cons.append(ca.sumsqr(named["bend"]))
+            else:
+                cons.append(named[s.name])
         cons = ca.vertcat(*cons) if cons else ca.SX(0, 1)
         # Jacobians (3, n) per stage: the mapped (3, n N) output sits in the buffer as
         # (N n, 3), i.e. (N, n, 3) = the transposed Jacobian of each stage
-        stage = ca.Function("softctl_stage", [P, m], [tip, ca.jacobian(tip, P), cons,
-                                                    ca.jacobian(cons, P)], {"allow_free": False})
+        dense = [ca.densify(e) for e in (tip, ca.jacobian(tip, P), cons, ca.jacobian(cons, P))]
+        stage = ca.Function("softctl_stage", [P, m], dense)
         self._stage_sx = stage
         return FastFunction(stage.map(self.N, "serial"), compile=self._compile)
 
@@ -249,6 +260,7 @@ class PredictionModel:
             scal = [m if s == "payload" else 0.0 for s in self.scalar_inputs]
             res = f(P, *scal)
             res = list(res) if isinstance(res, (list, tuple)) else [res]
+            res = [ca.densify(e) for e in res]
             self._pose_funs[key] = FastFunction(ca.Function("softctl_pose", [P, m], res),
                                                 compile=False)
         return self._pose_funs[key]

@@ -1,0 +1,83 @@
+"""Is a trajectory inside the workspace? Reported before a run starts.
+
+Every sample of the trajectory goes through the static inverse (warm-started along
+the path); samples whose nearest reachable tip is farther than ``tol`` are outside.
+The report says how many, where the worst one is (time, target, nearest reachable
+tip, distance) and what limits it (pressure bounds, length or bending limits).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class WorkspaceReport:
+    """Outside-workspace report of a trajectory.
+
+    Attributes
+    ----------
+    inside : every sample is reachable
+    n_outside : number of samples outside
+    n_samples : samples checked
+    worst_distance : largest distance to the nearest reachable tip, m
+    worst_time : time of that sample, s
+    worst_target : (3,) its target tip, m
+    worst_nearest : (3,) the nearest reachable tip, m
+    limit : what limits the nearest point there
+    first_time, last_time : first and last time outside, s (nan when inside)
+    pressures : (T, 3... n) static-inverse pressures of every sample, Pa (the
+        open-loop baseline)
+    """
+
+    inside: bool
+    n_outside: int
+    n_samples: int
+    worst_distance: float
+    worst_time: float
+    worst_target: np.ndarray
+    worst_nearest: np.ndarray
+    limit: str
+    first_time: float
+    last_time: float
+    pressures: np.ndarray
+
+    def message(self) -> str:
+        if self.inside:
+            return f"trajectory inside the workspace ({self.n_samples} samples checked)"
+        t = np.round(self.worst_target, 4).tolist()
+        nb = np.round(self.worst_nearest, 4).tolist()
+        return (f"trajectory leaves the workspace at {self.n_outside} of {self.n_samples} samples "
+                f"(t = {self.first_time:.3f} .. {self.last_time:.3f} s); worst at t = "
+                f"{self.worst_time:.3f} s: target {t} m is {self.worst_distance * 1e3:.2f} mm from "
+                f"the nearest reachable tip {nb} m ({self.limit})")
+
+    def as_dict(self) -> dict:
+        return {"inside": self.inside, "n_outside": self.n_outside, "n_samples": self.n_samples,
+                "worst_distance_m": self.worst_distance, "worst_time_s": self.worst_time,
+                "worst_target_m": self.worst_target.tolist(),
+                "worst_nearest_m": self.worst_nearest.tolist(), "limit": self.limit}
+
+
+def check_trajectory(model, trajectory, payload: float = 0.0, dt: float | None = None,
+                     tol: float = 1e-6) -> WorkspaceReport:
+    """Check ``trajectory`` (a :class:`~softctl.control.trajectory.Trajectory`) against
+    ``model``'s workspace at ``payload`` (kg); samples every ``dt`` s (default: its own)."""
+    from .inverse import StaticInverse
+
+    traj = trajectory.resample(dt) if dt is not None else trajectory
+    inv = StaticInverse(model, payload=payload, tol=tol)
+    res = inv.solve_many(traj.tip, "tip")
+    d = np.array([r.distance for r in res])
+    out = np.array([not r.reachable for r in res])
+    P = np.array([r.pressures for r in res])
+    i = int(np.argmax(np.where(out, d, -1.0))) if out.any() else int(np.argmax(d))
+    times = traj.t[out]
+    return WorkspaceReport(
+        inside=not out.any(), n_outside=int(out.sum()), n_samples=int(d.size),
+        worst_distance=float(d[i]) if out.any() else 0.0, worst_time=float(traj.t[i]),
+        worst_target=traj.tip[i].copy(), worst_nearest=res[i].tip.copy(),
+        limit=res[i].message if out.any() else "",
+        first_time=float(times[0]) if times.size else float("nan"),
+        last_time=float(times[-1]) if times.size else float("nan"), pressures=P)
