@@ -189,10 +189,30 @@ class MPCBase:
     def _uses_knots(self) -> bool:
         return True
 
+    @property
+    def horizon(self) -> int:
+        """Predicted steps N (the run loop sizes its reference preview with it)."""
+        return self.N
+
     # -- reference -----------------------------------------------------------------------
-    def set_reference(self, reference) -> None:
-        """Reference preview source: ``preview(t, dt, n) -> (n, 3)`` tip positions, m."""
-        self.reference = reference
+    def set_reference(self, reference, values=None) -> None:
+        """Reference preview source.
+
+        Either an object with ``preview(t, dt, n) -> (n, 3)`` tip positions (m), e.g. a
+        :class:`~softctl.control.trajectory.Trajectory`, or, as the run loop calls it,
+        ``set_reference(times (m,), values (m, 3))``: tip positions at those times,
+        interpolated for the preview.
+        """
+        if values is None:
+            self.reference = reference
+            return
+        from .trajectory import Trajectory
+
+        t = np.asarray(reference, float).ravel()
+        v = np.asarray(values, float)
+        if v.ndim != 2 or v.shape != (t.size, 3):
+            raise ShapeError(f"reference values must have shape ({t.size}, 3); got {v.shape}")
+        self.reference = Trajectory(t, v, "preview")
 
     def set_target(self, tip) -> None:
         """Track a constant tip position (3,), m."""
@@ -240,7 +260,8 @@ class MPCBase:
         self.hist[-1] = u_sent
         self.u_last = u_sent
         self.steps += 1
-        self.info = {"status": status, "solve_time_s": time.perf_counter() - t0,
+        spent = time.perf_counter() - t0
+        self.info = {"status": status, "solve_time_s": spent, "solve_time": spent,
                      "fallback": fallback, "qp_iterations": iters, "solver": self.name,
                      "disturbance": self.disturbance.copy()}
         return u_sent.copy()

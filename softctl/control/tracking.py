@@ -1,0 +1,266 @@
+"""Closed-loop tracking on the run loop: the logic behind ``softctl track``.
+
+:func:`run_tracking` builds the MPC for a model, the plant (the simulated rig by
+default, or any installed pressure-controller plug-in by name, with sensors), checks
+the trajectory against the workspace before the run, runs :func:`softctl.loop.run_loop`
+with the trajectory as the reference preview, and returns a :class:`TrackingResult`.
+An estimator (e.g. the payload EKF) can be passed in; without one the pressures are
+measured and the payload is the assumed ``payload``.
+
+Metrics (on the simulated rig, from its hidden truth; on hardware, from a tip
+tracker's ``x, y, z`` if one is attached, else not available): the tip error at step
+``k`` is ``|tip(t_k) - r(t_k)|``. ``constraint_violations`` counts steps at which the
+controller's command broke a pressure bound or the MPC's rate bound (by more than
+1 Pa), or the true pose broke the length or bending limits of the model. (What the
+safety layer then sends may differ: its own slew limit and clamps are counted in the
+loop's log.)
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError, ParameterError
+from .mpc import MPCSettings, make_controller
+
+
+@dataclass
+class TrackingResult:
+    """Outcome of a tracking run.
+
+    Attributes
+    ----------
+    t : (T,) s; ref, tip : (T, 3) m (tip nan where unknown); commands : (T, n) Pa sent;
+    solve_time : (T,) s per controller step; fallbacks : count; steps : count
+    constraint_violations : count (module docstring)
+    lo, hi : (n,) pressure bounds, Pa
+    workspace : the pre-run :class:`~softctl.control.workspace_check.WorkspaceReport`
+    run : the loop's :class:`~softctl.loop.RunResult`
+    """
+
+    t: np.ndarray
+    ref: np.ndarray
+    tip: np.ndarray
+    commands: np.ndarray
+    solve_time: np.ndarray
+    fallbacks: int
+    steps: int
+    constraint_violations: int
+    lo: np.ndarray
+    hi: np.ndarray
+    workspace: object = None
+    run: object = None
+    label: str = ""
+    payload_est: np.ndarray | None = None
+    payload_std: np.ndarray | None = None
+
+    @property
+    def tip_error(self) -> np.ndarray:
+        return np.linalg.norm(self.tip - self.ref, axis=1)
+
+    def summary(self) -> dict:
+        """The ``softctl track --json`` object."""
+        e = self.tip_error
+        e = e[np.isfinite(e)]
+        st = np.asarray(self.solve_time, float) * 1e3
+        st = st[np.isfinite(st)]
+        pct = (lambda q: float(np.percentile(st, q))) if st.size else (lambda q: math.nan)
+        return {
+            "rms_tip_error_m": float(np.sqrt(np.mean(e ** 2))) if e.size else math.nan,
+            "max_tip_error_m": float(np.max(e)) if e.size else math.nan,
+            "solve_ms": {"median": pct(50), "p95": pct(95), "p99": pct(99),
+                         "max": float(np.max(st)) if st.size else math.nan},
+            "constraint_violations": int(self.constraint_violations),
+            "fallbacks": int(self.fallbacks),
+            "steps": int(self.steps),
+        }
+
+    def plot(self, path):
+        """Reference vs actual tip, pressures with their bounds, solve times; PNG."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig = plt.figure(figsize=(12, 8))
+        ax = fig.add_subplot(2, 2, 1)
+        ax.plot(self.ref[:, 0] * 1e3, self.ref[:, 1] * 1e3, "k--", lw=1, label="reference")
+        ax.plot(self.tip[:, 0] * 1e3, self.tip[:, 1] * 1e3, lw=1.2, label="tip")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x [mm]"); ax.set_ylabel("y [mm]"); ax.set_title("tip, x-y")
+        ax.legend(fontsize=8)
+        ax = fig.add_subplot(2, 2, 2)
+        for i, c in enumerate("xyz"):
+            line, = ax.plot(self.t, self.tip[:, i] * 1e3, lw=1, label=f"{c}")
+            ax.plot(self.t, self.ref[:, i] * 1e3, "--", lw=0.8, color=line.get_color())
+        ax2 = ax.twinx()
+        ax2.plot(self.t, self.tip_error * 1e3, color="0.4", lw=0.8)
+        ax2.set_ylabel("tip error [mm]", color="0.4")
+        ax.set_xlabel("t [s]"); ax.set_ylabel("tip [mm] (dashed: reference)")
+        ax.legend(fontsize=8, loc="upper left")
+        ax = fig.add_subplot(2, 2, 3)
+        for i in range(self.commands.shape[1]):
+            ax.plot(self.t, self.commands[:, i] / 1e3, lw=0.9, label=f"ch {i + 1}")
+        for b in np.unique(np.concatenate([self.lo, self.hi])):
+            ax.axhline(b / 1e3, color="r", ls=":", lw=1)
+        ax.set_xlabel("t [s]"); ax.set_ylabel("command [kPa] (red: bounds)")
+        ax.legend(fontsize=7, ncol=4)
+        ax = fig.add_subplot(2, 2, 4)
+        ax.plot(self.t, self.solve_time * 1e3, lw=0.8, label="solve time")
+        if self.t.size > 1:
+            ax.axhline((self.t[1] - self.t[0]) * 1e3, color="k", ls=":", label="dt")
+        if self.payload_est is not None and np.any(np.isfinite(self.payload_est)):
+            ax3 = ax.twinx()
+            ax3.plot(self.t, self.payload_est, color="g", lw=1, label="payload estimate")
+            if self.payload_std is not None and np.any(np.isfinite(self.payload_std)):
+                ax3.fill_between(self.t, self.payload_est - 2 * self.payload_std,
+                                 self.payload_est + 2 * self.payload_std, color="g", alpha=0.2)
+            ax3.set_ylabel("payload [kg] (2-sigma band)", color="g")
+        ax.set_yscale("log")
+        ax.set_xlabel("t [s]"); ax.set_ylabel("controller time per step [ms]")
+        ax.legend(fontsize=8)
+        s = self.summary()
+        fig.suptitle(f"{self.label}: RMS tip error {s['rms_tip_error_m'] * 1e3:.3f} mm, "
+                     f"max {s['max_tip_error_m'] * 1e3:.3f} mm, solve median "
+                     f"{s['solve_ms']['median']:.3f} ms, {s['fallbacks']} fallbacks")
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return path
+
+
+class OpenLoopInverse:
+    """Open-loop baseline controller: the static-inverse pressures of the reference.
+
+    ``make_step`` commands the static inverse of ``r(t + dt)`` (computed for every
+    sample before the run), limited to ``rate_max`` per step; no feedback, like the
+    papers' open-loop experiments.
+    """
+
+    name = "static-inverse"
+
+    def __init__(self, model, trajectory, dt: float, payload: float = 0.0,
+                 rate_max: float = math.inf):
+        from .inverse import StaticInverse
+
+        self.traj = trajectory.resample(dt)
+        inv = StaticInverse(model, payload=payload, tol=1e-6)
+        self.P = np.array([r.pressures for r in inv.solve_many(self.traj.tip, "tip")])
+        self.dt = dt
+        self.rate_max = rate_max
+        lo, hi = model.pressure_limits()
+        self.u = np.clip(np.zeros(model.n_inputs), lo, hi)
+        self.info: dict = {}
+
+    def make_step(self, x) -> np.ndarray:
+        t = float(x.t) + self.dt
+        i = int(np.clip(round((t - self.traj.t[0]) / self.dt), 0, self.P.shape[0] - 1))
+        target = self.P[i]
+        self.u = np.clip(target, self.u - self.rate_max, self.u + self.rate_max)
+        self.info = {"status": "open loop", "solve_time": 0.0, "fallback": False}
+        return self.u.copy()
+
+
+def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSettings | None = None,
+                 controller: str | object = "sim", options: dict | None = None, sensors=(),
+                 rate: float = 50.0, duration: float | None = None, payload: float = 0.0,
+                 estimator=None, log=None, realtime: bool | None = None, safety=None,
+                 check_workspace: bool = True, mpc=None, label: str = "") -> TrackingResult:
+    """Track ``trajectory`` with the MPC on a plant through the run loop.
+
+    Parameters
+    ----------
+    model : arm model of the controller
+    trajectory : :class:`~softctl.control.trajectory.Trajectory` (tip, m)
+    solver : "rti" or "ipopt"
+    settings : :class:`MPCSettings`; default: ``dt = 1/rate``, horizon 20, tau 0.1 s,
+        dead time 0.01 s (the simulated rig's nominal valve), rate bound 1 MPa/s
+    controller : pressure-controller plug-in name (default "sim") or a driver object
+    options : its options (the sim rig gets ``model=<model name>`` unless given)
+    sensors : sensor names or ``(name, options)`` pairs (e.g. "sim-length", "sim-imu")
+    rate : loop rate, Hz; duration : s (default: the trajectory's)
+    payload : payload the controller assumes, kg (the rig's true payload is a rig option)
+    estimator : object with ``make_step(Measurement) -> Estimate`` (default: measured
+        pressures with ``payload``)
+    log : log file path; realtime : against the wall clock (default: simulated for sim)
+    mpc : a ready controller to use instead of building one (e.g. :class:`OpenLoopInverse`)
+    """
+    from ..hardware.plant import build_plant
+    from ..interfaces import PassThrough
+    from ..loop import run_loop
+    from .workspace_check import check_trajectory
+
+    dt = 1.0 / float(rate)
+    if settings is None:
+        settings = MPCSettings(dt=dt, tau=0.1, dead_time=0.01, rate_max=1e6 * dt)
+    elif abs(settings.dt - dt) > 1e-12:
+        raise ParameterError(f"MPC dt = {settings.dt} s does not match the loop rate {rate} Hz "
+                             f"(dt = {dt} s)")
+    report = check_trajectory(model, trajectory, payload=payload) if check_workspace else None
+    opts = dict(options or {})
+    if controller == "sim":
+        opts.setdefault("model", model.name)
+    plant = build_plant(controller, opts, list(sensors), rate=rate, realtime=realtime,
+                        safety=safety)
+    if plant.n_channels != model.n_inputs:
+        raise InputError(f"controller {controller!r} has {plant.n_channels} channels; model "
+                         f"{model.name} has {model.n_inputs}")
+    lo, hi = (np.asarray(v, float) for v in model.pressure_limits())
+    if mpc is None:
+        mpc = make_controller(model, solver, settings)
+    est = estimator if estimator is not None else PassThrough(payload)
+    dur = float(duration) if duration is not None else max(trajectory.duration, dt)
+    steps = max(1, int(round(dur * rate)))
+    rows = []
+
+    def observer(row):
+        rows.append(row)
+
+    reference = (lambda times: trajectory.at(times))
+    res = run_loop(plant, mpc, est, steps=steps, reference=reference, log=log,
+                   observer=observer, on_fault="raise")
+    n = model.n_inputs
+
+    def col(key, default=math.nan):
+        return np.array([_f(r.get(key, default)) for r in rows], float)
+
+    t = col("t")
+    ref = trajectory.at(t)
+    tip = np.stack([col("true_x"), col("true_y"), col("true_z")], axis=1)
+    if np.all(np.isnan(tip)):
+        tip = np.stack([col("sens_x"), col("sens_y"), col("sens_z")], axis=1)
+    sent = np.stack([col(f"sent_{i}") for i in range(n)], axis=1)
+    cmd = np.stack([col(f"cmd_{i}") for i in range(n)], axis=1)
+    viol = 0
+    rmax = getattr(getattr(mpc, "settings", None), "rate_max", math.inf)
+    prev = None
+    p = model.params
+    lengths, alphas = col("true_length"), col("true_alpha")
+    for k in range(cmd.shape[0]):
+        u = cmd[k]
+        bad = bool(np.any(u < lo - 1.0) or np.any(u > hi + 1.0))
+        if prev is not None and np.all(np.isfinite(u)) and np.any(np.abs(u - prev) > rmax + 1.0):
+            bad = True
+        if hasattr(p, "length_min") and np.isfinite(lengths[k]):
+            bad |= bool(lengths[k] < p.length_min or lengths[k] > p.length_max)
+        if hasattr(p, "alpha_max") and np.isfinite(alphas[k]):
+            bad |= bool(alphas[k] > p.alpha_max)
+        viol += bad
+        if np.all(np.isfinite(u)):
+            prev = u
+    return TrackingResult(t=t, ref=ref, tip=tip, commands=sent, solve_time=col("ctrl_solve_time"),
+                          fallbacks=int(res.fallbacks), steps=int(res.steps),
+                          constraint_violations=viol, lo=lo, hi=hi, workspace=report, run=res,
+                          label=label or f"{model.name} {getattr(mpc, 'name', '')}",
+                          payload_est=col("est_payload"), payload_std=col("est_payload_std"))
+
+
+def _f(v):
+    if v is None or v == "":
+        return math.nan
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
