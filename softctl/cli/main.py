@@ -24,6 +24,7 @@ def _register() -> None:
 
     _models.register(app)
     from . import hw as _hw; _hw.register(app)
+    from . import track as _track; _track.register(app)
 
 
 _register()

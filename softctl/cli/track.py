@@ -1,0 +1,79 @@
+"""``softctl track``: closed-loop tracking with the MPC on the run loop (sim rig by default)."""
+from __future__ import annotations
+
+from typing import List, Optional
+
+import typer
+
+from .common import emit_json, load_model, parse_kv
+
+
+def register(app: typer.Typer) -> None:
+    app.command("track")(track_cmd)
+
+
+def track_cmd(
+    model: str = typer.Argument(..., help="extensa, foldable or manipulator"),
+    trajectory: str = typer.Option("figure8", "--trajectory",
+                                   help="figure8, circle, step, or a CSV file t,x,y,z / t,alpha,beta,length"),
+    duration: Optional[float] = typer.Option(None, "--duration", help="s (default: 10 s, or the file's)"),
+    rate: float = typer.Option(50.0, "--rate", help="loop rate, Hz"),
+    horizon: int = typer.Option(20, "--horizon", help="MPC horizon, steps"),
+    solver: str = typer.Option("rti", "--solver", help="rti (OSQP) or ipopt"),
+    controller: str = typer.Option("sim", "--controller", help="pressure-controller plug-in"),
+    opt: Optional[List[str]] = typer.Option(None, "--opt", help="controller option KEY=VALUE"),
+    sensor: Optional[List[str]] = typer.Option(None, "--sensor", help="sensor plug-in, repeatable"),
+    sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt",
+                                                   help="sensor option [NAME.]KEY=VALUE"),
+    payload: float = typer.Option(0.0, "--payload", help="payload the controller assumes, kg"),
+    log: Optional[str] = typer.Option(None, "--log", help="log file (.csv or .parquet)"),
+    plot: Optional[str] = typer.Option(None, "--plot", help="write a PNG"),
+    realtime: bool = typer.Option(False, "--realtime", help="run the simulated rig at wall-clock time"),
+    param: Optional[List[str]] = typer.Option(None, "--param", help="model parameter NAME=VALUE (SI)"),
+    params: Optional[str] = typer.Option(None, "--params", help="model parameter file (TOML)"),
+    json: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
+):
+    """Track a tip trajectory with the MPC; prints RMS/max tip error and solve times."""
+    from ..control.mpc import CONTROLLERS, MPCSettings
+    from ..control.prediction import check_payload
+    from ..control.trajectory import load
+    from ..control.tracking import run_tracking
+    from ..control.workspace_check import check_trajectory
+    from ..errors import InputError, UnknownNameError
+    from .hw import sensor_options
+
+    m = load_model(model, param, params)
+    if solver not in CONTROLLERS:
+        raise UnknownNameError(f"unknown --solver {solver!r}; available: {', '.join(CONTROLLERS)}")
+    if not (rate > 0):
+        raise InputError(f"--rate {rate!r} must be > 0 Hz")
+    payload = check_payload(payload)
+    dt = 1.0 / rate
+    traj = load(trajectory, m, duration=duration, dt=dt)
+    report = check_trajectory(m, traj, payload=payload, dt=dt)
+    if not report.inside:
+        typer.echo(f"softctl: warning: {report.message()}", err=True)
+    settings = MPCSettings(dt=dt, horizon=horizon, tau=0.1, dead_time=0.01, rate_max=1e6 * dt)
+    sensors = sensor_options(list(sensor or []), sensor_opt)
+    res = run_tracking(m, traj, solver=solver, settings=settings, controller=controller,
+                       options=parse_kv(opt), sensors=sensors, rate=rate, duration=duration,
+                       payload=payload, log=log, realtime=True if realtime else None,
+                       check_workspace=False, label=f"{model} {solver} {trajectory}")
+    object.__setattr__(res, "workspace", report)
+    if plot:
+        res.plot(plot)
+    s = res.summary()
+    if json:
+        emit_json(s)
+        return
+    typer.echo(f"{model}: {trajectory}, {s['steps']} steps at {rate:g} Hz, solver {solver}")
+    typer.echo(f"  {report.message()}")
+    typer.echo(f"  tip error: RMS {s['rms_tip_error_m'] * 1e3:.3f} mm, max {s['max_tip_error_m'] * 1e3:.3f} mm")
+    sm = s["solve_ms"]
+    typer.echo(f"  solve time: median {sm['median']:.3f} ms, p95 {sm['p95']:.3f}, p99 {sm['p99']:.3f}, "
+               f"max {sm['max']:.3f} ms")
+    typer.echo(f"  fallbacks {s['fallbacks']}, constraint violations {s['constraint_violations']}")
+    if log:
+        typer.echo(f"  log written to {log}")
+    if plot:
+        typer.echo(f"  plot written to {plot}")
