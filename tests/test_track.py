@@ -1,0 +1,133 @@
+"""Trajectories (built-ins, CSV files and their errors), the workspace report, tracking on the
+sim rig through the run loop, and the ``softctl track`` command."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from softctl.cli.main import main
+from softctl.control.trajectory import Trajectory, builtin, from_csv, load
+from softctl.control.tracking import OpenLoopInverse, run_tracking
+from softctl.control.workspace_check import check_trajectory
+from softctl.errors import FileFormatError, UnknownNameError
+from softctl.models import get_model
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return get_model("extensa")
+
+
+def test_figure8_is_the_benchmark_shape(arm):
+    tr = builtin("figure8", arm, duration=10.0, dt=0.02)
+    bx, by, length = tr.pose.T
+    alpha = np.degrees(np.hypot(bx, by))
+    assert alpha.min() == pytest.approx(20.0, abs=0.05) and alpha.max() == pytest.approx(60.0, abs=0.05)
+    assert length.min() == pytest.approx(0.32, abs=1e-4) and length.max() == pytest.approx(0.38, abs=1e-4)
+    assert tr.t.size == 501
+    # every sample is reachable, and the static-inverse pressures reproduce its tip
+    rep = check_trajectory(arm, tr.resample(0.5))
+    assert rep.inside
+    assert np.allclose(arm.raw(rep.pressures)["tip"], tr.resample(0.5).tip, atol=1e-9)
+
+
+def test_interpolation_and_preview():
+    tr = Trajectory(np.array([0.0, 1.0, 3.0]), np.array([[0, 0, 0.3], [1, 0, 0.3], [1, 2, 0.3]], float))
+    assert np.allclose(tr.at([0.5, 2.0, 9.0]), [[0.5, 0, 0.3], [1, 1, 0.3], [1, 2, 0.3]])
+    assert np.allclose(tr.preview(0.0, 0.5, 2), [[0.5, 0, 0.3], [1, 0, 0.3]])
+
+
+def _write(tmp_path, text, name="t.csv"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_csv_xyz_and_pose(tmp_path, arm):
+    tr = from_csv(_write(tmp_path, "t,x,y,z\n0,0,0,0.3\n1,0.01,0,0.3\n"))
+    assert np.allclose(tr.at(0.5), [[0.005, 0, 0.3]])
+    tr = from_csv(_write(tmp_path, "t,alpha,beta,length\n0,0,0,0.3\n1,0.5,1.0,0.35\n"), arm)
+    a, b, l = 0.5, 1.0, 0.35        # CC tip by hand
+    expect = [l * (1 - math.cos(a)) / a * math.cos(b), l * (1 - math.cos(a)) / a * math.sin(b),
+              l * math.sin(a) / a]
+    assert np.allclose(tr.tip[1], expect, atol=1e-12)
+
+
+@pytest.mark.parametrize("text, match", [
+    ("t,x,y\n0,0,0\n", r"line 1: missing column 'z'"),
+    ("t,x,y,z\n0,0,0,0.3\n1,0,zz,0.3\n", r"line 3, column 3: 'zz' is not a number"),
+    ("t,x,y,z\n0,0,0,0.3\n1,0,0,0.3\n1,0,0,0.3\n", r"line 4, column 1: time 1 s does not increase"),
+    ("0,0,0,0.3\n", r"header"),
+])
+def test_malformed_files_name_line_and_column(tmp_path, text, match):
+    with pytest.raises(FileFormatError, match=match):
+        from_csv(_write(tmp_path, text))
+
+
+def test_unknown_trajectory_name(arm):
+    with pytest.raises(UnknownNameError, match="figure8"):
+        load("spiral", arm)
+
+
+def test_outside_workspace_report(arm):
+    # a straight-up line that leaves the length limit (0.5 m) after t = 1/3 s
+    t = np.linspace(0, 1, 11)
+    tr = Trajectory(t, np.stack([0 * t, 0 * t, 0.4 + 0.3 * t], axis=1))
+    rep = check_trajectory(arm, tr)
+    assert not rep.inside
+    assert rep.n_outside == 7                       # t = 0.4 .. 1.0: z = 0.52 .. 0.70
+    assert rep.worst_time == pytest.approx(1.0)
+    assert rep.worst_distance == pytest.approx(0.2, abs=1e-6)
+    assert rep.first_time == pytest.approx(0.4)
+    msg = rep.message()
+    assert "200.00 mm" in msg and "length" in msg and "t = 1.000 s" in msg
+    assert check_trajectory(arm, builtin("figure8", arm, duration=2.0, dt=0.1)).inside
+
+
+def test_tracking_on_sim_rig_beats_open_loop(arm):
+    tr = builtin("figure8", arm, duration=3.0, dt=0.02, period=6.0)
+    mpc = run_tracking(arm, tr, sensors=["sim-length", "sim-imu"])
+    ol = run_tracking(arm, tr, mpc=OpenLoopInverse(arm, tr, 0.02, rate_max=20e3))
+    s = mpc.summary()
+    assert set(s) == {"rms_tip_error_m", "max_tip_error_m", "solve_ms", "constraint_violations",
+                      "fallbacks", "steps"}
+    assert s["steps"] == 150 and s["constraint_violations"] == 0
+    e_mpc = math.sqrt(np.mean(mpc.tip_error[75:] ** 2))
+    e_ol = math.sqrt(np.mean(ol.tip_error[75:] ** 2))
+    assert e_mpc < 0.3 * e_ol                        # rig with hidden offsets: feedback wins
+
+
+def test_cli_track_json(tmp_path):
+    plot = tmp_path / "p.png"
+    with pytest.raises(SystemExit) as ex:
+        main(["track", "extensa", "--duration", "1", "--json", "--plot", str(plot)])
+    assert ex.value.code == 0
+    assert plot.stat().st_size > 1000
+
+
+def test_cli_track_json_output(capsys):
+    with pytest.raises(SystemExit):
+        main(["track", "foldable", "--duration", "0.6", "--json"])
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(out) == {"rms_tip_error_m", "max_tip_error_m", "solve_ms", "constraint_violations",
+                        "fallbacks", "steps"}
+    assert set(out["solve_ms"]) == {"median", "p95", "p99", "max"}
+    assert out["steps"] == 30 and out["fallbacks"] == 0
+
+
+def test_cli_track_bad_file_one_line(tmp_path, capsys):
+    p = _write(tmp_path, "t,x,y,z\n0,0,0,0.3\n1,0,abc,0.3\n")
+    with pytest.raises(SystemExit) as ex:
+        main(["track", "extensa", "--trajectory", str(p), "--json"])
+    assert ex.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "line 3, column 3" in err[0]
+
+
+def test_cli_track_reports_outside_before_run(tmp_path, capsys):
+    p = _write(tmp_path, "t,x,y,z\n0,0,0,0.45\n0.4,0,0,0.7\n")
+    with pytest.raises(SystemExit):
+        main(["track", "extensa", "--trajectory", str(p), "--json"])
+    err = capsys.readouterr().err
+    assert "leaves the workspace" in err and "length" in err
