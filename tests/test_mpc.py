@@ -217,6 +217,7 @@ def test_qp_updated_in_place_with_fixed_pattern(arm, monkeypatch):
     dt = 0.02
     traj = builtin("figure8", arm, duration=2.0, dt=dt)
     ctl = RTIController(arm, MPCSettings(horizon=10, **FAST), reference=traj)
+    ctl.qp_free.fast = False            # through the public OSQP API, to watch the updates
     qp = ctl.qp
     P0 = ctl.qp._derivative_cache["P"].copy()
     A0 = ctl.qp._derivative_cache["A"].copy()
@@ -250,6 +251,19 @@ def test_qp_updated_in_place_with_fixed_pattern(arm, monkeypatch):
 
 
 # -- fallback ---------------------------------------------------------------------------------
+
+def test_fast_osqp_path_gives_the_same_commands(arm):
+    dt = 0.02
+    traj = builtin("figure8", arm, duration=2.0, dt=dt)
+    us = []
+    for fast in (True, False):
+        ctl = RTIController(arm, MPCSettings(horizon=10, **FAST), reference=traj)
+        assert ctl.qp_free.fast            # osqp 1.x: the solver object is used directly
+        ctl.qp_free.fast = fast
+        plant = NominalPlant(arm, dt, 0.1, np.zeros(6))
+        us.append(closed_loop(ctl, plant, traj, 20, dt)[1])
+    assert np.allclose(us[0], us[1], rtol=0, atol=1e-6)
+
 
 def test_fallback_sends_previous_plan_and_flags_it(arm, monkeypatch):
     dt = 0.02

@@ -96,7 +96,7 @@ class MPCSettings:
     payload_model: str = "exact"
     deadline_s: float | None = None
     w_prox: float = 1e-4
-    eps: float = 1e-6
+    eps: float = 1e-5
     max_iter: int = 400
     check_termination: int = 5
     compile: object = "auto"
@@ -173,6 +173,7 @@ class MPCBase:
         self.plan_index = 0
         self.disturbance = np.zeros(3)
         self.reference = reference
+        self.pins: dict[int, float] = {}
         self.info: dict = {}
         self.steps = 0
         apow, G = self.pred.response_matrices()
@@ -217,6 +218,34 @@ class MPCBase:
     def set_target(self, tip) -> None:
         """Track a constant tip position (3,), m."""
         self.reference = _Reference(tip)
+
+    def pin_channel(self, channel: int, value: float | None) -> None:
+        """Command ``channel`` to ``value`` (Pa) instead of optimising it; None releases it.
+
+        For channels the tip does not depend on, such as the manipulator's gripper: the
+        channel ramps to ``value`` at the rate bound and stays there, while the other
+        channels track the reference. ``value`` must lie within the channel's bounds.
+        """
+        c = int(channel)
+        if not 0 <= c < self.n:
+            raise InputError(f"channel {channel!r} does not exist; the model has {self.n} (0..{self.n - 1})")
+        if value is None:
+            self.pins.pop(c, None)
+            return
+        v = float(value)
+        if not (math.isfinite(v) and self.lo[c] <= v <= self.hi[c]):
+            raise InputError(f"pin value {value!r} Pa of channel {c} is outside "
+                             f"[{self.lo[c]:.6g}, {self.hi[c]:.6g}] Pa")
+        self.pins[c] = v
+
+    def _pinned_bounds(self):
+        """Per-knot equal bounds (K, n) for the pinned channels: the value, reachable at the
+        rate bound from the last command (NaN where not pinned)."""
+        out = np.full((self.K, self.n), np.nan)
+        r = self.settings.rate_max * (self.knots + 1.0)
+        for c, v in self.pins.items():
+            out[:, c] = np.clip(v, self.u_last[c] - r, self.u_last[c] + r)
+        return out
 
     # -- the step ----------------------------------------------------------------------------
     def make_step(self, x: Estimate) -> np.ndarray:
@@ -407,6 +436,11 @@ class _CondensedQP:
                       adaptive_rho_interval=25, scaling=0,
                       time_limit=1e10 if s.deadline_s is None else float(s.deadline_s))
         self.P_nnz, self.A_nnz = Pm.nnz, A.nnz
+        sv = getattr(self.qp, "_solver", None)
+        self._solver = sv
+        #: use the solver object directly (osqp 1.x); False: the public update/solve
+        self.fast = all(hasattr(sv, a) for a in ("update_data_vec", "update_data_mat",
+                                                 "warm_start", "solve", "info", "solution"))
         self.x_warm = np.zeros(nz)
         self.y_warm = np.zeros(m)
         self.y_last = self.y_warm
@@ -439,15 +473,29 @@ class _CondensedQP:
             r0 = 2 * nu
             l[r0: r0 + lo.size] = lo
             u[r0: r0 + hi.size] = hi
-            self.qp.update(Px=self.assemble_P(H, cs), Ax=self.Ax, q=self.q, l=l, u=u)
+        Px = self.assemble_P(H, cs)
+        Ax = self.Ax if soft is not None else None
+        if self.fast:
+            # the osqp 1.x solver object directly: the same C calls as OSQP.update/solve
+            # without their per-call Python bookkeeping (~25 us); see __init__ for the check
+            sv = self._solver
+            sv.update_data_vec(q=self.q, l=np.maximum(l, -1e30), u=np.minimum(u, 1e30))
+            sv.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+            sv.warm_start(self.x_warm, self.y_warm)
+            sv.solve()
+            info, sol = sv.info, sv.solution
+            status, iters, x, y = info.status, info.iter, np.array(sol.x), np.array(sol.y)
         else:
-            self.qp.update(Px=self.assemble_P(H, cs), q=self.q, l=l, u=u)
-        self.qp.warm_start(x=self.x_warm, y=self.y_warm)
-        res = self.qp.solve(raise_error=False)
-        status = res.info.status
-        ok = status in ("solved", "solved inaccurate") and bool(np.all(np.isfinite(res.x)))
-        self.y_last = res.y
-        return ok, res.x, status, int(res.info.iter)
+            if Ax is not None:
+                self.qp.update(Px=Px, Ax=Ax, q=self.q, l=l, u=u)
+            else:
+                self.qp.update(Px=Px, q=self.q, l=l, u=u)
+            self.qp.warm_start(x=self.x_warm, y=self.y_warm)
+            res = self.qp.solve(raise_error=False)
+            status, iters, x, y = res.info.status, res.info.iter, res.x, res.y
+        ok = status in ("solved", "solved inaccurate") and bool(np.all(np.isfinite(x)))
+        self.y_last = y
+        return ok, x, status, int(iters)
 
 
 class RTIController(MPCBase):
@@ -524,6 +572,7 @@ class RTIController(MPCBase):
                                         s.w_slack_l1 / self.cscale, H0)
         self.Ubar = np.tile(self.u_last / self.pscale, (K, 1))        # scaled knots (K, n)
         self._H = np.zeros((nu, nu))
+        self._pinned_last = False
 
     def _solve(self, F, ref, payload):
         N, nu = self.N, self.K * self.n
@@ -549,6 +598,16 @@ class RTIController(MPCBase):
         g *= f
         self._cs = cs
         mu_used = self.mu
+        qps = [q for q in (self.qp_free, self.qp_soft) if q is not None]
+        if self.pins or self._pinned_last:
+            pb = self._pinned_bounds().reshape(nu) / self.pscale
+            base_l = np.tile(self.lo / self.pscale, self.K)
+            base_u = np.tile(self.hi / self.pscale, self.K)
+            m = np.isfinite(pb)
+            for q in qps:
+                q.l[:nu] = np.where(m, pb, base_l)
+                q.u[:nu] = np.where(m, pb, base_u)
+            self._pinned_last = bool(self.pins)
         qf = self.qp_free
         qf.x_warm[:nu] = ub
         ok, z, status, iters = qf.solve(H, g, up, self.rate_bound[: self.n], cs)
@@ -717,7 +776,14 @@ class IpoptController(MPCBase):
 
     def _solve(self, F, ref, payload):
         p = np.concatenate([F.reshape(-1), ref.reshape(-1), self.disturbance, [payload], self.u_last])
-        args = dict(x0=self.zw, p=p, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
+        lbx, ubx = self.lbx, self.ubx
+        if self.pins:
+            pb = self._pinned_bounds().reshape(-1) / self.pscale
+            m = np.isfinite(pb)
+            lbx, ubx = lbx.copy(), ubx.copy()
+            lbx[: self._nu][m] = pb[m]
+            ubx[: self._nu][m] = pb[m]
+        args = dict(x0=np.clip(self.zw, lbx, ubx), p=p, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
         if self.lam_g is not None:
             args["lam_g0"] = self.lam_g
             args["lam_x0"] = self.lam_x
