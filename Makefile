@@ -16,8 +16,7 @@ $(STAMP): pyproject.toml | $(PY)
 
 demo: $(STAMP)
 	mkdir -p out
-	$(VENV)/bin/softctl workspace foldable --samples 4000 --plot out/foldable_workspace.png
-	@echo "plot written to out/foldable_workspace.png"
+	$(VENV)/bin/softctl track extensa --trajectory figure8 --sensor sim-length --sensor sim-imu --plot out/track_figure8.png
 
 test: $(STAMP)
 	$(PY) -m pytest

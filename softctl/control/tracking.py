@@ -111,12 +111,11 @@ class TrackingResult:
         ax.plot(self.t, self.solve_time * 1e3, lw=0.8, label="solve time")
         if self.t.size > 1:
             ax.axhline((self.t[1] - self.t[0]) * 1e3, color="k", ls=":", label="dt")
-        if self.payload_est is not None and np.any(np.isfinite(self.payload_est)):
+        if self.payload_std is not None and np.any(np.isfinite(self.payload_std)):
             ax3 = ax.twinx()
             ax3.plot(self.t, self.payload_est, color="g", lw=1, label="payload estimate")
-            if self.payload_std is not None and np.any(np.isfinite(self.payload_std)):
-                ax3.fill_between(self.t, self.payload_est - 2 * self.payload_std,
-                                 self.payload_est + 2 * self.payload_std, color="g", alpha=0.2)
+            ax3.fill_between(self.t, self.payload_est - 2 * self.payload_std,
+                             self.payload_est + 2 * self.payload_std, color="g", alpha=0.2)
             ax3.set_ylabel("payload [kg] (2-sigma band)", color="g")
         ax.set_yscale("log")
         ax.set_xlabel("t [s]"); ax.set_ylabel("controller time per step [ms]")
