@@ -36,6 +36,11 @@ def test_interpolation_and_preview():
     tr = Trajectory(np.array([0.0, 1.0, 3.0]), np.array([[0, 0, 0.3], [1, 0, 0.3], [1, 2, 0.3]], float))
     assert np.allclose(tr.at([0.5, 2.0, 9.0]), [[0.5, 0, 0.3], [1, 1, 0.3], [1, 2, 0.3]])
     assert np.allclose(tr.preview(0.0, 0.5, 2), [[0.5, 0, 0.3], [1, 0, 0.3]])
+    # the uniform-grid fast path of preview gives the values of at()
+    u = builtin("figure8", get_model("extensa"), duration=2.0, dt=0.02)
+    for t0 in (-0.5, 0.0, 0.013, 1.0, 1.99, 3.0):
+        steps = 0.02 * np.arange(1, 21)
+        assert np.allclose(u.preview(t0, 0.02, 20), u.at(t0 + steps), rtol=0, atol=1e-15)
 
 
 def _write(tmp_path, text, name="t.csv"):

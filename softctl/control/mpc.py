@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -179,6 +179,7 @@ class MPCBase:
         apow, G = self.pred.response_matrices()
         self.apow = apow
         self.G_hist = G[:, :, : self.n_hist]                # (n, N, d+1)
+        self.Gh = np.ascontiguousarray(self.G_hist.transpose(1, 2, 0))   # (N, d+1, n)
         Gf = G[:, :, self.n_hist:]                          # (n, N, N)
         self.T = np.einsum("ckm,mj->kjc", Gf, self.B)      # (N, K, n): x_k[c] += T[k,j,c] U_j[c]
         # shift of the knots by one step: U'_j = u_plan(t_j + 1), held after the horizon
@@ -256,11 +257,11 @@ class MPCBase:
         x0 = _vector(x.pressures, self.n, "estimate pressures")
         payload = check_payload(x.payload)
         ref = np.asarray(self.reference.preview(float(x.t), self.settings.dt, self.N), float)
-        if ref.shape != (self.N, 3) or not np.all(np.isfinite(ref)):
+        if ref.shape != (self.N, 3) or not math.isfinite(float(ref.sum())):
             raise ShapeError(f"reference preview must be a finite ({self.N}, 3) array; "
                              f"got shape {ref.shape}")
         self._update_disturbance(x0, payload, x.sensors)
-        F = self.apow * x0 + np.einsum("ckh,hc->kc", self.G_hist, self.hist)   # (N, n)
+        F = self.apow * x0 + (self.Gh * self.hist).sum(axis=1)           # (N, n) free response
         ok, U, status, iters = self._solve(F, ref, payload)
         elapsed = time.perf_counter() - t0
         deadline = self.settings.deadline_s
@@ -578,7 +579,7 @@ class RTIController(MPCBase):
         N, nu = self.N, self.K * self.n
         Ubar = self.Ubar
         Ts = self.Ts
-        Xbar = F + np.einsum("kjc,jc->kc", Ts, Ubar)                   # (N, n) Pa
+        Xbar = F + (Ts * Ubar).sum(axis=1)                              # (N, n) Pa
         tip, jt, cons, jct = self.pred.evaluate_stages(Xbar, payload)
         L = (jt.transpose(0, 2, 1)[:, :, None, :] * self.Tsw).reshape(3 * N, nu)
         ub = Ubar.reshape(nu)

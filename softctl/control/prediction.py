@@ -169,8 +169,6 @@ class PredictionModel:
 
     def __init__(self, model, dt: float, horizon: int, tau=0.1, dead_time: float = 0.0,
                  payload_model: str = "exact", compile="auto"):
-        import casadi as ca
-
         if int(horizon) != horizon or horizon < 1:
             raise InputError(f"horizon = {horizon!r} must be a positive integer")
         self.model = model

@@ -77,13 +77,27 @@ class Trajectory:
         return self.tip[i] * (1 - w) + self.tip[i + 1] * w
 
     def preview(self, t: float, dt: float, n: int) -> np.ndarray:
-        """Reference at ``t + dt, ..., t + n dt`` (n, 3), m: the MPC's horizon preview."""
-        key = (dt, n)
-        steps = self.__dict__.get("_steps")
-        if steps is None or steps[0] != key:
-            steps = (key, dt * np.arange(1, n + 1))
-            object.__setattr__(self, "_steps", steps)
-        return self.at(t + steps[1])
+        """Reference at ``t + dt, ..., t + n dt`` (n, 3), m: the MPC's horizon preview.
+
+        Same values as :meth:`at`; on a uniformly sampled trajectory the segment index is
+        computed directly (the controller calls this every step).
+        """
+        c = self.__dict__.get("_preview_cache")
+        if c is None or c[0] != (dt, n):
+            tt = self.t
+            h = float(tt[1] - tt[0]) if tt.size > 1 else 0.0
+            uniform = tt.size > 2 and np.allclose(np.diff(tt), h, rtol=1e-9, atol=0)
+            dtip = np.vstack([np.diff(self.tip, axis=0), np.zeros((1, 3))])
+            steps = dt * np.arange(1, n + 1)
+            c = ((dt, n), uniform, steps / h if uniform else steps, h, dtip)
+            object.__setattr__(self, "_preview_cache", c)
+        _, uniform, steps, h, dtip = c
+        if not uniform:
+            return self.at(t + steps)
+        last = self.t.size - 1
+        s = np.minimum(np.maximum((t - self.t[0]) / h + steps, 0.0), last)
+        i = s.astype(np.intp)
+        return self.tip[i] + (s - i)[:, None] * dtip[i]
 
     def resample(self, dt: float, duration: float | None = None) -> "Trajectory":
         """Samples every ``dt`` s from ``t[0]`` over ``duration`` (default: the whole)."""
