@@ -62,7 +62,8 @@ class PickAndPlace:
         return self.mpc.make_step(x)
 
 
-def main(out="out/pick_and_place.png"):
+def main(out="out/pick_and_place.png", duration=None):
+    """Plan, track on the sim rig, print the errors, plot; returns the TrackingResult."""
     man = get_model("manipulator")
     n, g = man.n_inputs, man.gripper_index
     close = man.params.grip_close_pressure
@@ -78,12 +79,15 @@ def main(out="out/pick_and_place.png"):
     schedule = [(0.0, 0.0), (3.0, close), (7.0, 0.0)]    # gripper: open, close at A, open at B
     s = MPCSettings(dt=DT, horizon=20, tau=0.1, dead_time=0.01, rate_max=1e3)
     ctl = PickAndPlace(RTIController(man, s), g, schedule)
-    res = run_tracking(man, traj, mpc=ctl, label="manipulator pick-and-place (RTI MPC)")
+    res = run_tracking(man, traj, mpc=ctl, duration=duration,
+                       label="manipulator pick-and-place (RTI MPC)")
     e = res.tip_error
     print(f"points: home {np.round(home * 1e3, 1)} mm, A {np.round(A * 1e3, 1)} mm, "
           f"B {np.round(B * 1e3, 1)} mm")
     for name, t0, t1 in (("at A (gripper closing)", 3.0, 4.0), ("at B (gripper opening)", 7.0, 8.0)):
         m = (res.t >= t0) & (res.t < t1)
+        if not m.any():
+            continue
         print(f"tip error {name}: mean {np.mean(e[m]) * 1e3:.3f} mm, max {np.max(e[m]) * 1e3:.3f} mm")
     print(res.summary())
 
@@ -112,7 +116,10 @@ def main(out="out/pick_and_place.png"):
     fig.tight_layout()
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
+    plt.close(fig)
     print(f"plot written to {out}")
+    res.points = {"home": home, "A": A, "B": B}
+    return res
 
 
 if __name__ == "__main__":

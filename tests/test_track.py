@@ -136,3 +136,24 @@ def test_cli_track_reports_outside_before_run(tmp_path, capsys):
         main(["track", "extensa", "--trajectory", str(p), "--json"])
     err = capsys.readouterr().err
     assert "leaves the workspace" in err and "length" in err
+
+
+def test_pick_and_place_example_grips_at_a(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "pick_and_place.py"
+    spec = importlib.util.spec_from_file_location("pick_and_place", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = mod.main(out=str(tmp_path / "p.png"), duration=4.0)
+    assert (tmp_path / "p.png").stat().st_size > 1000
+    g = get_model("manipulator").gripper_index
+    close = get_model("manipulator").params.grip_close_pressure
+    t, cmd = res.t, res.commands[:, g]
+    assert np.all(cmd[t < 2.99] == 0.0)                    # open on the way to A
+    assert cmd[-1] == pytest.approx(close)                  # closed at A (ramped at the rate bound)
+    at_a = (t >= 3.0) & (t < 4.0)
+    # the tip holds above A while the gripper closes (sim rig with hidden offsets and noise)
+    assert np.max(np.linalg.norm(res.tip[at_a] - res.points["A"], axis=1)) < 6e-3
+    assert res.summary()["fallbacks"] == 0 and res.summary()["constraint_violations"] == 0

@@ -190,11 +190,14 @@ class StaticInverse:
         return self.solve([alpha * math.cos(beta), alpha * math.sin(beta), length], "pose",
                           p0=p0, exact=exact)
 
-    def solve(self, target, kind: str = "tip", p0=None, exact: bool = False) -> InverseResult:
+    def solve(self, target, kind: str = "tip", p0=None, exact: bool = False,
+              min_norm: bool = True) -> InverseResult:
         """Pressures for ``target`` of ``kind`` "tip" (x, y, z) m or "pose" (bx, by, l).
 
         ``p0``: start for the general path (n,) Pa (default: middle of the bounds).
         ``exact=True``: raise :class:`UnreachableError` instead of returning the nearest.
+        ``min_norm=False``: on the general path, stop at the first exact solution found
+        (reachability and distance only, e.g. for a workspace check).
         """
         if kind not in self._f:
             avail = ", ".join(self._f)
@@ -208,7 +211,7 @@ class StaticInverse:
             res = self._solve_feature(kind, y_star)
         if res is None or not res.reachable:
             start = res.pressures if res is not None else p0
-            res2 = self._solve_general(kind, y_star, start)
+            res2 = self._solve_general(kind, y_star, start, min_norm)
             if res is None or res2.distance < res.distance or res2.reachable:
                 res = res2
         if exact and not res.reachable:
@@ -282,27 +285,51 @@ class StaticInverse:
 
     # -- general path ----------------------------------------------------------------------------
     def _qp(self, Hd, g, A_extra, l_extra, u_extra, lo, hi, eq=None):
-        """Solve min 0.5 x'Hx + g'x over box [lo, hi] and rows A_extra (dense small QP)."""
+        """Solve min 0.5 x'Hx + g'x over the box [lo, hi] and dense rows (small QP).
+
+        One OSQP object per row layout is set up on first use and then updated in place
+        (dense upper-triangular P; A = [I; limit rows; equality rows] with a fixed
+        pattern), so an SQP iteration costs an update and a solve, not a setup.
+        """
         import osqp
         import scipy.sparse as sp
 
         n = self.n
-        rows = [np.eye(n)]
-        l = [lo]
-        u = [hi]
-        if A_extra is not None and A_extra.size:
-            rows.append(A_extra); l.append(l_extra); u.append(u_extra)
-        if eq is not None:
-            rows.append(eq[0]); l.append(eq[1]); u.append(eq[1])
-        A = sp.csc_matrix(np.vstack(rows))
-        qp = osqp.OSQP()
-        qp.setup(sp.csc_matrix(np.triu(Hd)), g, A, np.concatenate(l), np.concatenate(u),
-                 verbose=False, eps_abs=1e-10, eps_rel=1e-10, polishing=False, max_iter=20000)
+        blocks = [b for b in (A_extra if A_extra is not None and A_extra.size else None,
+                              eq[0] if eq is not None else None) if b is not None]
+        D = np.vstack(blocks) if blocks else np.zeros((0, n))
+        m = n + D.shape[0]
+        l = np.concatenate([lo] + ([l_extra] if A_extra is not None and A_extra.size else [])
+                           + ([eq[1]] if eq is not None else []))
+        u = np.concatenate([hi] + ([u_extra] if A_extra is not None and A_extra.size else [])
+                           + ([eq[1]] if eq is not None else []))
+        l = np.maximum(l, -1e30)
+        u = np.minimum(u, 1e30)
+        key = (D.shape[0], eq is not None)
+        cache = self.__dict__.setdefault("_qp_cache", {})
+        ju, iu = np.triu_indices(n)              # CSC order of the upper triangle: column-major
+        order = np.lexsort((ju, iu))
+        rows_p, cols_p = ju[order], iu[order]
+        Px = Hd[rows_p, cols_p]
+        Ax = np.vstack([np.ones((1, n)), D]).T.ravel()
+        if key not in cache:
+            indptr_p = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])
+            P = sp.csc_matrix((Px, rows_p, indptr_p), shape=(n, n))
+            indices = np.concatenate([np.r_[j, n + np.arange(D.shape[0])] for j in range(n)])
+            indptr = np.arange(n + 1) * (1 + D.shape[0])
+            A = sp.csc_matrix((Ax, indices, indptr), shape=(m, n))
+            qp = osqp.OSQP()
+            qp.setup(P, g, A, l, u, verbose=False, eps_abs=1e-10, eps_rel=1e-10, polishing=False,
+                     max_iter=20000)
+            cache[key] = qp
+        else:
+            qp = cache[key]
+            qp.update(Px=Px, Ax=Ax, q=g, l=l, u=u)
         r = qp.solve(raise_error=False)
         ok = r.info.status in ("solved", "solved inaccurate") and np.all(np.isfinite(r.x))
-        return ok, r.x, r.info.status
+        return ok, np.array(r.x), r.info.status
 
-    def _solve_general(self, kind, y_star, p0):
+    def _solve_general(self, kind, y_star, p0, min_norm=True):
         s = float(max(np.max(np.abs(self.lo)), np.max(np.abs(self.hi)), 1.0))
         lo, hi = self.lo / s, self.hi / s
         x = (np.clip(np.asarray(p0, float), self.lo, self.hi) / s if p0 is not None
@@ -338,14 +365,14 @@ class StaticInverse:
                 step = np.linalg.norm(xn - x)
                 x, f, y, J, gv, Jg, W = xn, fn, yn, Jn, gn, Jgn, Wn
                 lam = max(lam / 10, 1e-12)
-                if step < 1e-13 or math.sqrt(f) < 1e-3 * self.tol:
+                if step < 1e-13 or math.sqrt(f) < 1e-2 * self.tol:
                     break
             else:
                 lam *= 10
                 if lam > 1e6:
                     break
         res = self._result(kind, y_star, np.clip(x * s, self.lo, self.hi), iters, "SQP")
-        if res.distance <= self.tol and not self._limit_violation(gv):
+        if min_norm and res.distance <= self.tol and not self._limit_violation(gv):
             res = self._min_norm(kind, y_star, x, s, lo, hi, iters) or res
         return res
 
@@ -393,11 +420,11 @@ class StaticInverse:
                 break
         return best
 
-    def solve_many(self, targets, kind: str = "tip") -> list[InverseResult]:
+    def solve_many(self, targets, kind: str = "tip", min_norm: bool = True) -> list[InverseResult]:
         """Static inverse of each row of ``targets`` (T, 3), warm-started along the rows."""
         out, p = [], None
         for t in np.asarray(targets, float):
-            r = self.solve(t, kind, p0=p)
+            r = self.solve(t, kind, p0=p, min_norm=min_norm)
             p = r.pressures
             out.append(r)
         return out

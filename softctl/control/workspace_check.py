@@ -27,8 +27,8 @@ class WorkspaceReport:
     worst_nearest : (3,) the nearest reachable tip, m
     limit : what limits the nearest point there
     first_time, last_time : first and last time outside, s (nan when inside)
-    pressures : (T, 3... n) static-inverse pressures of every sample, Pa (the
-        open-loop baseline)
+    pressures : (T, n) static-inverse pressures of every sample, Pa (exact min-norm for
+        ExtenSA-type arms; for the others an exact, not necessarily least-norm, solution)
     """
 
     inside: bool
@@ -68,7 +68,7 @@ def check_trajectory(model, trajectory, payload: float = 0.0, dt: float | None =
 
     traj = trajectory.resample(dt) if dt is not None else trajectory
     inv = StaticInverse(model, payload=payload, tol=tol)
-    res = inv.solve_many(traj.tip, "tip")
+    res = inv.solve_many(traj.tip, "tip", min_norm=False)
     d = np.array([r.distance for r in res])
     out = np.array([not r.reachable for r in res])
     P = np.array([r.pressures for r in res])
