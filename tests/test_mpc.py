@@ -374,6 +374,18 @@ def test_other_models_track(name):
     assert math.sqrt(np.mean(e[50:] ** 2)) < 5e-4
 
 
+def test_loop_style_reference_grid(arm):
+    # the run loop calls set_reference(times, values) with t_k + dt * arange(H + 1)
+    ctl = RTIController(arm, MPCSettings(horizon=5, **FAST))
+    times = 0.3 + 0.02 * np.arange(6)
+    vals = np.column_stack([times, 2 * times, 0.3 + 0 * times])
+    ctl.set_reference(times, vals)
+    assert np.allclose(ctl.reference.preview(0.3, 0.02, 5), vals[1:])
+    # another grid: interpolated, held at the end
+    assert np.allclose(ctl.reference.preview(0.31, 0.02, 5)[0], [0.33, 0.66, 0.3])
+    assert np.allclose(ctl.reference.preview(0.31, 0.02, 5)[-1], vals[-1])
+
+
 def test_settings_and_names_are_checked(arm):
     with pytest.raises(ParameterError, match="horizon"):
         MPCSettings(horizon=1)

@@ -64,7 +64,7 @@ def track_cmd(
         res.plot(plot)
     s = res.summary()
     if json:
-        emit_json(s)
+        emit_json(_nan_to_null(s))
         return
     typer.echo(f"{model}: {trajectory}, {s['steps']} steps at {rate:g} Hz, solver {solver}")
     typer.echo(f"  {report.message()}")
@@ -77,3 +77,14 @@ def track_cmd(
         typer.echo(f"  log written to {log}")
     if plot:
         typer.echo(f"  plot written to {plot}")
+
+
+def _nan_to_null(obj):
+    """JSON has no NaN: unknown values (no tip measurement on hardware) become null."""
+    import math
+
+    if isinstance(obj, dict):
+        return {k: _nan_to_null(v) for k, v in obj.items()}
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj

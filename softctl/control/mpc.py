@@ -27,9 +27,10 @@ every step.
 the predicted pressures are an affine function of the knot values, exactly; the only
 linearisation is the tip/pose map, evaluated at the shifted previous plan in one
 batched (compiled) CasADi call. One Gauss-Newton QP per step, condensed and small
-(``K n`` knot values + one slack per soft limit), solved by one OSQP object set up
-once: each step updates ``Px``, ``q``, ``Ax`` (soft-limit rows only), ``l``, ``u``
-in place on the fixed sparsity pattern, warm-started with the shifted plan.
+(``K n`` knot values + one slack per soft limit), solved by OSQP objects set up once
+(one without the soft-limit rows, one with them, see :class:`RTIController`): each
+step updates ``Px``, ``q``, ``l``, ``u`` (and ``Ax``, soft-limit rows only) in place on
+the fixed sparsity pattern, warm-started with the shifted plan.
 
 :class:`IpoptController`: the nonlinear problem solved to convergence by IPOPT
 (CasADi ``nlpsol``, exact Hessian), every step a knot by default, soft limits at
@@ -133,6 +134,22 @@ class _Reference:
         return np.broadcast_to(self.tip, (n, 3))
 
 
+class _GridReference:
+    """Reference given on a time grid (the run loop's preview): used as it is when the
+    controller asks for exactly that grid, interpolated (held at the ends) otherwise."""
+
+    def __init__(self, times, values):
+        self.t, self.v = times, values
+
+    def preview(self, t, dt, n):
+        tt = self.t
+        if (tt.size >= n + 1 and abs(tt[0] - t) <= 1e-9 * max(1.0, abs(t))
+                and abs((tt[1] - tt[0]) - dt) <= 1e-12 * max(1.0, dt)):
+            return self.v[1: n + 1]
+        times = t + dt * np.arange(1, n + 1)
+        return np.stack([np.interp(times, tt, self.v[:, i]) for i in range(3)], axis=1)
+
+
 class MPCBase:
     """Shared part of the two controllers: reference, history, disturbance, fallback.
 
@@ -208,13 +225,11 @@ class MPCBase:
         if values is None:
             self.reference = reference
             return
-        from .trajectory import Trajectory
-
         t = np.asarray(reference, float).ravel()
         v = np.asarray(values, float)
         if v.ndim != 2 or v.shape != (t.size, 3):
             raise ShapeError(f"reference values must have shape ({t.size}, 3); got {v.shape}")
-        self.reference = Trajectory(t, v, "preview")
+        self.reference = _GridReference(t, v)
 
     def set_target(self, tip) -> None:
         """Track a constant tip position (3,), m."""
