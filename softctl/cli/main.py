@@ -25,6 +25,7 @@ def _register() -> None:
     _models.register(app)
     from . import hw as _hw; _hw.register(app)
     from design.cli import register as _design; _design(app)
+    from . import track as _track; _track.register(app)
     from . import calibrate as _calibrate; _calibrate.register(app)
 
 
