@@ -86,3 +86,56 @@ def test_ekf_for_plant_reads_the_rig_configuration():
     est = [r["est_payload"] for r in rows[-100:]]
     assert abs(np.mean(est) - 0.9) < 0.1
     assert ekf.stats.used["imu"] > 500 and ekf.stats.used["length"] > 500
+
+
+@pytest.fixture(scope="module")
+def mpc_runs(calibrated):
+    pytest.importorskip("softctl.control.tracking")
+    from softctl.estimation.experiments import run_mpc_on_sim_rig
+
+    model, cal = calibrated
+    return {comp: run_mpc_on_sim_rig("length", comp, model, cal.correction, seed=1, phase=PHASE,
+                                     settle=SETTLE) for comp in (False, True)}
+
+
+@pytest.mark.parametrize("payload", [0.51, 0.9])
+def test_mpc_with_the_estimated_payload(mpc_runs, payload):
+    """The MPC (length encoder feedback, calibrated model) with the EKF's payload against the
+    MPC assuming 0 kg: the paper's 325 mm / pi/6 / pi experiment with weights added."""
+    off, on = mpc_runs[False].phase_for(payload), mpc_runs[True].phase_for(payload)
+    assert off.rms_alpha_deg > 0.5 * payload
+    assert on.rms_alpha_deg < off.rms_alpha_deg / 4
+    assert on.rms_tip_mm < 0.7 * off.rms_tip_mm
+    assert abs(on.payload_estimate - payload) < 0.15
+
+
+def test_track_estimate_payload_cli(tmp_path, capsys):
+    pytest.importorskip("softctl.cli.track")
+    import csv
+    import json
+
+    from softctl.cli.main import main
+
+    traj = tmp_path / "hold.csv"
+    traj.write_text("t,alpha,beta,length\n" + "\n".join(
+        f"{t:.2f},{math.pi / 6 + 0.02 * math.sin(6 * t)},{math.pi},{0.325 + 1e-3 * math.sin(12 * t)}"
+        for t in np.arange(0, 8.01, 0.02)) + "\n")
+    out = {}
+    for flag in ([], ["--estimate-payload"]):
+        log = tmp_path / f"log{len(flag)}.csv"
+        argv = ["track", "extensa", "--trajectory", str(traj), "--sensor", "sim-length",
+                "--opt", "payload=0.9", "--opt", "offset_scale=0", "--opt", "rest_length_offset=0",
+                "--log", str(log), "--json", *flag]
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 0
+        out[bool(flag)] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        header = next(csv.reader(open(log)))
+        assert "est_payload" in header and "est_payload_std" in header
+    assert out[True]["payload_estimate_kg"] == pytest.approx(0.9, abs=max(0.15, 3 * out[True]["payload_std_kg"]))
+    assert out[True]["rms_tip_error_m"] < out[False]["rms_tip_error_m"]
+    assert "payload_estimate_kg" not in out[False]
+    with pytest.raises(SystemExit) as e:
+        main(["track", "foldable", "--duration", "0.1", "--estimate-payload"])
+    assert e.value.code == 2
+    assert "--estimate-payload needs a model with a payload" in capsys.readouterr().err

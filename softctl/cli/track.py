@@ -26,6 +26,9 @@ def track_cmd(
     sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt",
                                                    help="sensor option [NAME.]KEY=VALUE"),
     payload: float = typer.Option(0.0, "--payload", help="payload the controller assumes, kg"),
+    estimate_payload: bool = typer.Option(False, "--estimate-payload",
+                                          help="estimate the payload with the EKF (pressures + the --sensor "
+                                               "values) and give it to the MPC; --payload is its start value"),
     log: Optional[str] = typer.Option(None, "--log", help="log file (.csv or .parquet)"),
     plot: Optional[str] = typer.Option(None, "--plot", help="write a PNG"),
     realtime: bool = typer.Option(False, "--realtime", help="run the simulated rig at wall-clock time"),
@@ -43,6 +46,12 @@ def track_cmd(
     from .hw import sensor_options
 
     m = load_model(model, param, params)
+    if params and getattr(m, "supports_payload", False):
+        from ..calibration import CalibratedBellowsArm, load_correction
+
+        corr = load_correction(params, m.n_inputs)      # from softctl calibrate --correction
+        if corr is not None:
+            m = CalibratedBellowsArm(m.params, corr)
     if solver not in CONTROLLERS:
         raise UnknownNameError(f"unknown --solver {solver!r}; available: {', '.join(CONTROLLERS)}")
     if not (rate > 0):
@@ -55,14 +64,25 @@ def track_cmd(
         typer.echo(f"softctl: warning: {report.message()}", err=True)
     settings = MPCSettings(dt=dt, horizon=horizon, tau=0.1, dead_time=0.01, rate_max=1e6 * dt)
     sensors = sensor_options(list(sensor or []), sensor_opt)
+    estimator = None
+    if estimate_payload:
+        from ..estimation.ekf import PayloadEKF
+
+        if not getattr(m, "supports_payload", False):
+            raise InputError(f"--estimate-payload needs a model with a payload (extensa), not {model}")
+        estimator = lambda plant: PayloadEKF.for_plant(m, plant, payload=payload)   # noqa: E731
     res = run_tracking(m, traj, solver=solver, settings=settings, controller=controller,
                        options=parse_kv(opt), sensors=sensors, rate=rate, duration=duration,
                        payload=payload, log=log, realtime=True if realtime else None,
-                       check_workspace=False, label=f"{model} {solver} {trajectory}")
+                       check_workspace=False, label=f"{model} {solver} {trajectory}",
+                       estimator=estimator)
     object.__setattr__(res, "workspace", report)
     if plot:
         res.plot(plot)
     s = res.summary()
+    if estimate_payload:
+        s["payload_estimate_kg"] = float(res.payload_est[-1])
+        s["payload_std_kg"] = float(res.payload_std[-1])
     if json:
         emit_json(_nan_to_null(s))
         return
@@ -73,6 +93,9 @@ def track_cmd(
     typer.echo(f"  solve time: median {sm['median']:.3f} ms, p95 {sm['p95']:.3f}, p99 {sm['p99']:.3f}, "
                f"max {sm['max']:.3f} ms")
     typer.echo(f"  fallbacks {s['fallbacks']}, constraint violations {s['constraint_violations']}")
+    if estimate_payload:
+        typer.echo(f"  payload estimate at the end: {s['payload_estimate_kg']:.3f} kg "
+                   f"(2 sigma {2 * s['payload_std_kg']:.3f} kg)")
     if log:
         typer.echo(f"  log written to {log}")
     if plot:

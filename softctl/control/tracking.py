@@ -181,7 +181,8 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
     sensors : sensor names or ``(name, options)`` pairs (e.g. "sim-length", "sim-imu")
     rate : loop rate, Hz; duration : s (default: the trajectory's)
     payload : payload the controller assumes, kg (the rig's true payload is a rig option)
-    estimator : object with ``make_step(Measurement) -> Estimate`` (default: measured
+    estimator : object with ``make_step(Measurement) -> Estimate``, or a factory
+        ``estimator(plant)`` returning one (the payload EKF needs the plant) (default: measured
         pressures with ``payload``)
     log : log file path; realtime : against the wall clock (default: simulated for sim)
     mpc : a ready controller to use instead of building one (e.g. :class:`OpenLoopInverse`)
@@ -210,6 +211,8 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
     if mpc is None:
         mpc = make_controller(model, solver, settings)
     est = estimator if estimator is not None else PassThrough(payload)
+    if not hasattr(est, "make_step") and callable(est):
+        est = est(plant)
     dur = float(duration) if duration is not None else max(trajectory.duration, dt)
     steps = max(1, int(round(dur * rate)))
     rows = []

@@ -168,16 +168,20 @@ def run_loaded_experiment(name: str, plant, model, compensate: bool, config=None
 
 
 def _run_from_rows(name, compensate, rows, phase, settle) -> ExperimentRun:
-    t = np.array([r["t"] for r in rows], float)
+    """From the run loop's rows (list of dicts) or its log's columns (dict of arrays)."""
+    if isinstance(rows, dict):
+        col = lambda k: np.asarray(rows[k], float)          # noqa: E731
+    else:
+        col = lambda k: np.array([r[k] for r in rows], float)   # noqa: E731
+    t = col("t")
     tgt = np.array([reference(name, x) for x in t])
-    act = np.array([[r["true_alpha"], r["true_beta"], r["true_length"]] for r in rows], float)
-    tip = np.array([[r["true_x"], r["true_y"], r["true_z"]] for r in rows], float)
+    act = np.stack([col("true_alpha"), col("true_beta"), col("true_length")], axis=1)
+    tip = np.stack([col("true_x"), col("true_y"), col("true_z")], axis=1)
     return ExperimentRun(
         name=name, compensate=compensate, t=t, target=tgt, actual=act,
         tip_target=np.array([target_tip(*g) for g in tgt]), tip_actual=tip,
-        payload=np.array([r["true_payload"] for r in rows], float),
-        payload_estimate=np.array([r["est_payload"] for r in rows], float),
-        payload_std=np.array([r["est_payload_std"] for r in rows], float), phase=phase, settle=settle)
+        payload=col("true_payload"), payload_estimate=col("est_payload"),
+        payload_std=col("est_payload_std"), phase=phase, settle=settle)
 
 
 def sim_rig_ekf_config(rate: float = 50.0, encoder_noise: float = 0.0, rig=None):
@@ -275,6 +279,59 @@ def run_on_sim_rig(name: str, compensate: bool, model, correction=None, seed: in
     rows = []
     run_loop(plant, ctrl, ekf, duration=len(PAYLOADS) * phase, observer=rows.append)
     return _run_from_rows(name, compensate, rows, phase, settle)
+
+
+def run_mpc_on_sim_rig(name: str, compensate: bool, model, correction=None, seed: int = 1,
+                       encoder_noise: float = 0.0, dither: float = 1e-3, rate: float = 50.0,
+                       phase: float = 20.0, settle: float = 5.0, offsets: bool = True,
+                       horizon: int = 20) -> ExperimentRun:
+    """Experiment ``name`` tracked by the MPC (:func:`softctl.control.tracking.run_tracking`,
+    RTI solver) on the simulated rig, with the length encoder as its feedback sensor.
+
+    Without compensation the estimator is the loop's default (measured pressures, payload
+    assumed 0 kg); with it, :meth:`PayloadEKF.for_plant` feeds the MPC its payload. The
+    MPC tracks the tip of the reference pose, with the length dither ``dither`` (m) in
+    the reference. ``correction``: the calibration's output correction, built into the
+    model of both the MPC and the EKF (:class:`~softctl.calibration.CalibratedBellowsArm`).
+    ``offsets=False`` switches the rig's hidden per-bellows offsets off.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from ..control.mpc import MPCSettings
+    from ..control.tracking import run_tracking
+    from ..control.trajectory import Trajectory
+    from ..interfaces import PassThrough
+    from ..loop import read_log
+    from .ekf import PayloadEKF
+
+    dt = 1.0 / rate
+    duration = len(PAYLOADS) * phase
+    times = np.arange(0.0, duration + (horizon + 2) * dt, dt)
+
+    def pose(x):
+        a, b, length = reference(name, x)
+        return a, b, length + dither * math.sin(2 * math.pi * 2.0 * x)
+
+    traj = Trajectory(times, np.array([target_tip(*pose(x)) for x in times]), f"loaded {name}")
+    opts = {"seed": seed, "payload_steps": ",".join(f"{(i + 1) * phase:g}:{m:g}"
+                                                     for i, m in enumerate(PAYLOADS[1:]))}
+    if not offsets:
+        opts.update(offset_scale=0.0, rest_length_offset=0.0)
+    ctrl_model = model
+    if correction is not None:
+        from ..calibration import CalibratedBellowsArm
+
+        ctrl_model = CalibratedBellowsArm(model.params, correction)
+    est = (lambda plant: PayloadEKF.for_plant(ctrl_model, plant)) if compensate else PassThrough(0.0)
+    settings = MPCSettings(dt=dt, horizon=horizon, tau=0.1, dead_time=0.01, rate_max=1e6 * dt)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "run.csv"
+        run_tracking(ctrl_model, traj, settings=settings, options=opts,
+                     sensors=[("sim-length", {"noise": encoder_noise})], rate=rate, duration=duration,
+                     estimator=est, log=path, check_workspace=False)
+        cols = read_log(path)
+    return _run_from_rows(name, compensate, cols, phase, settle)
 
 
 def plot_runs(runs: list[ExperimentRun], path, title: str = "") -> None:
