@@ -6,10 +6,11 @@ with and without sensorless load compensation.
    ``softctl.calibration``: the spring rate jointly with the affine output correction
    for the rig's hidden per-bellows offsets.
 2. Run each experiment twice on the rig (pressures + 1 mm length encoder only, no IMU;
-   weights of 0.51 kg and 0.9 kg hung at 20 s and 40 s, unknown to the controller):
-   the open-loop model inverse assuming 0 kg, and the same with the EKF's payload
-   estimate (exact loaded equilibrium, eq. 19).
-3. Print the bending-angle and tip errors per payload and write the plot.
+   weights of 0.51 kg and 0.9 kg hung at 20 s and 40 s, unknown to the controller),
+   for each of two controllers: the open-loop model inverse, and the MPC (RTI, with the
+   length encoder as its feedback sensor) -- once assuming 0 kg, once with the EKF's
+   payload estimate (exact loaded equilibrium, eq. 19). Both use the calibrated model.
+3. Print the bending-angle and tip errors per payload and write the plots.
 
 The rig's encoder has no noise by default, so a static length is always read as the
 same count and a light payload can hide inside one count (see
@@ -17,7 +18,7 @@ same count and a light payload can hide inside one count (see
 0.5 mm of noise). The controller therefore adds a 1 mm, 2 Hz length dither
 (``--dither``); ``--dither 0`` shows what happens without it.
 
-Run:  .venv/bin/python examples/loaded_experiments.py [--out out/loaded_experiments.png]
+Run:  .venv/bin/python examples/loaded_experiments.py [--controller inverse|mpc|both] [--out-dir out]
 """
 from __future__ import annotations
 
@@ -25,7 +26,8 @@ import argparse
 import time
 from pathlib import Path
 
-from softctl.estimation.experiments import calibrate_on_sim_rig, plot_runs, run_on_sim_rig
+from softctl.estimation.experiments import (calibrate_on_sim_rig, plot_runs, run_mpc_on_sim_rig,
+                                            run_on_sim_rig)
 from softctl.models.extensa import BellowsArm
 
 
@@ -35,7 +37,8 @@ def main(argv=None):
     ap.add_argument("--dither", type=float, default=1e-3, help="length dither amplitude, m (0: off)")
     ap.add_argument("--encoder-noise", type=float, default=0.0, help="encoder noise std before 1 mm steps, m")
     ap.add_argument("--phase", type=float, default=20.0, help="seconds per payload phase")
-    ap.add_argument("--out", default="out/loaded_experiments.png", help="plot file (PNG)")
+    ap.add_argument("--controller", default="both", choices=["inverse", "mpc", "both"])
+    ap.add_argument("--out-dir", default="out", help="plots: loaded_experiments_<controller>.png")
     a = ap.parse_args(argv)
 
     t0 = time.perf_counter()
@@ -47,31 +50,40 @@ def main(argv=None):
           f"{1e3 * c.rms_after['length']:.2f} mm, bend residual "
           f"{57.2958 * c.rms_before['bx']:.2f} -> {57.2958 * c.rms_after['bx']:.2f} deg")
     model = BellowsArm(cal.params)
-    runs = []
-    for name in ("bending", "length"):
-        for comp in (False, True):
-            runs.append(run_on_sim_rig(name, comp, model, c, seed=a.seed, encoder_noise=a.encoder_noise,
-                                       dither=a.dither, phase=a.phase))
-    print(f"\nsensors: pressures + length encoder (1 mm, noise {a.encoder_noise * 1e3:g} mm), "
-          f"dither {a.dither * 1e3:g} mm; errors after {runs[0].settle:g} s in each phase (rms)")
-    print(f"{'experiment':<10} {'payload':>7} | {'bending error, deg':>22} | {'tip error, mm':>19} | "
-          f"{'EKF payload, kg':>16}")
-    print(f"{'':<10} {'kg':>7} | {'without':>10} {'with':>11} | {'without':>9} {'with':>9} | "
-          f"{'mean':>7} {'2 sigma':>8}")
-    for name in ("bending", "length"):
-        off = next(r for r in runs if r.name == name and not r.compensate)
-        on = next(r for r in runs if r.name == name and r.compensate)
-        for m in (0.0, 0.51, 0.9):
-            p0, p1 = off.phase_for(m), on.phase_for(m)
-            print(f"{name:<10} {m:>7.2f} | {p0.rms_alpha_deg:>10.3f} {p1.rms_alpha_deg:>11.3f} | "
-                  f"{p0.rms_tip_mm:>9.2f} {p1.rms_tip_mm:>9.2f} | {p1.payload_estimate:>7.3f} "
-                  f"{2 * p1.payload_std:>8.3f}")
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    plot_runs(runs, out, title=f"ExtenSA loaded experiments on the simulated rig (seed {a.seed}): "
-                               f"open-loop model inverse, payload 0 kg assumed vs EKF estimate "
-                               f"(pressures + length encoder)")
-    print(f"\nplot written to {out} ({time.perf_counter() - t0:.1f} s)")
+    out = Path(a.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    kinds = ["inverse", "mpc"] if a.controller == "both" else [a.controller]
+    for kind in kinds:
+        runs = []
+        for name in ("bending", "length"):
+            for comp in (False, True):
+                if kind == "inverse":
+                    runs.append(run_on_sim_rig(name, comp, model, c, seed=a.seed, encoder_noise=a.encoder_noise,
+                                               dither=a.dither, phase=a.phase))
+                else:
+                    runs.append(run_mpc_on_sim_rig(name, comp, model, c, seed=a.seed,
+                                                   encoder_noise=a.encoder_noise, dither=a.dither,
+                                                   phase=a.phase))
+        label = "open-loop model inverse" if kind == "inverse" else "MPC (RTI, length feedback)"
+        print(f"\n{label}; sensors: pressures + length encoder (1 mm, noise {a.encoder_noise * 1e3:g} mm), "
+              f"dither {a.dither * 1e3:g} mm; rms errors after {runs[0].settle:g} s in each phase")
+        print(f"{'experiment':<10} {'payload':>7} | {'bending error, deg':>22} | {'tip error, mm':>19} | "
+              f"{'EKF payload, kg':>16}")
+        print(f"{'':<10} {'kg':>7} | {'without':>10} {'with':>11} | {'without':>9} {'with':>9} | "
+              f"{'mean':>7} {'2 sigma':>8}")
+        for name in ("bending", "length"):
+            off = next(r for r in runs if r.name == name and not r.compensate)
+            on = next(r for r in runs if r.name == name and r.compensate)
+            for m in (0.0, 0.51, 0.9):
+                p0, p1 = off.phase_for(m), on.phase_for(m)
+                print(f"{name:<10} {m:>7.2f} | {p0.rms_alpha_deg:>10.3f} {p1.rms_alpha_deg:>11.3f} | "
+                      f"{p0.rms_tip_mm:>9.2f} {p1.rms_tip_mm:>9.2f} | {p1.payload_estimate:>7.3f} "
+                      f"{2 * p1.payload_std:>8.3f}")
+        path = out / f"loaded_experiments_{kind}.png"
+        plot_runs(runs, path, title=f"ExtenSA loaded experiments on the simulated rig (seed {a.seed}): {label}, "
+                                    f"payload 0 kg assumed vs EKF estimate (pressures + length encoder)")
+        print(f"plot written to {path}")
+    print(f"({time.perf_counter() - t0:.1f} s)")
 
 
 if __name__ == "__main__":
