@@ -65,3 +65,21 @@ def test_without_payload_both_controllers_agree(runs):
     for name in ("bending", "length"):
         off, on = runs[name, False].phase_for(0.0), runs[name, True].phase_for(0.0)
         assert off.rms_tip_mm < 0.5 and on.rms_tip_mm < 0.5
+
+
+@pytest.mark.parametrize("payload", [0.0, 0.51, 0.9])
+def test_closed_form_loaded_inverse_equals_softctl_control_static_inverse(payload, rng):
+    """The controller's per-step closed-form inverse (the payload estimate changes every step,
+    softctl.control.inverse.StaticInverse is built for one payload) gives the same min-norm
+    pressures as the OSQP static inverse, also for the calibrated model."""
+    pytest.importorskip("softctl.control.inverse")
+    from softctl.calibration import CalibratedBellowsArm, OutputCorrection
+    from softctl.control.inverse import StaticInverse
+
+    corr = OutputCorrection(("length", "bx", "by"), np.array([1e-3, 0.01, -0.02]),
+                            rng.normal(0, 1, (3, 6)) * np.array([[2e-9], [3e-8], [3e-8]]))
+    for model, c in ((BellowsArm(), None), (CalibratedBellowsArm(None, corr), corr)):
+        ref = StaticInverse(model, payload=payload, tol=1e-9).solve_pose(math.pi / 6, math.pi, 0.325)
+        assert ref.reachable
+        ours = loaded_static_inverse(P0, math.pi / 6, math.pi, 0.325, payload, correction=c)
+        np.testing.assert_allclose(ours, ref.pressures, atol=2.0)      # Pa, of ~1e5

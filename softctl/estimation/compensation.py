@@ -16,7 +16,10 @@ minimum-norm solution of the affine unloaded pose map, so that a calibrated outp
 correction slots in); if it breaks the pressure limits, the nearest pressures inside
 them (bounded least squares on the unloaded pose, m and rad) are used and, when they
 miss the target, an :class:`~softctl.errors.UnreachableError` names the distance. This is the open-loop
-baseline of the papers; the tests check it against the forward model.
+baseline of the papers; the tests check it against the forward model and against
+:class:`softctl.control.inverse.StaticInverse` (same min-norm pressures). It exists beside that
+general inverse because the compensating controller needs a new payload every step (the
+estimate), while ``StaticInverse`` builds its CasADi functions and QP for one payload.
 """
 from __future__ import annotations
 
