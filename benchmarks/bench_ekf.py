@@ -10,6 +10,10 @@ includes the CasADi model + Jacobian evaluation, the validity checks and buildin
 Estimate); filterpy's bare ``predict()`` + ``update(z, HJacobian, Hx)`` gets constant
 Jacobian / measurement callbacks (no model evaluation at all), measured in the same run.
 
+The three are run interleaved, in rounds of 1000 steps each (the machine's speed drifts
+over seconds: shared host), and the figure is the median over all steps of all rounds;
+p95 / p99 likewise.
+
 Run: ``.venv/bin/python benchmarks/bench_ekf.py`` (target: softctl median <= 50 us).
 """
 from __future__ import annotations
@@ -26,7 +30,6 @@ from softctl.estimation.ekf import EKFConfig, PayloadEKF
 from softctl.interfaces import Measurement
 from softctl.models.extensa import BellowsArm, equilibrium
 
-N_STEPS = 5000
 WARMUP = 200
 
 
@@ -93,15 +96,22 @@ def bench_filterpy(case, data):
     return times[WARMUP:]
 
 
+ROUNDS = 6
+
+
 def main():
-    data = _data(N_STEPS)
-    print(f"EKF predict + update, 6 pressures + payload, {N_STEPS - WARMUP} steps (median / p95 / p99, us)")
+    data = _data(1000 + WARMUP)
+    print(f"EKF predict + update, 6 pressures + payload, {ROUNDS} interleaved rounds of 1000 steps "
+          f"(median / p95 / p99, us)")
     fmt = lambda s: f"{s['median_us']:6.1f} / {s['p95_us']:6.1f} / {s['p99_us']:6.1f}"
     worst = 0.0
     for case in ("length", "pressures+length"):
-        vm = _stats(bench_softctl(case, data))
-        cc = _stats(bench_softctl(case, data, compile=True))
-        peer = _stats(bench_filterpy(case, data))
+        t_vm, t_cc, t_peer = [], [], []
+        for _ in range(ROUNDS):
+            t_vm += bench_softctl(case, data)
+            t_cc += bench_softctl(case, data, compile=True)
+            t_peer += bench_filterpy(case, data)
+        vm, cc, peer = _stats(t_vm), _stats(t_cc), _stats(t_peer)
         worst = max(worst, cc["median_us"])
         print(f"  z = {case:<17} softctl make_step (SX VM): {fmt(vm)} | softctl make_step "
               f"(compiled model): {fmt(cc)} | filterpy bare predict+update: {fmt(peer)}")

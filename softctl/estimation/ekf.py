@@ -319,6 +319,7 @@ class PayloadEKF(ExtendedKalmanFilter):
     def pressure_channels(self, chans):
         chans = np.array(chans, dtype=int).reshape(-1)
         self._channels = chans
+        self.__dict__.pop("_fast", None)
         self._Hp = np.zeros((len(chans), self._n_state))
         self._Hp[np.arange(len(chans)), chans] = 1.0
         self._Rp = np.full(len(chans), self.config.pressure_noise ** 2)
@@ -519,6 +520,27 @@ class PayloadEKF(ExtendedKalmanFilter):
         self._last_stamp[key] = stamp
         return True
 
+    def _fast_layout(self, pz, ph, zl):
+        """The common step (every configured pressure valid + length, no IMU) in buffers
+        preallocated for that layout: same numbers as the general path, fewer allocations."""
+        buf = self.__dict__.get("_fast")
+        k = len(pz)
+        if buf is None:
+            n = self.dim_x
+            H = np.zeros((k + 1, n))
+            H[:k] = self._Hp
+            R = np.diag(np.r_[self._Rp, self.config.length_variance])
+            buf = self._fast = (np.zeros(k + 1), np.zeros(k + 1), H, R)
+        z, hx, H, R = buf
+        z[:k] = pz
+        z[k] = zl
+        hx[:k] = ph
+        self._xbuf[:] = self.x
+        self._eval_length()
+        hx[k] = self._hlbuf[0]
+        H[k] = self._Hlbuf[0]
+        return z, hx, H, R, ["pressures", "length"]
+
     def _collect(self, y: Measurement):
         cfg, N, st = self.config, self.n_pressures, self.stats
         zs, hs, Hs, Rs, groups = [], [], [], [], []
@@ -565,6 +587,8 @@ class PayloadEKF(ExtendedKalmanFilter):
             else:
                 zb = (a, b)
         Rblock = None
+        if zl is not None and zb is None and groups == ["pressures"] and len(zs[0]) == len(self._channels):
+            return self._fast_layout(zs[0], hs[0], zl)
         if zl is not None or zb is not None:
             h, H = self.model_outputs(self.x) if zb is not None else self._model_length(self.x)
             if zl is not None:
