@@ -196,7 +196,8 @@ class PayloadEKF(ExtendedKalmanFilter):
     backend : ``"lean"`` (default, fast) or ``"filterpy"`` (filterpy's predict/update)
     record_nis : keep the NIS of every update in :attr:`stats`
     compile : compile the measurement model to C (needs a C compiler; cached on disk,
-        :mod:`.codegen`): ~3x faster steps, for real-time loops
+        :mod:`.codegen`): ~3x faster model evaluation, for real-time loops; ``"auto"``:
+        compile if a C compiler works, else use the CasADi virtual machine
     correction : optional :class:`~softctl.calibration.OutputCorrection` (from
         ``softctl calibrate --correction``): the filter's model becomes the
         :class:`~softctl.calibration.CalibratedBellowsArm` (per-bellows differences the
@@ -281,7 +282,7 @@ class PayloadEKF(ExtendedKalmanFilter):
         self._build_measurement_model(compile)
 
     @classmethod
-    def for_plant(cls, model, plant, payload: float = 0.0, correction=None, compile: bool = False,
+    def for_plant(cls, model, plant, payload: float = 0.0, correction=None, compile=None,
                   **config) -> "PayloadEKF":
         """An EKF configured for a :class:`~softctl.hardware.plant.HardwarePlant`.
 
@@ -289,7 +290,8 @@ class PayloadEKF(ExtendedKalmanFilter):
         the IMU's ``alpha``/``beta`` if a sensor declares them); for the simulated rig its
         documented pressure noise and quantisation, valve lag and dead time, and encoder
         noise; the command from the safety layer's last sent command. ``payload`` (kg) is
-        the initial estimate; ``config`` overrides :class:`EKFConfig` fields.
+        the initial estimate; ``config`` overrides :class:`EKFConfig` fields. ``compile``
+        defaults to ``"auto"`` for a plant on the wall clock (real hardware, ``--realtime``).
         """
         keys = set(plant.sensor_keys())
         sensors = ["pressures"] + (["length"] if "length" in keys else []) + \
@@ -307,6 +309,8 @@ class PayloadEKF(ExtendedKalmanFilter):
             if "alpha" in keys_s and hasattr(s, "noise"):
                 kw.update(alpha_noise=max(float(s.noise), 1e-6), beta_noise=0.0)   # noise on the tilt vector
         kw.update(config)
+        if compile is None:
+            compile = "auto" if getattr(plant, "realtime", False) else False
         return cls(model, EKFConfig(**kw), compile=compile, correction=correction,
                    command_source=lambda: plant.safe.last_command)
 
@@ -345,12 +349,17 @@ class PayloadEKF(ExtendedKalmanFilter):
         # the length row alone (no IMU in the step) costs half the instructions
         self.h_length_function = ca.Function("payload_ekf_hl", [X], [outs[0], ca.densify(ca.jacobian(outs[0], X))],
                                              ["x"], ["h", "H"])
-        self.compiled = bool(compile)
+        self.compiled = False
         if compile:
             from .codegen import compile_function
 
-            self.h_function = compile_function(self.h_function)
-            self.h_length_function = compile_function(self.h_length_function)
+            try:
+                fh, fl = compile_function(self.h_function), compile_function(self.h_length_function)
+            except InputError:
+                if compile != "auto":
+                    raise
+            else:
+                self.h_function, self.h_length_function, self.compiled = fh, fl, True
         # Preallocated buffers: a casadi Function call through numpy costs ~20 us, the buffer
         # interface ~2 us, which is what keeps predict + update under 50 us.
         self._xbuf = np.zeros(n)
