@@ -65,6 +65,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import FileFormatError, InputError, ParameterError
+from .models.extensa import BellowsArm as _BellowsArm
 
 #: short names accepted by ``--fit`` for parameter fields
 ALIASES = {"A": "area", "k": "stiffness", "l0": "rest_length", "R": "radius", "g": "gravity"}
@@ -357,14 +358,6 @@ class OutputCorrection:
         return {o: {"offset": float(self.offset[i]), "gain": self.gain[i].tolist(),
                     "rms_before": self.rms_before.get(o), "rms_after": self.rms_after.get(o)}
                 for i, o in enumerate(self.outputs)}
-
-
-def calibrated_model(params=None, correction=None):
-    """The ExtenSA model with an :class:`OutputCorrection` built in (:class:`CalibratedBellowsArm`)."""
-    return CalibratedBellowsArm(params, correction)
-
-
-from .models.extensa import BellowsArm as _BellowsArm  # noqa: E402
 
 
 class CalibratedBellowsArm(_BellowsArm):
