@@ -187,6 +187,8 @@ def _bounds_checker(lo, hi, rmax):
         if state["prev"] is not None:
             assert np.all(np.abs(u - state["prev"]) <= rmax + 1e-6)
         state["prev"] = u.copy()
+        check.calls += 1
+    check.calls = 0
     return check
 
 
@@ -209,6 +211,7 @@ def test_hard_bounds_never_violated_on_random_closed_loop(arm, cls):
         u = ctl.make_step(Estimate(t=k * dt, pressures=np.clip(plant.x + noise[k], lo, hi)))
         check(ctl, u)
         plant.step(u)
+    assert check.calls == steps
 
 
 # -- the QP is updated in place ------------------------------------------------------------

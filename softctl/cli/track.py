@@ -35,7 +35,7 @@ def track_cmd(
 ):
     """Track a tip trajectory with the MPC; prints RMS/max tip error and solve times."""
     from ..control.mpc import CONTROLLERS, MPCSettings
-    from ..control.prediction import check_payload
+    from ..models.base import check_payload
     from ..control.trajectory import load
     from ..control.tracking import run_tracking
     from ..control.workspace_check import check_trajectory

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError, UnreachableError, UnknownNameError
-from .prediction import check_payload
+from ..models.base import check_payload
 
 
 def _show(name: str, v: float) -> str:

@@ -56,7 +56,8 @@ from .. import kinematics as kin
 from ..backend import NUMPY
 from ..errors import InputError, ParameterError, ShapeError
 from ..interfaces import Estimate
-from .prediction import PredictionModel, check_payload, default_knots, knot_matrix
+from ..models.base import check_payload
+from .prediction import PredictionModel, default_knots, knot_matrix
 
 
 @dataclass(frozen=True)

@@ -327,16 +327,6 @@ class PredictionModel:
         return apow, G
 
 
-def check_payload(payload) -> float:
-    try:
-        m = float(payload)
-    except (TypeError, ValueError):
-        raise InputError(f"payload = {payload!r} must be a number (kg)") from None
-    if not math.isfinite(m) or m < 0:
-        raise InputError(f"payload = {payload!r} kg must be finite and >= 0")
-    return m
-
-
 def require_positive_int(name: str, v) -> int:
     if isinstance(v, bool) or int(v) != v or v < 1:
         raise ParameterError(f"{name} = {v!r} must be a positive integer")

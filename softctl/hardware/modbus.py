@@ -62,8 +62,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import HardwareError, LimitError, ParameterError, ShapeError
-from .options import number as _opt_number, per_channel as _opt_per_channel
+from ..errors import HardwareError, LimitError, ParameterError
+from .options import check_setpoints, number as _opt_number, per_channel as _opt_per_channel
 
 #: Pa per register count (1 mbar)
 PA_PER_COUNT = 100.0
@@ -270,18 +270,7 @@ class ModbusController:
     def _check(self, pressures) -> np.ndarray:
         if not self._opened:
             raise HardwareError(f"modbus: command before open() on {self.host}:{self.port}")
-        p = np.asarray(pressures, dtype=float)
-        if p.shape != (self.n_channels,):
-            raise ShapeError(f"modbus: pressures must have shape ({self.n_channels},), got {p.shape}")
-        if not np.all(np.isfinite(p)):
-            raise LimitError(f"modbus: pressures must be finite, got {p.tolist()}")
-        lo, hi = self.limits
-        bad = np.flatnonzero((p < lo) | (p > hi))
-        if bad.size:
-            i = int(bad[0])
-            raise LimitError(f"modbus: channel {i} set-point {p[i]:g} Pa outside "
-                             f"[{lo[i]:g}, {hi[i]:g}] Pa")
-        return p
+        return check_setpoints("modbus", pressures, self.limits)
 
     def _connect(self):
         from pymodbus.client import ModbusTcpClient

@@ -1,11 +1,11 @@
-"""Checking driver options, which arrive as strings from ``--opt KEY=VALUE`` or as numbers."""
+"""Checks at the driver edge: options (strings from ``--opt KEY=VALUE``, or numbers) and set-points."""
 from __future__ import annotations
 
 import math
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import LimitError, ParameterError, ShapeError
 
 
 def number(driver: str, name: str, value, kind=float, lo=None, hi=None):
@@ -37,3 +37,23 @@ def per_channel(driver: str, name: str, value, n: int) -> np.ndarray:
     if arr.shape != (n,):
         raise ParameterError(f"{driver}: option {name} has {arr.size} values, expected 1 or {n}")
     return arr
+
+
+def check_setpoints(driver: str, pressures, limits) -> np.ndarray:
+    """Set-points (Pa) as an array of the limits' shape, finite and inside ``limits``.
+
+    The safety layer is the main guard; drivers check again so that no caller can send
+    what the device must not get. Raises :class:`ShapeError` or :class:`LimitError`.
+    """
+    lo, hi = limits
+    p = np.asarray(pressures, dtype=float)
+    if p.shape != np.shape(lo):
+        raise ShapeError(f"{driver}: pressures must have shape {np.shape(lo)}, got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise LimitError(f"{driver}: pressures must be finite, got {p.tolist()}")
+    bad = np.flatnonzero((p < lo) | (p > hi))
+    if bad.size:
+        i = int(bad[0])
+        raise LimitError(f"{driver}: channel {i} set-point {p[i]:g} Pa outside "
+                         f"[{lo[i]:g}, {hi[i]:g}] Pa")
+    return p

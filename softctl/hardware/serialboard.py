@@ -31,8 +31,8 @@ from functools import partial
 
 import numpy as np
 
-from ..errors import HardwareError, LimitError, ParameterError, ShapeError
-from .options import number as _opt_number, per_channel as _opt_per_channel
+from ..errors import HardwareError, ParameterError
+from .options import check_setpoints, number as _opt_number, per_channel as _opt_per_channel
 from . import serial_protocol as sp
 
 _OPTIONS = ("port", "baud", "timeout", "retries", "heartbeat_timeout", "n_channels",
@@ -191,18 +191,7 @@ class SerialBoard:
 
     # -- internals ------------------------------------------------------------------
     def _check(self, pressures) -> np.ndarray:
-        p = np.asarray(pressures, dtype=float)
-        if p.shape != (self.n_channels,):
-            raise ShapeError(f"serial: pressures must have shape ({self.n_channels},), got {p.shape}")
-        if not np.all(np.isfinite(p)):
-            raise LimitError(f"serial: pressures must be finite, got {p.tolist()}")
-        lo, hi = self.limits
-        bad = np.flatnonzero((p < lo) | (p > hi))
-        if bad.size:
-            i = int(bad[0])
-            raise LimitError(f"serial: channel {i} set-point {p[i]:g} Pa outside "
-                             f"[{lo[i]:g}, {hi[i]:g}] Pa")
-        return p
+        return check_setpoints("serial", pressures, self.limits)
 
     def _expect_ack(self, msg_type: int, payload: bytes) -> sp.Ack:
         reply = self._transact(msg_type, payload, sp.MsgType.ACK)

@@ -136,6 +136,17 @@ def as_batch(values, n: int, what: str = "pressures") -> tuple[np.ndarray, bool]
     return arr, single
 
 
+def check_payload(payload) -> float:
+    """A payload in kg as a float; :class:`InputError` unless finite and >= 0."""
+    try:
+        m = float(payload)
+    except (TypeError, ValueError):
+        raise InputError(f"payload = {payload!r} must be a number (kg)") from None
+    if not math.isfinite(m) or m < 0:
+        raise InputError(f"payload = {payload!r} kg must be finite and >= 0")
+    return m
+
+
 def check_pressure_limits(p: np.ndarray, lo, hi, what="pressure") -> None:
     """Raise :class:`LimitError` naming the first pressure outside ``[lo, hi]`` (Pa)."""
     lo = np.broadcast_to(np.asarray(lo, float), p.shape[-1:])

@@ -37,8 +37,8 @@ import numpy as np
 
 from .. import kinematics as kin
 from ..backend import NUMPY
-from ..errors import GeometryError, InputError, ParameterError
-from .base import (ArmModel, Params, as_batch, check_pressure_limits, param, require_order,
+from ..errors import GeometryError, ParameterError
+from .base import (ArmModel, Params, as_batch, check_payload, check_pressure_limits, param, require_order,
                    require_positive)
 
 GRAVITY = 9.81
@@ -218,7 +218,7 @@ class BellowsArm(ArmModel):
         ``violations`` (never clipped).
         """
         arr, single = as_batch(pressures, self.n_inputs)
-        _check_payload(payload)
+        check_payload(payload)
         if check_pressures:
             lo, hi = self.pressure_limits()
             check_pressure_limits(arr, lo, hi)
@@ -246,15 +246,6 @@ class BellowsArm(ArmModel):
         """JSON-ready dicts, one per pressure row: alpha, beta, length, tip, within_limits."""
         arr, _ = as_batch(pressures, self.n_inputs)
         return self.evaluate(arr, payload, payload_model).as_dicts()
-
-
-def _check_payload(payload):
-    try:
-        m = float(payload)
-    except (TypeError, ValueError):
-        raise InputError(f"payload = {payload!r} must be a number (kg)") from None
-    if not math.isfinite(m) or m < 0:
-        raise InputError(f"payload = {payload!r} kg must be finite and >= 0")
 
 
 def solve_wrench(ops, phi_c, phi_s, phi_p, p, torque_alpha=0.0, torque_beta=0.0, force=0.0):
