@@ -30,7 +30,7 @@ def test_loaded_inverse_round_trips_through_the_force_balance(payload, pose):
 
 
 def test_unreachable_pose_is_reported_with_its_distance():
-    with pytest.raises(UnreachableError, match=r"misses the bend by .* deg and the length by .* mm"):
+    with pytest.raises(UnreachableError, match=r"pose target .* is unreachable for extensa: nearest reachable is .* mm away"):
         loaded_static_inverse(P0, math.radians(100), 0.0, 0.55, 0.9)
 
 

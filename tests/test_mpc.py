@@ -144,7 +144,7 @@ def test_stage_jacobians_match_finite_differences(arm, rng):
 
 
 def test_compiled_stage_agrees_with_sx(arm, rng):
-    from softctl.control._codegen import find_compiler
+    from softctl._codegen import find_compiler
 
     if find_compiler() is None:
         pytest.skip("no C compiler")

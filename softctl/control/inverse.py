@@ -96,12 +96,14 @@ class InverseResult:
 
 
 class StaticInverse:
-    """Static inverse of one model at one payload (see the module docstring).
+    """Static inverse of one model (see the module docstring).
 
     Parameters
     ----------
     model : arm model (``ArmModel`` interface)
-    payload : kg (models that take a payload)
+    payload : kg (models that take a payload); the attribute :attr:`payload` may be
+        changed between solves (a payload estimate that changes every step): it is an
+        input of the compiled functions, so nothing is rebuilt
     payload_model : "exact" or "approx" (ExtenSA)
     tol : distance below which a target counts as reached, m
     """
@@ -111,20 +113,19 @@ class StaticInverse:
         import casadi as ca
 
         self.model = model
-        self.payload = check_payload(payload)
+        self.payload = payload
         self.tol = float(tol)
         self.n = int(model.n_inputs)
         lo, hi = model.pressure_limits()
         self.lo, self.hi = np.asarray(lo, float), np.asarray(hi, float)
         scal = tuple(getattr(model, "casadi_scalar_inputs", ()))
         opts = {"payload_model": payload_model} if "payload" in scal else {}
-        if self.payload == 0 and "payload" in scal:
-            opts = {"payload_model": "none"}        # identical at zero payload, cheaper
         f_all = model.casadi_function(None, **opts)
         names = [f_all.name_out(i) for i in range(f_all.n_out())]
         self.has_pose = "bend" in names and "length" in names
         P = ca.SX.sym("p", self.n)
-        sc = [self.payload if s == "payload" else 0.0 for s in scal]
+        m = ca.SX.sym("m")
+        sc = [m if s == "payload" else 0.0 for s in scal]
         res = f_all(P, *sc)
         res = dict(zip(names, res if isinstance(res, (list, tuple)) else [res]))
         tip = res["tip"]
@@ -144,23 +145,32 @@ class StaticInverse:
             lim_names.append("validity margin")
         self.lim_lo, self.lim_hi, self.lim_names = np.array(lim_lo), np.array(lim_hi), lim_names
         g = ca.vertcat(*lim_expr) if lim_expr else ca.SX(0, 1)
-        self._f = {k: ca.Function(f"inv_{k}", [P], [e, ca.jacobian(e, P), tip, g, ca.jacobian(g, P)])
+        self._f = {k: ca.Function(f"inv_{k}", [P, m], [e, ca.jacobian(e, P), tip, g, ca.jacobian(g, P)])
                    for k, e in funs.items()}
         self.Phi = None
         if "phi" in names:
-            Jphi = ca.Function("jphi", [P], [ca.jacobian(res["phi"], P)])
+            Jphi = ca.Function("jphi", [P, m], [ca.jacobian(res["phi"], P)])
             rng = np.random.default_rng(0)
-            J1 = np.asarray(Jphi(self.lo + (self.hi - self.lo) * rng.random(self.n)))
-            J2 = np.asarray(Jphi(self.lo + (self.hi - self.lo) * rng.random(self.n)))
+            J1 = np.asarray(Jphi(self.lo + (self.hi - self.lo) * rng.random(self.n), 0.0))
+            J2 = np.asarray(Jphi(self.lo + (self.hi - self.lo) * rng.random(self.n), 1.0))
             if np.allclose(J1, J2, rtol=0, atol=1e-12 * max(1.0, np.abs(J1).max())) \
                     and np.linalg.matrix_rank(J1) == J1.shape[0]:
                 self.Phi = J1
                 self._Phi_pinv = np.linalg.pinv(J1)
                 self._setup_feature_qp()
 
+    @property
+    def payload(self) -> float:
+        """Payload assumed by the next solve, kg."""
+        return self._payload
+
+    @payload.setter
+    def payload(self, value) -> None:
+        self._payload = check_payload(value)
+
     # -- evaluation ---------------------------------------------------------------------
     def _eval(self, kind, p):
-        y, J, tip, g, Jg = self._f[kind](p)
+        y, J, tip, g, Jg = self._f[kind](p, self._payload)
         return (np.asarray(y).ravel(), np.asarray(J), np.asarray(tip).ravel(),
                 np.asarray(g).ravel(), np.asarray(Jg))
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError, ParameterError
-from ._codegen import FastFunction
+from .._codegen import FastFunction
 
 
 @dataclass(frozen=True)

@@ -1,25 +1,13 @@
 """Load compensation by the model inverse: pressures that give a pose under a payload.
 
-The ExtenSA model is linear in the pressures through ``(Phi_c, Phi_s, Phi_p)``, and
-eq. 19 can be inverted in closed form for a *given loaded pose* (no root find):
-with the target bend vector ``b'`` (``alpha' = |b'|``) and length ``l'``,
-
-* moment balance (eq. 19): ``C1 alpha = C1 alpha' + (m g / (A R)) l' (1 - cos alpha')/alpha'``,
-  so the unloaded bend is ``b = b' (1 + (m g l' / (A R C1)) (1 - cos alpha')/alpha'^2)``
-  (same direction: the hanging payload pulls the arm back toward straight);
-* pull (eq. 21 exact at the loaded angle): ``l = l' - m g cos(alpha') / (N k)``;
-* eq. 18 inverted: ``(Phi_c, Phi_s) = -C1 b``, ``Phi_p = N k (l - l0) / A``.
-
-Among the pressures with these sums the minimum-norm one is taken,
-``P_i = Phi_p/N + (2/N)(Phi_c cos theta_i + Phi_s sin theta_i)`` (written as the
-minimum-norm solution of the affine unloaded pose map, so that a calibrated output
-correction slots in); if it breaks the pressure limits, the nearest pressures inside
-them (bounded least squares on the unloaded pose, m and rad) are used and, when they
-miss the target, an :class:`~softctl.errors.UnreachableError` names the distance. This is the open-loop
-baseline of the papers; the tests check it against the forward model and against
-:class:`softctl.control.inverse.StaticInverse` (same min-norm pressures). It exists beside that
-general inverse because the compensating controller needs a new payload every step (the
-estimate), while ``StaticInverse`` builds its CasADi functions and QP for one payload.
+:func:`loaded_static_inverse` is the static inverse of :mod:`softctl.control.inverse`
+(:class:`~softctl.control.inverse.StaticInverse`: exact minimum-norm pressures through the
+model's linear features ``(Phi_c, Phi_s, Phi_p)``, the exact eq. 19 payload of the one
+model definition, hard pressure bounds) with the payload given per call, so the
+compensating controller can follow an estimate that changes every step without
+rebuilding anything. A pose that needs pressures outside the limits raises
+:class:`~softctl.errors.UnreachableError` naming the distance. This is the open-loop
+baseline of the papers.
 """
 from __future__ import annotations
 
@@ -27,14 +15,34 @@ import math
 
 import numpy as np
 
-from .. import kinematics as kin
-from ..backend import NUMPY
-from ..errors import InputError, UnreachableError
-from ..models.extensa import bellows_angles
+from ..errors import InputError
+
+_INVERSES: dict = {}
+
+
+def _inverse(params, correction):
+    """One StaticInverse per (parameters, correction), built on first use."""
+    key = (params, id(correction))
+    hit = _INVERSES.get(key)
+    if hit is None or hit[1] is not correction:
+        from ..control.inverse import StaticInverse
+
+        if correction is None:
+            from ..models.extensa import BellowsArm
+
+            model = BellowsArm(params)
+        else:
+            from ..calibration import CalibratedBellowsArm
+
+            model = CalibratedBellowsArm(params, correction)
+        if len(_INVERSES) > 32:
+            _INVERSES.clear()
+        hit = _INVERSES[key] = (StaticInverse(model), correction)
+    return hit[0]
 
 
 def loaded_static_inverse(params, alpha: float, beta: float, length: float,
-                          payload: float = 0.0, tol: float = 1e-6, correction=None) -> np.ndarray:
+                          payload: float = 0.0, correction=None) -> np.ndarray:
     """Pressures (Pa, (N,)) that put the arm at ``(alpha, beta, length)`` under ``payload``.
 
     Parameters
@@ -43,9 +51,8 @@ def loaded_static_inverse(params, alpha: float, beta: float, length: float,
     alpha, beta : target bending and bending-plane angle, rad
     length : target centreline length, m
     payload : payload assumed at the end plate, kg (the EKF estimate, or 0)
-    tol : accepted relative mismatch of the unloaded pose when clipped to the limits
-    correction : optional :class:`~softctl.calibration.OutputCorrection`; the unloaded
-        pose map ``u(P) = u0 + M P`` (affine, eq. 18) becomes ``u0 + c0 + (M + C) P``
+    correction : optional :class:`~softctl.calibration.OutputCorrection`: the inverse of
+        the :class:`~softctl.calibration.CalibratedBellowsArm` instead of the plain model
     """
     for name, v in (("alpha", alpha), ("beta", beta), ("length", length), ("payload", payload)):
         if not math.isfinite(v):
@@ -53,41 +60,9 @@ def loaded_static_inverse(params, alpha: float, beta: float, length: float,
     if payload < 0 or alpha < 0 or length <= 0:
         raise InputError(f"need payload >= 0 kg, alpha >= 0 rad, length > 0 m; got "
                          f"payload={payload}, alpha={alpha}, length={length}")
-    p = params
-    n = p.n_bellows
-    c1 = n * p.stiffness * p.radius / (2 * p.area)
-    w = payload * p.gravity
-    y = alpha * alpha
-    scale = 1.0 + w * length * kin.cosc_sq(NUMPY, y) / (p.area * p.radius * c1)
-    bx, by = alpha * math.cos(beta) * scale, alpha * math.sin(beta) * scale
-    l_free = length - w * float(kin.cos_sq(NUMPY, y)) / (n * p.stiffness)
-    th = bellows_angles(n)
-    # unloaded pose (l, bx, by) = u0 + M P  (eq. 18)
-    M = np.stack([np.full(n, p.area / (n * p.stiffness)), -np.cos(th) / c1, -np.sin(th) / c1])
-    u0 = np.array([p.rest_length, 0.0, 0.0])
-    if correction is not None:
-        for i, name in enumerate(("length", "bx", "by")):
-            row = correction.row(name)
-            if row is not None:
-                u0[i] += row[0]
-                M[i] += row[1]
-    rhs = np.array([l_free, bx, by]) - u0
-    P = M.T @ np.linalg.solve(M @ M.T, rhs)                          # minimum norm
-    lo, hi = p.p_min, p.p_max
-    if np.all(P >= lo - 1e-9) and np.all(P <= hi + 1e-9):
-        return np.clip(P, lo, hi)
-    from scipy.optimize import lsq_linear
-
-    res = lsq_linear(M, rhs, bounds=(lo, hi), method="bvls")
-    miss = M @ res.x - rhs
-    if np.max(np.abs(miss)) > tol * max(1.0, float(np.max(np.abs(rhs)))):
-        raise UnreachableError(
-            f"pose alpha={math.degrees(alpha):.4g} deg, beta={math.degrees(beta):.4g} deg, "
-            f"length={length:.4g} m with payload {payload:.4g} kg needs pressures outside "
-            f"[{lo:.4g}, {hi:.4g}] Pa: nearest reachable misses the bend by "
-            f"{math.degrees(math.hypot(miss[1], miss[2])):.3g} deg and the length by "
-            f"{abs(miss[0]) * 1e3:.3g} mm")
-    return res.x
+    inv = _inverse(params, correction)
+    inv.payload = payload
+    return inv.solve_pose(alpha, beta, length, exact=True).pressures
 
 
 class ModelInverseController:

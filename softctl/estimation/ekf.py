@@ -196,7 +196,7 @@ class PayloadEKF(ExtendedKalmanFilter):
     backend : ``"lean"`` (default, fast) or ``"filterpy"`` (filterpy's predict/update)
     record_nis : keep the NIS of every update in :attr:`stats`
     compile : compile the measurement model to C (needs a C compiler; cached on disk,
-        :mod:`.codegen`): ~3x faster model evaluation, for real-time loops; ``"auto"``:
+        :mod:`softctl._codegen`): ~3x faster model evaluation, for real-time loops; ``"auto"``:
         compile if a C compiler works, else use the CasADi virtual machine
     correction : optional :class:`~softctl.calibration.OutputCorrection` (from
         ``softctl calibrate --correction``): the filter's model becomes the
@@ -351,13 +351,13 @@ class PayloadEKF(ExtendedKalmanFilter):
                                              ["x"], ["h", "H"])
         self.compiled = False
         if compile:
-            from .codegen import compile_function
+            from .._codegen import compile_function
 
-            try:
-                fh, fl = compile_function(self.h_function), compile_function(self.h_length_function)
-            except InputError:
+            fh, fl = compile_function(self.h_function), compile_function(self.h_length_function)
+            if fh is None or fl is None:
                 if compile != "auto":
-                    raise
+                    raise InputError("compiling the EKF model needs a working C compiler ($CC, gcc, "
+                                     "cc or clang on PATH); use compile=False or 'auto'")
             else:
                 self.h_function, self.h_length_function, self.compiled = fh, fl, True
         # Preallocated buffers: a casadi Function call through numpy costs ~20 us, the buffer

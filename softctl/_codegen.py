@@ -1,4 +1,4 @@
-"""Fast numeric calls of CasADi functions on the controller's hot path.
+"""Fast numeric calls of CasADi functions on the hot paths (MPC step, EKF step).
 
 Two things make a CasADi call from Python slow: the SX virtual machine (a mapped
 tip-and-Jacobian evaluation of ExtenSA with the exact payload solve is ~6000
