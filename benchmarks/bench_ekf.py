@@ -104,7 +104,7 @@ def main():
     print(f"EKF predict + update, 6 pressures + payload, {ROUNDS} interleaved rounds of 1000 steps "
           f"(median / p95 / p99, us)")
     fmt = lambda s: f"{s['median_us']:6.1f} / {s['p95_us']:6.1f} / {s['p99_us']:6.1f}"
-    worst = 0.0
+    medians = {}
     for case in ("length", "pressures+length"):
         t_vm, t_cc, t_peer = [], [], []
         for _ in range(ROUNDS):
@@ -112,12 +112,15 @@ def main():
             t_cc += bench_softctl(case, data, compile=True)
             t_peer += bench_filterpy(case, data)
         vm, cc, peer = _stats(t_vm), _stats(t_cc), _stats(t_peer)
-        worst = max(worst, cc["median_us"])
+        medians[case] = cc["median_us"]
         print(f"  z = {case:<17} softctl make_step (SX VM): {fmt(vm)} | softctl make_step "
               f"(compiled model): {fmt(cc)} | filterpy bare predict+update: {fmt(peer)}")
-    print(f"target median <= 50 us (compiled model, the real-time configuration): "
-          f"{'met' if worst <= 50.0 else 'NOT met'}; load average {os.getloadavg()[0]:.2f} "
-          f"on {os.cpu_count()} cores")
+    # the issue's target: 6 pressures + payload in the state, a length measurement
+    for case, m in medians.items():
+        tag = "target (issue): " if case == "length" else "beyond the target: "
+        print(f"{tag}z = {case}, compiled model, median {m:.1f} us <= 50 us: "
+              f"{'met' if m <= 50.0 else 'NOT met'}")
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":
