@@ -157,3 +157,18 @@ def test_pick_and_place_example_grips_at_a(tmp_path):
     # the tip holds above A while the gripper closes (sim rig with hidden offsets and noise)
     assert np.max(np.linalg.norm(res.tip[at_a] - res.points["A"], axis=1)) < 6e-3
     assert res.summary()["fallbacks"] == 0 and res.summary()["constraint_violations"] == 0
+
+
+def test_settled_error_leaves_out_the_start_from_rest():
+    from softctl.control.tracking import TrackingResult
+
+    t = np.arange(0, 3, 0.5)
+    ref = np.zeros((t.size, 3))
+    tip = np.zeros((t.size, 3))
+    tip[0, 0] = 0.1            # the start transient
+    tip[3:, 1] = 0.002         # 2 mm later on
+    r = TrackingResult(t=t, ref=ref, tip=tip, commands=np.zeros((t.size, 6)), solve_time=np.zeros(t.size),
+                       fallbacks=0, steps=t.size, constraint_violations=0, lo=np.zeros(6), hi=np.ones(6))
+    rms, mx = r.settled_error(1.0)
+    assert mx == pytest.approx(0.002) and rms == pytest.approx(0.002 * np.sqrt(3 / 4))
+    assert r.summary()["max_tip_error_m"] == pytest.approx(0.1)

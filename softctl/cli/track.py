@@ -1,6 +1,7 @@
 """``softctl track``: closed-loop tracking with the MPC on the run loop (sim rig by default)."""
 from __future__ import annotations
 
+import math
 from typing import List, Optional
 
 import typer
@@ -89,6 +90,10 @@ def track_cmd(
     typer.echo(f"{model}: {trajectory}, {s['steps']} steps at {rate:g} Hz, solver {solver}")
     typer.echo(f"  {report.message()}")
     typer.echo(f"  tip error: RMS {s['rms_tip_error_m'] * 1e3:.3f} mm, max {s['max_tip_error_m'] * 1e3:.3f} mm")
+    rms1, max1 = res.settled_error(1.0)
+    if math.isfinite(rms1):
+        typer.echo(f"  after the first second (the arm starts at rest): RMS {rms1 * 1e3:.3f} mm, "
+                   f"max {max1 * 1e3:.3f} mm")
     sm = s["solve_ms"]
     typer.echo(f"  solve time: median {sm['median']:.3f} ms, p95 {sm['p95']:.3f}, p99 {sm['p99']:.3f}, "
                f"max {sm['max']:.3f} ms")

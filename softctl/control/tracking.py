@@ -60,6 +60,13 @@ class TrackingResult:
     def tip_error(self) -> np.ndarray:
         return np.linalg.norm(self.tip - self.ref, axis=1)
 
+    def settled_error(self, after: float = 1.0) -> tuple[float, float]:
+        """``(rms, max)`` tip error (m) from ``after`` s on: the run starts with the arm at
+        rest, usually away from the reference, and that transient dominates the totals."""
+        e = self.tip_error[np.asarray(self.t) >= self.t[0] + after]
+        e = e[np.isfinite(e)]
+        return (float(np.sqrt(np.mean(e ** 2))), float(np.max(e))) if e.size else (math.nan, math.nan)
+
     def summary(self) -> dict:
         """The ``softctl track --json`` object."""
         e = self.tip_error
