@@ -102,3 +102,15 @@ def test_console_script_prints_no_traceback():
                        capture_output=True, text=True)
     assert r.returncode == 2
     assert "Traceback" not in r.stderr and r.stderr.startswith("softctl: error:")
+
+
+def test_pose_uses_the_calibration_correction_of_a_params_file(capsys, tmp_path):
+    """A [correction] table (softctl calibrate --correction) changes what `pose` reports."""
+    f = tmp_path / "arm.toml"
+    f.write_text('model = "extensa"\n[params]\narea = 2.8e-3\n'
+                 '[correction]\nlength = [0.001, 0, 0, 0, 0, 0, 0]\n')
+    args = ["pose", "extensa", "--pressures", "50,0,0,0,0,0", "--unit", "kPa", "--json"]
+    _, plain, _ = run(capsys, *args)
+    code, corrected, _ = run(capsys, *args, "--params", str(f))
+    assert code == 0
+    assert json.loads(corrected)["length"] == pytest.approx(json.loads(plain)["length"] + 0.001, abs=1e-12)

@@ -43,7 +43,7 @@ def calibrate_cmd(
     softctl.calibration for all accepted names."""
     from ..calibration import calibrate, read_log
 
-    m = load_model(model, param, params)
+    m = load_model(model, param, params, with_correction=False)
     run = read_log(log, m, pressures=pressures, pressure_unit=unit, payload=payload)
     if fit is None:
         loaded = bool(run.payload.any())

@@ -50,8 +50,15 @@ def emit_json(obj) -> None:
     sys.stdout.flush()
 
 
-def load_model(name: str, params: list[str] | None = None, params_file: str | None = None):
-    """Model ``name`` with ``--params FILE.toml`` then ``--param NAME=VALUE`` applied."""
+def load_model(name: str, params: list[str] | None = None, params_file: str | None = None,
+               with_correction: bool = True):
+    """Model ``name`` with ``--params FILE.toml`` then ``--param NAME=VALUE`` applied.
+
+    A parameter file with a ``[correction]`` table (``softctl calibrate --correction``)
+    gives the :class:`~softctl.calibration.CalibratedBellowsArm` (bellows arms), so every
+    command uses the calibrated model; ``with_correction=False`` ignores the table (the
+    calibration itself starts from the plain model).
+    """
     from ..models import get_model, model_class
 
     cls = model_class(name)
@@ -62,4 +69,11 @@ def load_model(name: str, params: list[str] | None = None, params_file: str | No
         p = load_params(params_file, p, name)
     if params:
         p = p.with_strings(params)
-    return get_model(name, p)
+    m = get_model(name, p)
+    if params_file and with_correction and getattr(m, "supports_payload", False):
+        from ..calibration import CalibratedBellowsArm, load_correction
+
+        corr = load_correction(params_file, m.n_inputs)
+        if corr is not None:
+            m = CalibratedBellowsArm(m.params, corr)
+    return m

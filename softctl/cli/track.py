@@ -46,13 +46,7 @@ def track_cmd(
     from ..errors import InputError, UnknownNameError
     from .hw import sensor_options
 
-    m = load_model(model, param, params)
-    if params and getattr(m, "supports_payload", False):
-        from ..calibration import CalibratedBellowsArm, load_correction
-
-        corr = load_correction(params, m.n_inputs)      # from softctl calibrate --correction
-        if corr is not None:
-            m = CalibratedBellowsArm(m.params, corr)
+    m = load_model(model, param, params)        # with a [correction] table: the calibrated model
     if solver not in CONTROLLERS:
         raise UnknownNameError(f"unknown --solver {solver!r}; available: {', '.join(CONTROLLERS)}")
     if not (rate > 0):
