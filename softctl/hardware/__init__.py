@@ -12,10 +12,10 @@ where                                  what
 
 Importing this package is light: drivers are imported when they are chosen.
 """
-from .protocols import PressureController, Sensor, SimulatedTime
+from .protocols import PressureController, Sensor, SimulatedTime, VentOnExit
 from .safety import SafeController, SafetyConfig
 from .plant import HardwarePlant, build_plant
 from .plugins import create_controller, create_sensor, list_plugins
 
-__all__ = ["PressureController", "Sensor", "SimulatedTime", "SafeController", "SafetyConfig", "HardwarePlant",
+__all__ = ["PressureController", "Sensor", "SimulatedTime", "VentOnExit", "SafeController", "SafetyConfig", "HardwarePlant",
            "build_plant", "create_controller", "create_sensor", "list_plugins"]

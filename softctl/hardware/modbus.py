@@ -63,6 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import HardwareError, LimitError, ParameterError
+from .protocols import VentOnExit
 from .options import check_setpoints, number as _opt_number, per_channel as _opt_per_channel
 
 #: Pa per register count (1 mbar)
@@ -140,7 +141,7 @@ def _quiet_pymodbus() -> None:
         logger.addHandler(logging.NullHandler())
 
 
-class ModbusController:
+class ModbusController(VentOnExit):
     """Festo VTEM-style valve terminal over Modbus TCP, one channel per valve port.
 
     A :class:`~softctl.hardware.PressureController`. Parameters: see the module docstring (all accept strings, as ``--opt`` gives them).
@@ -251,20 +252,6 @@ class ModbusController:
             return
         zeros = [0] * self.n_channels
         self._run("vent", lambda c: self._do_write(c, zeros), vent_on_failure=False)
-
-    def __enter__(self):
-        self.open()
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        try:
-            self.vent()
-        except HardwareError:
-            if exc_type is None:
-                raise
-        finally:
-            self.close()
-        return False
 
     # -- internals ------------------------------------------------------------------
     def _check(self, pressures) -> np.ndarray:

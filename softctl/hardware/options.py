@@ -28,14 +28,31 @@ def number(driver: str, name: str, value, kind=float, lo=None, hi=None):
     return v
 
 
-def per_channel(driver: str, name: str, value, n: int) -> np.ndarray:
-    """One value for every channel, or a comma list / sequence of ``n`` values -> array (n,)."""
+def per_channel(driver: str, name: str, value, n: int, unit: str = "", lo: float | None = None,
+                strict: bool = False) -> np.ndarray:
+    """One value for every channel, or a comma list / sequence of ``n`` values -> array (n,).
+
+    Every value must be finite and, with ``lo``, ``>= lo`` (``> lo`` with ``strict``);
+    the error names the channel, the value, its unit and the limit.
+    """
     items = value.split(",") if isinstance(value, str) else np.atleast_1d(value)
-    arr = np.array([number(driver, name, v) for v in items], dtype=float)
+    try:
+        arr = np.array([float(v) for v in items], dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{driver}: option {name}={value!r} must be a number or {n} "
+                             "comma-separated numbers") from None
     if arr.size == 1:
         arr = np.full(n, arr[0])
     if arr.shape != (n,):
         raise ParameterError(f"{driver}: option {name} has {arr.size} values, expected 1 or {n}")
+    ok = np.isfinite(arr)
+    if lo is not None:
+        ok &= (arr > lo) if strict else (arr >= lo)
+    if not ok.all():
+        c = int(np.flatnonzero(~ok)[0])
+        limit = f" and {'>' if strict else '>='} {lo:g}" if lo is not None else ""
+        raise ParameterError(f"{driver}: {name}[{c}] = {float(arr[c])} {unit} must be finite{limit}"
+                             .replace("  ", " "))
     return arr
 
 

@@ -71,3 +71,33 @@ class SimulatedTime(Protocol):
 
     def clock(self) -> float:
         """Simulated time now, s (the safety layer's slew limit uses it)."""
+
+
+class VentOnExit:
+    """Mixin: a driver usable as ``with driver: ...`` that opens, then vents and closes.
+
+    On exit (normal, exception or Ctrl-C) it vents and always closes. A vent that
+    fails while an exception is already propagating does not hide that exception;
+    on a normal exit it is raised. Drivers override :meth:`_can_vent` when venting
+    needs a live link (e.g. the port never opened).
+    """
+
+    def __enter__(self):
+        self.open()
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        from ..errors import HardwareError
+
+        try:
+            if self._can_vent():
+                self.vent()
+        except HardwareError:
+            if exc_type is None:
+                raise
+        finally:
+            self.close()
+        return False
+
+    def _can_vent(self) -> bool:
+        return True

@@ -34,6 +34,7 @@ import numpy as np
 from ..errors import HardwareError, ParameterError
 from .options import check_setpoints, number as _opt_number, per_channel as _opt_per_channel
 from . import serial_protocol as sp
+from .protocols import VentOnExit
 
 _OPTIONS = ("port", "baud", "timeout", "retries", "heartbeat_timeout", "n_channels",
             "p_min", "p_max")
@@ -43,7 +44,7 @@ _number = partial(_opt_number, "serial")
 _per_channel = partial(_opt_per_channel, "serial")
 
 
-class SerialBoard:
+class SerialBoard(VentOnExit):
     """Microcontroller pressure board on a serial line (softctl serial protocol v1).
 
     A :class:`~softctl.hardware.PressureController`. Parameters: see the module docstring (all accept strings).
@@ -174,20 +175,8 @@ class SerialBoard:
                                 f"{' (heartbeat watchdog vented it)' if ack.tripped else ''}; "
                                 "open() again to re-arm")
 
-    def __enter__(self):
-        self.open()
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        try:
-            if self._serial is not None:
-                self.vent()
-        except HardwareError:
-            if exc_type is None:
-                raise
-        finally:
-            self.close()
-        return False
+    def _can_vent(self) -> bool:
+        return self._serial is not None
 
     # -- internals ------------------------------------------------------------------
     def _check(self, pressures) -> np.ndarray:

@@ -49,23 +49,7 @@ import numpy as np
 
 from ..errors import HardwareError, InputError, ParameterError
 from ..models.base import Params
-
-def _per_channel(value, n: int, what: str, unit: str, allow_zero: bool) -> np.ndarray:
-    if isinstance(value, str):
-        try:
-            value = [float(v) for v in value.split(",")]
-        except ValueError:
-            raise InputError(f"{what} = {value!r} must be a number or {n} comma-separated numbers") from None
-    arr = np.atleast_1d(np.asarray(value, dtype=float))
-    if arr.size == 1:
-        arr = np.full(n, float(arr[0]))
-    if arr.shape != (n,):
-        raise InputError(f"{what} has {arr.size} values; the rig has {n} channels")
-    ok = np.isfinite(arr) & ((arr >= 0) if allow_zero else (arr > 0))
-    if not ok.all():
-        c = int(np.flatnonzero(~ok)[0])
-        raise InputError(f"{what}[{c}] = {arr[c]} {unit} must be finite and {'>=' if allow_zero else '>'} 0")
-    return arr
+from .options import per_channel
 
 
 def _nonneg(value, what: str, unit: str) -> float:
@@ -139,8 +123,8 @@ class SimRig:
         self.n_channels = n
         lo, hi = self._model.pressure_limits()
         self.limits = (np.array(lo, float), np.array(hi, float))
-        self.tau = _per_channel(tau, n, "tau", "s", allow_zero=False)
-        self.dead_time = _per_channel(dead_time, n, "dead_time", "s", allow_zero=True)
+        self.tau = per_channel("sim", "tau", tau, n, "s", lo=0.0, strict=True)
+        self.dead_time = per_channel("sim", "dead_time", dead_time, n, "s", lo=0.0)
         self.pressure_noise = _nonneg(pressure_noise, "pressure_noise", "Pa")
         self.pressure_resolution = _nonneg(pressure_resolution, "pressure_resolution", "Pa")
         self.offset_scale = _nonneg(offset_scale, "offset_scale", "")
