@@ -316,12 +316,11 @@ class ExtensaDesign(DesignProblem):
         design's residual is below 1e-14 or its step below 1e-14 relative (superlinear:
         about ten evaluations).
         """
-        from softctl.models.extensa import extensa_equations
+        from softctl.models.extensa import bending_constant, extensa_equations
 
         t = self.opts["payload_loss"]
         target = (1 - t) ** 2
-        n = params.n_bellows
-        c1 = n * pv.stiffness * pv.radius / (2 * pv.area)
+        c1 = bending_constant(pv)
         m0 = 2 * c1 * pv.area * pv.radius * t / ((1 - t) * pv.gravity * pose["length"])
         m0 = np.broadcast_to(np.asarray(m0, float), (batch,)).copy()
         b0 = pose["bend"]

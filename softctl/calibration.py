@@ -388,14 +388,14 @@ class CalibratedBellowsArm(_BellowsArm):
     def equations(self, ops, pressures, p, payload=0.0, payload_model="exact"):
         from types import SimpleNamespace
 
-        from .models.extensa import _phi, bellows_angles, extensa_equations
+        from .models.extensa import _phi, bellows_angles, bending_constant, extensa_equations
 
         c = self.correction
         if c is None:
             return extensa_equations(ops, pressures, p, payload=payload, payload_model=payload_model)
         n = p.n_bellows
         th = bellows_angles(n)
-        c1 = n * p.stiffness * p.radius / (2 * p.area)
+        c1 = bending_constant(p)
 
         def lin(name):
             row = c.row(name)

@@ -82,6 +82,14 @@ def bellows_angles(n: int) -> np.ndarray:
     return 2 * np.pi * np.arange(n) / n
 
 
+def bending_constant(p):
+    """``C1 = N k R / (2 A)`` (Pa/rad): Phi magnitude per radian of bending (eqs. 15, 18).
+
+    Works on floats, batched arrays and CasADi symbols alike (``p`` is a parameter view).
+    """
+    return p.n_bellows * p.stiffness * p.radius / (2 * p.area)
+
+
 def _phi(pressures, n):
     th = bellows_angles(n)
     phi_c = sum(p * float(math.cos(t)) for p, t in zip(pressures, th))
@@ -122,7 +130,7 @@ def extensa_equations(ops, pressures, p, payload=0.0, payload_model="exact"):
             f"payload_model = {payload_model!r}; allowed: {', '.join(PAYLOAD_MODELS)}")
     n = p.n_bellows
     phi_c, phi_s, phi_p = _phi(pressures, n)
-    c1 = n * p.stiffness * p.radius / (2 * p.area)
+    c1 = bending_constant(p)
     bx0, by0 = -phi_c / c1, -phi_s / c1
     l_free = p.area * phi_p / (n * p.stiffness) + p.rest_length
     a2 = bx0 * bx0 + by0 * by0
@@ -259,7 +267,7 @@ def solve_wrench(ops, phi_c, phi_s, phi_p, p, torque_alpha=0.0, torque_beta=0.0,
     (positive = compressive, as in eq. 4).
     """
     n = p.n_bellows
-    c1 = n * p.stiffness * p.radius / (2 * p.area)
+    c1 = bending_constant(p)
     ta = torque_alpha / (p.area * p.radius)
     tb = torque_beta / (p.area * p.radius)
     root = ops.sqrt(phi_c * phi_c + phi_s * phi_s - tb * tb)
