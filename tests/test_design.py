@@ -8,6 +8,7 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+from _design_helpers import assert_same_rows
 from scipy.optimize import brentq
 
 from design.metrics import ExtensaDesign
@@ -392,14 +393,7 @@ def test_local_process_pool_matches_in_process(tmp_path):
     b = run_study(study, workers=2)
     assert "process pool" in b.executor
     assert [r["id"] for r in a.rows] == [r["id"] for r in b.rows]
-    for ra, rb in zip(a.rows, b.rows):
-        for k, v in ra.items():
-            if isinstance(v, float) and math.isnan(v):
-                assert math.isnan(rb[k])
-            elif isinstance(v, float):
-                assert rb[k] == pytest.approx(v, rel=1e-12, abs=1e-15), k
-            else:
-                assert rb[k] == v, k
+    assert_same_rows(a.rows, b.rows)
 
 
 def test_misspelt_names_are_not_silently_ignored():

@@ -1,11 +1,11 @@
 """Design studies on Dask distributed: a LocalCluster of 2 workers on loopback gives the
 same designs as the local run, through the scheduler-address path the CLI uses."""
-import math
 
 import pytest
 
 distributed = pytest.importorskip("distributed")
 
+from _design_helpers import assert_same_rows  # noqa: E402
 from design.optimiser import run_study  # noqa: E402
 from design.study import parse_study  # noqa: E402
 
@@ -32,12 +32,4 @@ def test_dask_local_cluster_matches_local_run():
     assert seen[-1] == (4, 4)
     assert len(remote.rows) == len(local.rows) and remote.pareto == local.pareto
     assert remote.chosen == local.chosen
-    for a, b in zip(local.rows, remote.rows):
-        assert a.keys() == b.keys()
-        for k, v in a.items():
-            if isinstance(v, float) and math.isnan(v):
-                assert math.isnan(b[k])
-            elif isinstance(v, float):
-                assert b[k] == pytest.approx(v, rel=1e-12, abs=1e-15), k
-            else:
-                assert b[k] == v, k
+    assert_same_rows(local.rows, remote.rows)
