@@ -246,10 +246,14 @@ class PayloadEKF(ExtendedKalmanFilter):
         self.pressure_channels = chans if "pressures" in cfg.sensors else ()
         dim_z = len(self.pressure_channels) + ("length" in cfg.sensors) + 2 * ("imu" in cfg.sensors)
         super().__init__(dim_x=n, dim_z=max(dim_z, 1))
-        self.a = fn.lag_factor(cfg.dt, cfg.tau)
-        f = cfg.dead_fraction
-        self._w_old = (math.exp(-(1 - f) * cfg.dt / cfg.tau) * (1 - math.exp(-f * cfg.dt / cfg.tau))
-                       / (1 - self.a)) if f else 0.0
+        # the same discretisation of lag and dead time as the MPC's prediction model:
+        # x+ = a x + b_early u_old + b_late u_new with b_early + b_late = 1 - a, i.e. the
+        # filter's effective command is w_old u_old + (1 - w_old) u_new
+        from ..control.prediction import discretise_lag
+
+        disc = discretise_lag(cfg.tau, cfg.dt, cfg.dead_time)
+        self.a = float(disc.a[0])
+        self._w_old = float(disc.b_early[0]) / (1.0 - self.a)
         self._F_driven = fn.transition_matrix(n, N, self.a, True)
         self._F_free = np.eye(n)
         self._f_driven = np.diag(self._F_driven).copy()
