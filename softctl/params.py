@@ -86,6 +86,11 @@ def params_from_table(table: dict, base, path, name: str):
 def save_params(path, params, model: str, comment: str = "") -> None:
     """Write every field of ``params`` (with its unit as a comment) to a parameter file
     that :func:`load_params` reads back."""
+    Path(path).write_text(params_toml(params, model, comment))
+
+
+def params_toml(params, model: str, comment: str = "") -> str:
+    """The text :func:`save_params` writes."""
     lines = []
     if comment:
         lines += [f"# {c}" for c in comment.splitlines()]
@@ -101,4 +106,4 @@ def save_params(path, params, model: str, comment: str = "") -> None:
             lines.append(f"{f.name} = {v}  # {unit}")
         else:
             lines.append(f"{f.name} = {float(v)!r}  # {unit}")
-    Path(path).write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
