@@ -180,9 +180,11 @@ def _sub(*args):
     return r.returncode, r.stdout, r.stderr
 
 
-def _journal_writes(path: Path) -> np.ndarray:
+def _journal_writes(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """What the bench was sent, (k, 6) Pa, and when, (k,) s on the bench's own clock."""
     calls = [json.loads(line) for line in path.read_text().splitlines()]
-    return np.array([c["p"] for c in calls if c["call"] == "write"])
+    writes = [c for c in calls if c["call"] == "write"]
+    return np.array([c["p"] for c in writes]), np.array([c["t"] for c in writes])
 
 
 def test_third_party_bench_equal_to_the_model_calibration_keeps_the_payload_estimate(bench):
@@ -224,9 +226,14 @@ def test_third_party_bench_with_mismatch_calibrate_run_improves_held_out_residua
     assert abs(p["calibrated"] - PAYLOAD) < abs(p["nominal"] - PAYLOAD)
     # what the bench itself was sent: inside its limits, slew-limited, starting and ending vented
     for j in journals:
-        w = _journal_writes(j)
+        w, t = _journal_writes(j)
         assert len(w) > 100 and np.all(w >= -100e3) and np.all(w <= 200e3)
-        assert np.max(np.abs(np.diff(w, axis=0))) <= 2e6 / 50 * 1.5 and np.allclose(w[0], 0, atol=2e6 / 50)
+        # the slew limit runs on wall time (the bench has no clock): a step may be as large as the
+        # 2 MPa/s default allows over the time that passed, plus one 20 ms period for clock skew between
+        # the safety layer's reading and the bench's (a loaded machine spaces the writes further apart)
+        allowed = 2e6 * (np.diff(t) + 1 / 50)
+        assert np.all(np.max(np.abs(np.diff(w, axis=0)), axis=1) <= allowed)
+        assert np.allclose(w[0], 0, atol=2e6 / 50)
         assert np.allclose(w[-1], 0)
     bench_opts = ("--controller", f"mismatched-{tag}", "--opt", f"journal={root / 'b_est.jsonl'}")
     nominal = _estimate(_sub, f"length-{tag}", *bench_opts, duration=8.0)
