@@ -132,7 +132,9 @@ def terminal():
 _SENSOR = '''
 """Fault-injection length encoder (test plug-in): the length of an ExtenSA arm with the measured
 pressures (eq. 18, nominal parameters, 1 mm steps) until ``at`` s after open, then the fault
-named by ``mode``; journals the monotonic time the fault began."""
+named by ``mode``; journals the monotonic time the fault began, the time of the last good
+reading and the time its value last changed before that (a 1 mm encoder can hold one value for
+a while before the fault)."""
 import time
 
 
@@ -143,6 +145,7 @@ class FaultSensor:
         self.t0 = None
         self.began = False
         self.last = 0.25
+        self.changed = self.good = None
 
     def _length(self):
         p = self.controller.read()
@@ -157,13 +160,16 @@ class FaultSensor:
     def read(self):
         t = time.monotonic() - self.t0
         if t < self.at or self.mode == "ok":
-            self.last = self._length()
+            x = self._length()
+            if x != self.last or self.changed is None:
+                self.changed = time.monotonic()
+            self.last, self.good = x, time.monotonic()
             return {"length": self.last}
         if not self.began:
             self.began = True
             if self.journal:
                 with open(self.journal, "w") as f:
-                    f.write(repr(time.monotonic()))
+                    f.write(f"{time.monotonic()!r} {self.good!r} {self.changed!r}")
         if self.mode == "nan":
             return {"length": float("nan")}
         if self.mode == "silent":
@@ -337,13 +343,15 @@ def test_sensor_and_step_faults_vent_within_their_bound(terminal, tmp_path, plug
     line = _one_line(err)
     assert line.startswith("softctl: error: ") and match in line and "vented and closed" in line
     assert t.vented
-    t_fault = float(began.read_text())
+    t_fault, t_good, t_changed = map(float, began.read_text().split())
     vent = t.vents(after=t_fault)[0]
     assert vent - t_fault <= bound + SLACK, vent - t_fault
     if mode in ("nan", "silent"):
-        assert vent - t_fault >= SILENT_TIME - DT          # not before the stated time either
+        # not before the stated time either, timed from the last good reading
+        assert vent - t_good >= SILENT_TIME - DT
     if mode == "stuck":
-        assert vent - t_fault >= STUCK_TIME - DT
+        # the health check times a value from when it last changed, which may be before the fault
+        assert vent - t_changed >= STUCK_TIME - DT
     d = _check_log(log, start)
     s = json.loads(out)
     assert s["fault"].startswith(start) and s["steps"] >= 60
