@@ -68,6 +68,7 @@ the same keys:
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections import deque
@@ -200,6 +201,8 @@ class SimRig:
         self._setup_offsets(orng, perturb)
         self._groups = _sensor_groups(self._model)
         self._arm = None if model == "extensa" else _FastArm(self._model)
+        self._compile = "auto"
+        self._physics: _ExtensaPhysics | None = None      # built at the first state()
         self._t = 0.0
         self._p = np.zeros(n)
         # per channel: queue of (time the set-point reaches the valve, set-point)
@@ -358,10 +361,10 @@ class SimRig:
             return self._state_cache[1]
         P = self.true_pressures
         if self.model_name == "extensa":
-            r = _extensa_equilibrium(self.base_params, P, self._payload, self.area,
-                                     self.stiffness, self.rest_length)
-            st = {"length": float(r["length"]), "alpha": float(r["alpha"]), "beta": float(r["beta"]),
-                  "bend": np.asarray(r["bend"], float), "tip": np.asarray(r["tip"], float)}
+            if self._physics is None:
+                self._physics = _ExtensaPhysics(self.base_params, self.area, self.stiffness,
+                                                self.rest_length, compile=self._compile)
+            st = self._physics.state(P, self._payload)
             st["outputs"] = {"length": st["length"], "bend": st["bend"], "tip": st["tip"]}
         else:
             st = self._arm.state(P, self._payload)
@@ -574,6 +577,68 @@ def _extensa_equilibrium(params, P, payload, area, stiffness, rest_length):
     from ..models.extensa import equilibrium
 
     return equilibrium(params, P, payload, area=area, stiffness=stiffness, rest_length=rest_length)
+
+
+@functools.lru_cache(maxsize=None)
+def _equilibrium_casadi(n: int, compile):
+    """The compiled (or, without a compiler, SX) single-sample ExtenSA equilibrium of n
+    bellows, built once per process: every rig of that size shares the code, not the buffers."""
+    from .._codegen import compile_function
+    from ..models.extensa import equilibrium_function
+
+    f = equilibrium_function(n)
+    ext = compile_function(f, compile) if compile else None
+    return ext if ext is not None else f
+
+
+class _ExtensaPhysics:
+    """The rig's ExtenSA physics, one sample per step.
+
+    :func:`softctl.models.extensa.equilibrium_function` (the Newton solve of
+    :func:`~softctl.models.extensa.equilibrium` on the same residual, as one compiled CasADi
+    function, a few microseconds where the batched numpy solve takes hundreds) on buffers
+    that stay allocated; where its value is not finite or its force residual is not below the
+    numpy solver's tolerance, the numpy solve is used instead and counted in
+    :attr:`fallbacks`.
+
+    Parameters
+    ----------
+    params : the rig's base :class:`~softctl.models.extensa.BellowsArmParams`
+    area, stiffness, rest_length : (N,) per-bellows values (m^2, N/m, m)
+    compile : "auto" (compile when a C compiler is found), False (the SX function)
+    """
+
+    TOL = 1e-12          # equilibrium()'s default: residual below TOL * max(1, max |b0|)
+
+    def __init__(self, params, area, stiffness, rest_length, compile="auto"):
+        from .._codegen import FastFunction
+        from ..models.extensa import balance_matrices
+
+        self.params, self.area, self.stiffness, self.rest_length = params, area, stiffness, rest_length
+        self.fun = FastFunction(_equilibrium_casadi(int(params.n_bellows), compile), compile=False)
+        WA, c, M = balance_matrices(params, area, stiffness, rest_length)
+        ins = self.fun.inputs
+        ins[2][...] = WA.T            # FastFunction buffers are column-major: (columns, rows)
+        ins[3][...] = c.reshape(ins[3].shape)
+        ins[4][...] = M.T
+        self._out = self.fun.outputs[0].reshape(-1)
+        self.fallbacks = 0
+
+    def state(self, P, payload) -> dict:
+        """True pose at pressures ``P`` ((N,) Pa, bellows order) and ``payload`` (kg):
+        ``length`` (m), ``alpha``, ``beta`` (rad), ``bend`` (2,), ``tip`` (3,) m."""
+        ins = self.fun.inputs
+        ins[0][...] = P
+        ins[1][...] = payload * self.params.gravity
+        self.fun()
+        o = self._out
+        if math.isfinite(o[8]) and o[8] < self.TOL * max(1.0, o[9]) and math.isfinite(o[:8].sum()):
+            return {"length": float(o[0]), "alpha": float(o[3]), "beta": float(o[4]),
+                    "bend": o[1:3].copy(), "tip": o[5:8].copy()}
+        self.fallbacks += 1
+        r = _extensa_equilibrium(self.params, P, payload, self.area, self.stiffness, self.rest_length)
+        return {"length": float(r["length"]), "alpha": float(r["alpha"]), "beta": float(r["beta"]),
+                "bend": np.asarray(r["bend"], float), "tip": np.asarray(r["tip"], float)}
 
 
 def _rig_view(controller):

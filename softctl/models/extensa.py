@@ -387,6 +387,100 @@ def solve_wrench(ops, phi_c, phi_s, phi_p, p, torque_alpha=0.0, torque_beta=0.0,
     return alpha, beta, length
 
 
+def balance_matrices(params: BellowsArmParams, area=None, stiffness=None, rest_length=None):
+    """The linear part of the full force balance (:func:`equilibrium`), for given offsets.
+
+    With bellows lengths ``l_i = l_m - R (bx cos theta_i + by sin theta_i)`` (eq. 2) and
+    forces ``F_i = P_i A_i - k_i (l_i - l0_i)`` (eq. 1), the axial force ``sum F_i`` and the
+    moments ``sum F_i R (cos, sin)(theta_i)`` are ``b0 + M u`` with ``u = (l_m, bx, by)`` and
+    ``b0 = WA P + c`` (P: (N,) or (batch, N) pressures, Pa).
+
+    Parameters
+    ----------
+    area, stiffness, rest_length : arrays (N,) (m^2, N/m, m) or None (the uniform parameter)
+
+    Returns
+    -------
+    WA : (3, N) m^2 (rows 2, 3 times m): the pressure's share of ``b0``
+    c : (3,) N (rows 2, 3: N m): the springs' rest-length share of ``b0``
+    M : (3, 3): ``d(b0 + M u)/du`` without the payload
+    """
+    n = params.n_bellows
+    A = np.broadcast_to(params.area if area is None else np.asarray(area, float), (n,))
+    k = np.broadcast_to(params.stiffness if stiffness is None else np.asarray(stiffness, float), (n,))
+    l0 = np.broadcast_to(params.rest_length if rest_length is None
+                         else np.asarray(rest_length, float), (n,))
+    R = params.radius
+    th = bellows_angles(params)
+    wvec = np.stack([np.ones(n), R * np.cos(th), R * np.sin(th)])      # (3, n)
+    # F_i = P_i A_i + k_i l0_i - k_i [1, -R c_i, -R s_i] . u
+    G = np.stack([np.ones(n), -R * np.cos(th), -R * np.sin(th)], axis=1)  # (n, 3)
+    M = -(wvec * k) @ G                                                   # (3, 3)
+    return wvec * A, wvec @ (k * l0), M
+
+
+def balance_residual(ops, u, b0, M, mg):
+    """Residual of the full force balance at ``u = (l_m, bx, by)``, written once for
+    :func:`equilibrium` (numpy, batched) and :func:`equilibrium_function` (CasADi).
+
+    ``sum F_i + m g cos(alpha)`` and ``sum F_i R (cos, sin)(theta_i) + m g l_m (1 - cos
+    alpha)/alpha^2 (bx, by)``: the linear part ``b0 + M u`` (:func:`balance_matrices`) plus
+    the hanging payload's pull and moment (exact eq. 19 in vector form). ``u``, ``b0``:
+    3 scalar-likes each (floats, (batch,) arrays or SX); ``M``: 3x3 (indexable
+    ``M[i][j]``); ``mg``: payload weight, N. Returns a list of 3 (N, N m, N m).
+    """
+    l, bx, by = u
+    y = bx * bx + by * by
+    f = kin.cosc_sq(ops, y)
+    ext = (mg * kin.cos_sq(ops, y), mg * l * f * bx, mg * l * f * by)
+    return [b0[i] + M[i][0] * l + M[i][1] * bx + M[i][2] * by + ext[i] for i in range(3)]
+
+
+#: Newton steps of :func:`equilibrium_function`: from the unloaded start, 5 reach the
+#: solver's tolerance for payloads up to the 20 kg of Table I over the whole pressure box
+#: (tests); the rest is margin (a converged step changes nothing)
+EQUILIBRIUM_STEPS = 8
+
+
+def equilibrium_function(n: int, steps: int = EQUILIBRIUM_STEPS):
+    """The Newton solve of :func:`equilibrium` as one CasADi function, for one sample.
+
+    The same iteration from the same unloaded start, ``steps`` times unrolled, on the
+    residual of :func:`balance_residual` (its Jacobian by CasADi's AD rather than the
+    numpy solver's analytic one). Inputs: ``p`` (n,) Pa, ``mg`` (N), and ``WA`` (3, n),
+    ``c`` (3,), ``M`` (3, 3) of :func:`balance_matrices` (so one function serves every
+    offset draw of an arm with n bellows). Output ``out`` (10,): ``l_m`` (m), ``bx``,
+    ``by``, ``alpha``, ``beta`` (rad), tip ``x, y, z`` (m), the largest residual after the
+    last step (N), and ``max |b0|`` (N, the scale of the convergence test): the caller
+    accepts the result when the residual is below ``tol * max(1, scale)``, as
+    :func:`equilibrium` does, and uses :func:`equilibrium` otherwise.
+    """
+    import casadi as ca
+
+    from ..backend import CASADI as ops
+
+    P = ca.SX.sym("p", n)
+    mg = ca.SX.sym("mg")
+    WA = ca.SX.sym("WA", 3, n)
+    c = ca.SX.sym("c", 3)
+    M = ca.SX.sym("M", 3, 3)
+    b0 = ca.mtimes(WA, P) + c
+    Mrows = [[M[i, j] for j in range(3)] for i in range(3)]
+    b0s = [b0[i] for i in range(3)]
+    u = ca.solve(M, -b0)                                           # unloaded start
+    U = ca.SX.sym("u", 3)
+    r = ca.vertcat(*balance_residual(ops, [U[0], U[1], U[2]], b0s, Mrows, mg))
+    newton = ca.Function("newton", [U, P, mg, WA, c, M], [U - ca.solve(ca.jacobian(r, U), r), r])
+    for _ in range(steps):
+        u, _ = newton(u, P, mg, WA, c, M)
+    _, res = newton(u, P, mg, WA, c, M)
+    l, bx, by = u[0], u[1], u[2]
+    alpha, beta = kin.bend_angles(ops, bx, by)
+    tip = kin.cc_tip(ops, l, bx, by)
+    out = ca.vertcat(l, bx, by, alpha, beta, *tip, ca.mmax(ca.fabs(res)), ca.mmax(ca.fabs(b0)))
+    return ca.Function("extensa_equilibrium", [P, mg, WA, c, M], [out], ["p", "mg", "WA", "c", "M"], ["out"])
+
+
 def equilibrium(params: BellowsArmParams, pressures, payload: float = 0.0,
                 area=None, stiffness=None, rest_length=None, tol: float = 1e-12,
                 max_iter: int = 50):
@@ -399,9 +493,11 @@ def equilibrium(params: BellowsArmParams, pressures, payload: float = 0.0,
     ``sum F_i + m g cos(alpha) = 0`` and
     ``sum F_i R (cos, sin)(theta_i) + m g l_m (1 - cos alpha)/alpha^2 (bx, by) = 0``,
 
-    the hanging payload's pull and moment (exact eq. 19 in vector form). Without
-    offsets it has the closed form of :func:`extensa_equations`; it is solved here by
-    Newton's method with the analytic Jacobian, batched.
+    the hanging payload's pull and moment (exact eq. 19 in vector form;
+    :func:`balance_residual`, shared with the compiled single-sample solve
+    :func:`equilibrium_function`). Without offsets it has the closed form of
+    :func:`extensa_equations`; it is solved here by Newton's method with the analytic
+    Jacobian, batched, from the unloaded (linear) solution.
 
     Parameters
     ----------
@@ -415,17 +511,8 @@ def equilibrium(params: BellowsArmParams, pressures, payload: float = 0.0,
     """
     n = params.n_bellows
     P, single = as_batch(pressures, n)
-    A = np.broadcast_to(params.area if area is None else np.asarray(area, float), (n,))
-    k = np.broadcast_to(params.stiffness if stiffness is None else np.asarray(stiffness, float), (n,))
-    l0 = np.broadcast_to(params.rest_length if rest_length is None
-                         else np.asarray(rest_length, float), (n,))
-    R = params.radius
-    th = bellows_angles(params)
-    wvec = np.stack([np.ones(n), R * np.cos(th), R * np.sin(th)])      # (3, n)
-    # F_i = P_i A_i + k_i l0_i - k_i [1, -R c_i, -R s_i] . u
-    G = np.stack([np.ones(n), -R * np.cos(th), -R * np.sin(th)], axis=1)  # (n, 3)
-    M = -(wvec * k) @ G                                                   # (3, 3)
-    b0 = (P * A + k * l0) @ wvec.T                                         # (batch, 3)
+    WA, c, M = balance_matrices(params, area, stiffness, rest_length)
+    b0 = P @ WA.T + c                                                      # (batch, 3)
     mg = payload * params.gravity
     u = np.linalg.solve(M, -b0.T).T                                        # unloaded start
     ops = NUMPY
@@ -434,8 +521,7 @@ def equilibrium(params: BellowsArmParams, pressures, payload: float = 0.0,
         y = bx * bx + by * by
         f = kin.cosc_sq(ops, y)
         df = kin.dcosc_sq(ops, y)
-        ext = np.stack([mg * kin.cos_sq(ops, y), mg * l * f * bx, mg * l * f * by], axis=1)
-        res = b0 + u @ M.T + ext
+        res = np.stack(balance_residual(ops, (l, bx, by), b0.T, M, mg), axis=1)
         J = np.broadcast_to(M, (u.shape[0], 3, 3)).copy()
         dcos = -(f + y * df)                 # d cos_sq / dy
         J[:, 0, 1] += mg * dcos * 2 * bx
