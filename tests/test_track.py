@@ -49,6 +49,23 @@ def test_interpolation_and_preview():
         assert np.allclose(u.preview(t0, 0.02, 20), u.at(t0 + steps), rtol=0, atol=1e-15)
 
 
+
+def test_at_on_a_uniform_grid_is_linear_interpolation():
+    """The uniform-grid path of at() against np.interp per coordinate (held at the ends),
+    at sample instants, between them and outside the trajectory."""
+    u = builtin("figure8", get_model("extensa"), duration=2.0, dt=0.001)
+    assert u._grid() is not None
+    rng = np.random.default_rng(4)
+    times = np.concatenate([rng.uniform(-0.5, 2.5, 400), u.t[::37], [0.0, 2.0, 1e-12, 2.0 - 1e-12]])
+    expect = np.stack([np.interp(times, u.t, u.tip[:, j]) for j in range(3)], axis=1)
+    np.testing.assert_allclose(u.at(times), expect, rtol=0, atol=1e-15)
+    # a non-uniform trajectory keeps the searched path
+    tr = Trajectory(np.array([0.0, 1.0, 3.0, 3.5]), np.arange(12.0).reshape(4, 3))
+    assert tr._grid() is None
+    np.testing.assert_allclose(tr.at(times), np.stack([np.interp(times, tr.t, tr.tip[:, j])
+                                                       for j in range(3)], axis=1), rtol=0, atol=1e-14)
+
+
 def _write(tmp_path, text, name="t.csv"):
     p = tmp_path / name
     p.write_text(text)

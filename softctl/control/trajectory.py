@@ -66,15 +66,40 @@ class Trajectory:
         return float(self.t[-1] - self.t[0])
 
     def at(self, times) -> np.ndarray:
-        """Tip positions (len(times), 3), m, linearly interpolated, held at the ends."""
+        """Tip positions (len(times), 3), m, linearly interpolated, held at the ends.
+
+        On a uniformly sampled trajectory (the built-ins, resampled files) the segment
+        index is computed from the time rather than searched: the run loop asks for the
+        horizon's reference every step. The values agree with the search to rounding.
+        """
         times = np.atleast_1d(np.asarray(times, float))
         t = self.t
         if t.size == 1:
             return np.repeat(self.tip, times.size, axis=0)
-        tc = np.clip(times, t[0], t[-1])
+        g = self._grid()
+        if g is not None:
+            t0, h, last, dtip = g
+            s = np.minimum(np.maximum((times - t0) / h, 0.0), last)
+            i = np.minimum(s.astype(np.intp), last - 1)
+            return self.tip[i] + (s - i)[:, None] * dtip[i]
+        tc = np.minimum(np.maximum(times, t[0]), t[-1])
         i = np.clip(np.searchsorted(t, tc, side="right") - 1, 0, t.size - 2)
         w = ((tc - t[i]) / (t[i + 1] - t[i]))[:, None]
         return self.tip[i] * (1 - w) + self.tip[i + 1] * w
+
+    def _grid(self):
+        """``(t0, h, last index, tip differences (T, 3))`` of a uniform sampling, else None;
+        computed once (the dataclass is frozen, so the samples do not change)."""
+        g = self.__dict__.get("_grid_cache", False)
+        if g is False:
+            tt = np.asarray(self.t, float)
+            h = float(tt[1] - tt[0]) if tt.size > 1 else 0.0
+            g = None
+            if tt.size > 2 and np.allclose(np.diff(tt), h, rtol=1e-9, atol=0):
+                tip = np.asarray(self.tip, float)
+                g = (float(tt[0]), h, tt.size - 1, np.vstack([np.diff(tip, axis=0), np.zeros((1, 3))]))
+            object.__setattr__(self, "_grid_cache", g)
+        return g
 
     def preview(self, t: float, dt: float, n: int) -> np.ndarray:
         """Reference at ``t + dt, ..., t + n dt`` (n, 3), m: the MPC's horizon preview.
