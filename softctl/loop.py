@@ -569,6 +569,9 @@ class _Run:
         self.n, self.dt = n, plant.dt
         self.horizon = int(getattr(controller, "horizon", 0) or 0)
         self.set_ref = getattr(controller, "set_reference", None)
+        # per-step constants of the hot path: the preview's time offsets, its log columns
+        self._offsets = self.dt * np.arange(self.horizon + 1)
+        self._ref_keys: list[str] = []
         self.keys = {p: [f"{p}_{i + 1}" for i in range(n)] for p in ("cmd", "sent", "meas", "est_p")}
         self.mapped = not plant.channel_map.is_identity
         m = plant.driver_channels
@@ -698,14 +701,17 @@ class _Run:
 
     def _preview(self, row, t) -> None:
         h = self.horizon
-        times = t + self.dt * np.arange(h + 1)
+        times = t + self._offsets          # a fresh array: the controller may keep it
         r = np.asarray(self.reference(times), float)
         if r.ndim == 1:
             r = r[:, None]
         if r.ndim != 2 or r.shape[0] != h + 1:
             raise InputError(f"reference returned shape {np.shape(r)} for {h + 1} times; "
                              f"expected ({h + 1}, d)")
-        row.update({f"ref_{j + 1}": float(v) for j, v in enumerate(r[0])})
+        d = r.shape[1]
+        if len(self._ref_keys) != d:
+            self._ref_keys = [f"ref_{j + 1}" for j in range(d)]
+        row.update(zip(self._ref_keys, r[0].tolist()))
         if callable(self.set_ref):
             self.set_ref(times, r)
 

@@ -275,3 +275,29 @@ def test_cli_track_stopped_by_a_fault_still_writes_summary_json_and_plot(tmp_pat
 
     d = read_log(log)
     assert len(d["step"]) == 13 and d["fault"][-1] == "RuntimeError: solver workspace corrupted"
+
+
+def test_violation_counter_counts_each_kind_once_per_row(arm):
+    from softctl.control.tracking import _ViolationCounter
+
+    lo, hi = np.full(6, -100e3), np.full(6, 200e3)
+    vc = _ViolationCounter(arm, lo, hi, 5e3, 6)
+    ok = {"step": 0, "true_length": 0.3, "true_alpha": 0.5, **{f"cmd_{i + 1}": 1e3 for i in range(6)}}
+    rows = [
+        (ok, 0),
+        ({**ok, "cmd_3": 200e3 + 2.0}, 1),                 # above the bound (and a rate jump)
+        ({**ok, "cmd_3": 1e3}, 1),                          # back: a rate jump of ~199 kPa
+        ({**ok, "cmd_1": 1e3 + 4e3}, 0),                    # within the rate bound
+        ({**ok, "cmd_2": float("nan")}, 0),                 # no command value: nothing to judge
+        ({**ok, "true_length": 0.55}, 1),                   # beyond length_max
+        ({**ok, "true_alpha": math.radians(101)}, 1),       # beyond alpha_max
+        ({**ok, "cmd_6": -100e3 - 0.5}, 1),                 # 0.5 Pa below: tolerated; rate jump counted
+        ({"step": None, "cmd_1": 1e9}, 0),                  # a fault row
+    ]
+    total = 0
+    for row, expect in rows:
+        before = vc.count
+        vc(row)
+        assert vc.count - before == expect, row
+        total += expect
+    assert vc.count == total == 5

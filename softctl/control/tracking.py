@@ -375,6 +375,8 @@ class _ViolationCounter:
 
     def __init__(self, model, lo, hi, rate_max, n):
         self.lo, self.hi, self.rmax = lo, hi, rate_max
+        self._lo = np.broadcast_to(np.asarray(lo, float), (n,)).tolist()
+        self._hi = np.broadcast_to(np.asarray(hi, float), (n,)).tolist()
         self.cmd_keys = [f"cmd_{i + 1}" for i in range(n)]
         p = model.params
         self.lmin, self.lmax = getattr(p, "length_min", None), getattr(p, "length_max", None)
@@ -383,11 +385,13 @@ class _ViolationCounter:
         self.count = 0
 
     def __call__(self, row) -> None:
+        # on floats, not arrays: this runs inside every step of a 1 kHz loop
         if row.get("step") is None:
             return
-        u = np.array([_f(row.get(k)) for k in self.cmd_keys])
-        bad = bool(np.any(u < self.lo - 1.0) or np.any(u > self.hi + 1.0))
-        if self.prev is not None and np.all(np.isfinite(u)) and np.any(np.abs(u - self.prev) > self.rmax + 1.0):
+        u = [_f(row.get(k)) for k in self.cmd_keys]
+        bad = any(v < lo - 1.0 or v > hi + 1.0 for v, lo, hi in zip(u, self._lo, self._hi))
+        finite = all(math.isfinite(v) for v in u)
+        if self.prev is not None and finite and any(abs(v - w) > self.rmax + 1.0 for v, w in zip(u, self.prev)):
             bad = True
         length, alpha = _f(row.get("true_length")), _f(row.get("true_alpha"))
         if self.lmin is not None and math.isfinite(length):
@@ -395,7 +399,7 @@ class _ViolationCounter:
         if self.amax is not None and math.isfinite(alpha):
             bad |= bool(alpha > self.amax)
         self.count += bad
-        if np.all(np.isfinite(u)):
+        if finite:
             self.prev = u
 
 

@@ -317,7 +317,7 @@ class SimRig:
         lo, hi = self.limits
         outside = (p < lo) | (p > hi)
         self.out_of_limits += int(outside.sum())
-        p = np.clip(p, lo, hi)
+        p = np.minimum(np.maximum(p, lo), hi)       # np.clip's dispatch costs more than both
         self.writes += 1
         for i in range(self.n_channels):
             q = self._pending[i]
