@@ -11,9 +11,19 @@
    deadline misses, p99 of the step period, RSS at the start and the end of the run;
 5. memory of a long tracking run (MPC, sim rig, 1e5 steps in simulated time): RSS growth with
    ``run_tracking`` as it is (rows streamed to the log, per-step float arrays preallocated)
-   against the peer, the same loop keeping every row as a dict (what ``run_tracking`` did before).
+   against the peer, the same loop keeping every row as a dict (what ``run_tracking`` did before);
+6. the 1 kHz tracking loop of ``softctl track extensa --realtime --rate 1000 --backend c`` (and
+   ``--backend python``, the dense DAQP path): MPC horizon 20, figure-eight, truth logged, no
+   sensors. Per backend, the sim rig's physics as it is (the compiled single-sample equilibrium,
+   :func:`softctl.models.extensa.equilibrium_function`) against the peer, the batched numpy
+   solve :func:`softctl.models.extensa.equilibrium` called for the one sample (what the rig did
+   before), alternating in the same run: the rig's state() per call; the whole step in
+   simulated time (loop period as fast as the host runs it: median / p99); and at wall-clock
+   time, the deadline-miss rate and the step period p50 / p99. Only the physics differs between
+   the two rows of a pair; the loop's other savings are in both.
 
-    .venv/bin/python benchmarks/bench_hw_loop.py [--soak-steps N] [--track-steps N] [--quick]
+    .venv/bin/python benchmarks/bench_hw_loop.py [--soak-steps N] [--track-steps N] [--rt-seconds S]
+        [--quick] [--only-realtime]
 """
 from __future__ import annotations
 
@@ -193,14 +203,119 @@ def bench_tracking_memory(steps=100_000):
           f"keeping every row (run_tracking before): {k0:.0f} -> {k1:.0f} MB ({k1 - k0:+.0f} MB)")
 
 
+class ExactPhysics:
+    """Peer: the rig's physics as it was, the batched numpy solve for the one sample."""
+
+    fallbacks = 0
+
+    def __init__(self, rig):
+        self.rig = rig
+
+    def state(self, P, payload):
+        from softctl.models.extensa import equilibrium
+
+        r = self.rig
+        e = equilibrium(r.base_params, P, payload, area=r.area, stiffness=r.stiffness, rest_length=r.rest_length)
+        return {"length": float(e["length"]), "alpha": float(e["alpha"]), "beta": float(e["beta"]),
+                "bend": np.asarray(e["bend"], float), "tip": np.asarray(e["tip"], float)}
+
+
+def _rig(physics: str):
+    from softctl.hardware.sim import SimRig
+
+    rig = SimRig(model="extensa")
+    if physics == "numpy":
+        rig._physics = ExactPhysics(rig)
+    return rig
+
+
+def _pct(x, q):
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    return float(np.percentile(x, q)) if x.size else float("nan")
+
+
+def bench_state_call(calls=3000):
+    """The rig's state() alone, at pressures that change every call (so nothing is cached)."""
+    rng = np.random.default_rng(0)
+    P = rng.uniform(-9e4, 1.9e5, (calls, 6))
+    out = {}
+    for physics in ("compiled", "numpy"):
+        rig = _rig(physics)
+        rig.open()
+        rig.state()                                 # builds the compiled function (cached on disk)
+        ph = rig._physics
+        t = []
+        for p in P:
+            t0 = time.perf_counter()
+            ph.state(p, 0.5)
+            t.append(time.perf_counter() - t0)
+        out[physics] = np.array(t)
+    c, n = (np.median(out[k]) * 1e6 for k in ("compiled", "numpy"))
+    print(f"sim rig physics, one ExtenSA equilibrium (0.5 kg, hidden offsets), {calls} calls: compiled "
+          f"{c:.1f} us median (p99 {_pct(out['compiled'], 99) * 1e6:.1f}), numpy exact solve (peer) {n:.1f} us "
+          f"median (p99 {_pct(out['numpy'], 99) * 1e6:.1f}): {n / c:.0f}x")
+
+
+def bench_realtime_tracking(seconds=3.0, backends=("c", "python"), rounds=2):
+    """Section 6: the 1 kHz tracking loop, compiled physics vs the numpy solve, alternating."""
+    from softctl.control.mpc import MPCSettings, make_controller
+    from softctl.control.tracking import run_tracking
+    from softctl.control.trajectory import builtin
+    from softctl.models import get_model
+
+    rate = 1000.0
+    dt = 1.0 / rate
+    arm = get_model("extensa")
+    settings = MPCSettings(dt=dt, horizon=20, tau=0.1, dead_time=0.01, rate_max=1e6 * dt)
+    traj = builtin("figure8", arm, duration=seconds, dt=dt)
+    print(f"1 kHz tracking (softctl track extensa --rate 1000, horizon 20, figure-eight, {seconds:g} s, truth "
+          f"logged, no sensors), load average {os.getloadavg()[0]:.2f} at start:")
+    for backend in backends:
+        try:
+            make_controller(arm, "rti", settings, backend=backend)          # build / warm the cache
+        except Exception as e:  # noqa: BLE001 - no compiler: the row says so
+            print(f"  backend {backend}: not available ({e})")
+            continue
+        acc = {(ph, mode): [] for ph in ("compiled", "numpy") for mode in ("sim", "wall")}
+        for _ in range(rounds):
+            for physics in ("compiled", "numpy"):
+                for mode in ("sim", "wall"):
+                    mpc = make_controller(arm, "rti", settings, backend=backend)
+                    res = run_tracking(arm, traj, settings=settings, mpc=mpc, rate=rate, controller=_rig(physics),
+                                       realtime=(mode == "wall"), check_workspace=False)
+                    acc[(physics, mode)].append(res)
+        for physics in ("compiled", "numpy"):
+            sim_runs, wall_runs = acc[(physics, "sim")], acc[(physics, "wall")]
+            step = np.concatenate([np.diff(r.wall) for r in sim_runs]) * 1e6
+            ctrl = np.concatenate([r.run.ctrl_time for r in sim_runs]) * 1e6
+            per = np.concatenate([np.diff(r.wall) for r in wall_runs]) * 1e3
+            misses = sum(r.run.deadline_misses for r in wall_runs)
+            rows = sum(r.run.rows for r in wall_runs)
+            rms = np.mean([r.summary()["rms_tip_error_m"] for r in sim_runs]) * 1e3
+            name = "compiled equilibrium" if physics == "compiled" else "numpy exact solve (peer)"
+            print(f"  {backend:<6} rig physics {name:<25}: step (simulated time) median {np.median(step):7.1f} us, "
+                  f"p99 {_pct(step, 99):8.1f} us (controller median {np.median(ctrl):6.1f} us); at 1 kHz wall "
+                  f"clock: deadline misses {100.0 * misses / max(rows, 1):5.1f} % of {rows}, period p50 "
+                  f"{np.median(per):.3f} ms, p99 {_pct(per, 99):.3f} ms; RMS tip error {rms:.3f} mm")
+    print("  (figures from a loaded machine are indicative only: the misses there are mostly preemption)")
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--soak-steps", type=int, default=100_000)
     ap.add_argument("--track-steps", type=int, default=100_000)
+    ap.add_argument("--rt-seconds", type=float, default=3.0, help="length of each 1 kHz tracking run (s)")
     ap.add_argument("--quick", action="store_true", help="small runs (a smoke test of the script)")
+    ap.add_argument("--only-realtime", action="store_true", help="only the rig physics and section 6")
     a = ap.parse_args()
     if a.quick:
-        a.soak_steps, a.track_steps = 2000, 2000
+        a.soak_steps, a.track_steps, a.rt_seconds = 2000, 2000, 0.5
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} (1 min) at start")
+    if a.only_realtime:
+        bench_state_call()
+        bench_realtime_tracking(a.rt_seconds)
+        sys.exit(0)
     bench_safety()
     bench_sim_loop()
     bench_realtime(500)
@@ -208,3 +323,5 @@ if __name__ == "__main__":
     bench_realtime(1000, driver="memory")
     bench_soak(a.soak_steps)
     bench_tracking_memory(a.track_steps)
+    bench_state_call()
+    bench_realtime_tracking(a.rt_seconds)
