@@ -113,6 +113,10 @@ class RTIController(MPCBase):
         self.soft_stages = np.unique(np.clip(self.knots + 1, 0, N - 1)) if ns else np.zeros(0, int)
         self.Ts = self.T * self.pscale                           # (N, K, n)
         self.Ts_soft = self.Ts[self.soft_stages]
+        # the same response as matrices, X.ravel() = F.ravel() + Tm @ U.ravel() (block diagonal
+        # per channel): one matmul per step where a broadcast product and a sum allocate (N, K, n)
+        self.Tm = np.einsum("kjc,cd->kcjd", self.Ts, np.eye(n)).reshape(N * n, nu)
+        self.Tm_soft = np.einsum("kjc,cd->kcjd", self.Ts_soft, np.eye(n)).reshape(-1, nu)
         DB = self.B - np.vstack([np.zeros((1, K)), self.B[:-1]])  # step differences of knots
         self.DB0 = DB[0].copy()
         R = np.kron(DB.T @ DB, np.eye(n)) * (s.w_rate * self.pscale ** 2)
@@ -149,6 +153,7 @@ class RTIController(MPCBase):
                               self.side_sign, s, self.P_slack, self.q_slack, H0)
         self.Ubar = np.tile(self.u_last / self.pscale, (K, 1))        # scaled knots (K, n)
         self._H = np.zeros((nu, nu))
+        self._Hdiag = self._H.reshape(-1)[:: nu + 1]               # a writable view of the diagonal
         self._L4 = np.zeros((N, 3, K, n))
         self._pinned_last = False
         self._used = self.qp_free
@@ -169,7 +174,7 @@ class RTIController(MPCBase):
         """
         N, nu = self.N, self.K * self.n
         Ubar = self.Ubar
-        Xbar = F + (self.Ts * Ubar).sum(axis=1)                         # (N, n) Pa
+        Xbar = F + (self.Tm @ Ubar.reshape(nu)).reshape(N, self.n)        # (N, n) Pa
         tip, jt, cons, jct = self.pred.evaluate_stages(Xbar, payload)
         L4 = np.multiply(jt.transpose(0, 2, 1)[:, :, None, :], self.Tsw, out=self._L4)
         L = L4.reshape(3 * N, nu)
@@ -182,9 +187,9 @@ class RTIController(MPCBase):
         H += self.R
         # per-step normalisation: the QP the solver sees has a mean Hessian diagonal of 1,
         # however strongly the pressure law's slope varies over the operating range
-        cs = H.trace() / nu or 1.0
+        cs = self._Hdiag.sum() / nu or 1.0
         mc = self.mu * cs
-        H.flat[:: nu + 1] += mc
+        self._Hdiag += mc
         # the QP is in absolute knots U: residual c0 + L (U - Ubar); proximal mu |U - Ubar|^2
         c0 -= L @ ub
         g = L.T @ c0
@@ -202,8 +207,8 @@ class RTIController(MPCBase):
         up = self.u_last / self.pscale
         self._cs = cs
         mu_used = self.mu
-        qps = [q for q in (self.qp_free, self.qp_soft) if q is not None]
         if self.pins or self._pinned_last:
+            qps = [q for q in (self.qp_free, self.qp_soft) if q is not None]
             pb = self._pinned_bounds().reshape(nu) / self.pscale
             base_l = np.tile(self.lo / self.pscale, self.K)
             base_u = np.tile(self.hi / self.pscale, self.K)
@@ -220,8 +225,8 @@ class RTIController(MPCBase):
             ks = self.soft_stages
             Ts = self.Ts
             # linearised soft outputs at the solution: cons + Jc Ts (U - Ubar), soft stages
-            dX = np.einsum("kjc,jc->kc", self.Ts_soft, (z[:nu] - ub).reshape(self.K, self.n))
-            glin = (cons[ks] + np.einsum("kcj,kc->kj", jct[ks], dX))[:, self.side_lim]
+            dX = (self.Tm_soft @ (z[:nu] - ub)).reshape(ks.size, 1, self.n)
+            glin = (cons[ks] + (dX @ jct[ks])[:, 0, :])[:, self.side_lim]
             if np.maximum(self.side_lo - glin, glin - self.side_hi).max() > 1e-12:
                 Ac = jct[ks].transpose(0, 2, 1)[:, self.side_lim, None, :] * Ts[ks][:, None, :, :]
                 Ac = Ac.reshape(ks.size, self.side_lim.size, nu) / self.side_scale[None, :, None]
