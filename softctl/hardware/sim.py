@@ -18,7 +18,10 @@ and a model leaves out:
   does not know: ``A_i = A (1 + s z)``, ``k_i = k (1 + s z)``, ``l0_i = l0 (1 + s_l z)``
   with independent ``z ~ N(0, 1)`` clipped to +-3, ``s = offset_scale`` (default 0.05)
   and ``s_l = rest_length_offset`` (default 0.01: 2.5 mm, which already tilts the
-  unpressurised arm by about a degree), drawn from ``offset_seed``. For the other
+  unpressurised arm by about a degree), drawn from ``offset_seed``; solved per step by
+  :func:`softctl.models.extensa.equilibrium_function` (the same Newton solve on the same
+  residual, compiled: microseconds instead of the batched solve's hundreds), with the numpy
+  solve wherever that result is not finite or misses its tolerance. For the other
   models (``"foldable"``, ``"manipulator"``, ``"chain"``, any name of
   :mod:`softctl.models`) the arm is the model's forward map with the float parameters
   named in ``perturb`` scaled by ``1 + s z`` (default: the model's
@@ -201,7 +204,6 @@ class SimRig:
         self._setup_offsets(orng, perturb)
         self._groups = _sensor_groups(self._model)
         self._arm = None if model == "extensa" else _FastArm(self._model)
-        self._compile = "auto"
         self._physics: _ExtensaPhysics | None = None      # built at the first state()
         self._t = 0.0
         self._p = np.zeros(n)
@@ -363,7 +365,7 @@ class SimRig:
         if self.model_name == "extensa":
             if self._physics is None:
                 self._physics = _ExtensaPhysics(self.base_params, self.area, self.stiffness,
-                                                self.rest_length, compile=self._compile)
+                                                self.rest_length)
             st = self._physics.state(P, self._payload)
             st["outputs"] = {"length": st["length"], "bend": st["bend"], "tip": st["tip"]}
         else:
