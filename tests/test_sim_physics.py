@@ -156,3 +156,22 @@ def test_equilibrium_code_is_shared_between_rigs():
     for r, s in ((a, sa), (b, sb)):
         same(s, equilibrium(P0, r.true_pressures, 0.0, area=r.area, stiffness=r.stiffness,
                             rest_length=r.rest_length))
+
+
+@pytest.mark.parametrize("params", [BellowsArmParams(n_bellows=3), BellowsArmParams(n_bellows=8),
+                                    BellowsArmParams(n_bellows=6, angle_offset=0.4),
+                                    BellowsArmParams(n_bellows=4, angles=(0.1, 0.1 + np.pi / 2, 0.1 + np.pi,
+                                                                          0.1 + 1.5 * np.pi))])
+def test_other_layouts_match_the_numpy_solve(params):
+    n = params.n_bellows
+    rng = np.random.default_rng(n)
+    A = params.area * (1 + 0.05 * rng.standard_normal(n))
+    k = params.stiffness * (1 + 0.05 * rng.standard_normal(n))
+    l0 = params.rest_length * (1 + 0.01 * rng.standard_normal(n))
+    ph = _ExtensaPhysics(params, A, k, l0)
+    P = rng.uniform(params.p_min, params.p_max, (15, n))
+    for m in (0.0, 2.0):
+        ref = equilibrium(params, P, m, area=A, stiffness=k, rest_length=l0)
+        for i in range(P.shape[0]):
+            same(ph.state(P[i], m), ref, i)
+    assert ph.fallbacks == 0
