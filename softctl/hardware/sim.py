@@ -204,7 +204,7 @@ class SimRig:
         self._setup_offsets(orng, perturb)
         self._groups = _sensor_groups(self._model)
         self._arm = None if model == "extensa" else _FastArm(self._model)
-        self._physics: _ExtensaPhysics | None = None      # built at the first state()
+        self._physics: _ExtensaPhysics | None = None      # built by open() (or the first state())
         self._t = 0.0
         self._p = np.zeros(n)
         # per channel: queue of (time the set-point reaches the valve, set-point)
@@ -296,6 +296,10 @@ class SimRig:
 
     # -- PressureController ----------------------------------------------------------
     def open(self) -> None:
+        if self.model_name == "extensa" and self._physics is None:
+            # built here, not in the first step: generating (and the first time compiling) the
+            # function takes 0.2-3 s, which would make a real-time loop's first step late
+            self._physics = _ExtensaPhysics(self.base_params, self.area, self.stiffness, self.rest_length)
         self._open = True
 
     def close(self) -> None:
