@@ -30,5 +30,22 @@ bench: $(STAMP)
 	$(PY) -m pip install --quiet -e '.[test,bench]'
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
+# the suite on the lowest versions pyproject.toml allows: each direct dependency of `.[test]` pinned
+# to its lower bound by a constraints file (.ci/lowest_constraints.py), installed once into its own
+# venv (re-created when pyproject.toml changes); not part of .ci/run (it is a second full suite run)
+LOWEST := .venv-lowest
+.PHONY: test-lowest
+$(LOWEST)/.installed: pyproject.toml .ci/lowest_constraints.py
+	rm -rf $(LOWEST)
+	$(PYTHON) -m venv $(LOWEST)
+	$(LOWEST)/bin/python -m pip install --quiet --upgrade pip
+	$(PYTHON) .ci/lowest_constraints.py > $(LOWEST)/constraints.txt
+	$(LOWEST)/bin/python -m pip install --quiet -c $(LOWEST)/constraints.txt -e '.[test]'
+	$(LOWEST)/bin/python -m pip check
+	touch $@
+
+test-lowest: $(LOWEST)/.installed
+	$(LOWEST)/bin/python -m pytest
+
 clean:
 	rm -rf $(VENV) out .pytest_cache

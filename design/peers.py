@@ -1,7 +1,7 @@
 """Independent peers of the optimiser, for the tests and ``benchmarks/bench_design.py``.
 
-Nothing in softctl or the optimiser imports this module; it needs pymoo (the ``test``
-and ``bench`` extras).
+Nothing in softctl or the optimiser imports this module; it needs pymoo (the ``peers``
+extra, which the ``test`` and ``bench`` extras include).
 
 * :func:`brute_force` evaluates a full-factorial grid of ``points`` per free continuous
   variable in every integer combination with the same metric code, no optimiser.
