@@ -33,7 +33,7 @@ bench: $(STAMP)
 # the suite on the lowest versions pyproject.toml allows: each direct dependency of `.[test]` pinned
 # to its lower bound by a constraints file (.ci/lowest_constraints.py), installed once into its own
 # venv (re-created when pyproject.toml changes); not part of .ci/run (it is a second full suite run)
-LOWEST := .venv-lowest
+LOWEST ?= .venv-lowest
 .PHONY: test-lowest
 $(LOWEST)/.installed: pyproject.toml .ci/lowest_constraints.py
 	rm -rf $(LOWEST)
@@ -48,4 +48,4 @@ test-lowest: $(LOWEST)/.installed
 	$(LOWEST)/bin/python -m pytest
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) $(LOWEST) out .pytest_cache
