@@ -9,44 +9,86 @@ the CSV stay in SI units.
 """
 from __future__ import annotations
 
-import sys
+import math
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-design_app = typer.Typer(name="design", no_args_is_help=True,
+from softctl.cli.common import choice
+
+design_app = typer.Typer(name="design", no_args_is_help=True, rich_markup_mode=None,
                          help="Design optimisation: Pareto studies over arm geometries.")
+
+#: executors of ``--executor`` (``design.executors``)
+EXECUTORS = ("local", "dask")
+#: most ``--workers``
+MAX_WORKERS = 256
+#: bytes a study keeps per evaluated design (its row of metrics and margins, the parent's copy
+#: of what a worker returns; measured 1.6-1.8 kB a row on the shipped studies)
+BYTES_PER_DESIGN = 4096
+#: working memory per design while a combination's sampled designs are evaluated at once
+#: (vectorised metrics, box maxima; measured up to 27 kB a design)
+BYTES_PER_SAMPLE = 32768
 
 
 def register(app: typer.Typer) -> None:
     app.add_typer(design_app, name="design")
 
 
-class _Bar:
-    """A one-line progress bar (tasks of every stage), only on a terminal: redirected
-    stderr gets no ``\\r`` frames."""
+def study_size(s) -> dict:
+    """What study ``s`` implies before it runs: integer combinations, sampled designs per
+    combination, robust evaluations per design, NLP solves and closed-loop steps (an upper
+    estimate of the optimiser's stages, ``design.optimiser``)."""
+    combos = math.prod(len(s.variables[n].values) for n in s.integer_names)
+    free = [s.variables[n] for n in s.free_names]
+    opt = s.optimiser
+    if not free:
+        per = 1
+    elif opt.get("sampling", "grid") == "grid":
+        per = math.prod(int(v.grid) for v in free)
+    else:
+        per = int(opt["samples"])
+    robust = 1
+    r = s.robustness
+    if r is not None:
+        robust += (2 ** len(r.tolerances)) if r.method == "corners" else int(r.samples)
+    n_obj = len(s.objectives)
+    levels = int(opt.get("epsilon_points", 10)) ** max(0, n_obj - 1)
+    rounds = 1 + bool(opt.get("polish", True)) + int(opt.get("refine", 0))
+    nlps = combos * (n_obj + levels * rounds)
+    steps = 0
+    t = s.closed_loop
+    if t is not None:
+        scored = combos * (int(t.candidates) or 1) * 2
+        steps = scored * math.ceil(float(t.duration) * float(t.rate)) * (2 if t.payload > 0 else 1)
+    return {"combinations": combos, "samples_per_combination": per, "robust_evaluations": robust,
+            "nlp_solves": nlps, "closed_loop_steps": steps}
 
-    def __init__(self, stream=None, width: int = 30):
-        self.stream = stream if stream is not None else sys.stderr
-        isatty = getattr(self.stream, "isatty", None)
-        self.enabled = bool(isatty and isatty())
-        self.width = width
-        self._open = False
 
-    def __call__(self, done: int, total: int) -> None:
-        if not self.enabled or total == 0:
-            return
-        n = int(self.width * done / total)
-        self.stream.write(f"\r[{'#' * n}{'.' * (self.width - n)}] {done}/{total} tasks")
-        self._open = True
-        self.stream.flush()
+def check_study_size(s) -> dict:
+    """Refuse a study whose designs, NLP solves or closed-loop runs exceed the limits
+    (:mod:`softctl.budget`) before anything is sampled; returns :func:`study_size`."""
+    from softctl.budget import MAX_EVALUATIONS, MAX_NLP_SOLVES, memory_limit, refuse_over
 
-    def close(self):
-        if self.enabled and self._open:
-            self.stream.write("\n")
-            self.stream.flush()
-            self._open = False
+    z = study_size(s)
+    c, per, rob = z["combinations"], z["samples_per_combination"], z["robust_evaluations"]
+    refuse_over(f"study {s.name!r}: {c} integer combination(s) x {len(s.objectives)} objective(s) with "
+                f"epsilon_points = {s.optimiser.get('epsilon_points')}", work=z["nlp_solves"],
+                work_unit="NLP solves", work_limit=MAX_NLP_SOLVES,
+                most="fewer [optimiser].epsilon_points or refine rounds, or fewer integer values")
+    what = (f"study {s.name!r}: {c} integer combination(s) x {per} sampled designs"
+            + (f" x {rob} robust evaluations" if rob > 1 else ""))
+    limit = memory_limit()
+    designs = c * per + z["nlp_solves"]
+    refuse_over(what, memory=designs * BYTES_PER_DESIGN + per * rob * BYTES_PER_SAMPLE,
+                most=f"at most {int(limit / (BYTES_PER_DESIGN * c + BYTES_PER_SAMPLE * rob))} sampled designs "
+                     "per combination (a coarser grid, or fewer [optimiser].samples)")
+    refuse_over(what, work=float(c) * per * rob, work_unit="design evaluations", work_limit=MAX_EVALUATIONS)
+    if z["closed_loop_steps"]:
+        refuse_over(f"study {s.name!r}: the [closed_loop] scores", work=z["closed_loop_steps"] * 20.0,
+                    most="a shorter [closed_loop].duration or fewer candidates")
+    return z
 
 
 def _workspace_path(plot: str) -> Path:
@@ -81,36 +123,56 @@ def run_cmd(
     plot: Optional[str] = typer.Option(None, "--plot",
                                        help="Pareto-front PNG (two or more objectives); the chosen "
                                             "design's workspace goes to <stem>_workspace.png beside it"),
-    executor: str = typer.Option("local", "--executor", help="local (process pool) or dask"),
+    executor: choice(EXECUTORS) = typer.Option("local", "--executor", help="local (process pool) or dask"),
     scheduler: Optional[str] = typer.Option(None, "--scheduler",
-                                            help="Dask scheduler address, e.g. tcp://127.0.0.1:8786"),
-    workers: int = typer.Option(2, "--workers", help="processes (local) or LocalCluster workers (dask)"),
+                                            help="Dask scheduler address, e.g. tcp://127.0.0.1:8786 "
+                                                 "(with --executor dask)"),
+    workers: int = typer.Option(2, "--workers", help="processes (local) or LocalCluster workers (dask), "
+                                f"1-{MAX_WORKERS}"),
+    force: bool = typer.Option(False, "--force", help="replace existing --out / --plot files"),
     json: bool = typer.Option(False, "--json", help="print the result as one JSON object"),
 ):
-    """Run a study: sampling, common-level epsilon-constraint NLPs, polish, Pareto set, CSV, plots."""
-    from softctl.cli.common import emit_json
+    """Run a study: sampling, common-level epsilon-constraint NLPs, polish, Pareto set, CSV, plots.
+
+    The study's size (designs, NLP solves, closed-loop runs) is checked against the limits
+    before anything runs (README, section Limits); a progress bar goes to stderr when it
+    is a terminal.
+    """
+    from softctl.cli.common import check_outputs, emit_json, no_effect, number
+    from softctl.errors import InputError
+    from softctl.io import PLOT_SUFFIXES
+    from softctl.progress import Progress
 
     from .optimiser import run_study
     from .study import load_study
 
+    workers = int(number("--workers", workers, lo=1, hi=MAX_WORKERS))
+    if scheduler is not None and executor != "dask":
+        raise InputError(f"--scheduler is the Dask scheduler's address; give --executor dask with it "
+                         f"(the {executor} executor has none)")
+    wpath = str(_workspace_path(plot)) if plot else None
+    outputs = check_outputs([("--out", out, (".csv",)), ("--plot", plot, PLOT_SUFFIXES),
+                             ("--plot (workspace)", wpath, PLOT_SUFFIXES)], [study], force)
     s = load_study(study)
-    bar = _Bar()
-    bar.enabled = bar.enabled and not json
-    try:
+    if scheduler is not None and workers != 2:
+        no_effect("--workers", "the Dask cluster at --scheduler has its own workers")
+    check_study_size(s)
+    if plot and len(s.objectives) < 2:
+        no_effect("--plot", f"study {s.name!r} has one objective, so there is no Pareto front to plot "
+                            "(the chosen design's workspace is still written)")
+    with Progress(f"design {s.name}", None, "tasks") as bar:
         result = run_study(s, executor=executor, workers=workers, scheduler=scheduler, progress=bar)
-    finally:
-        bar.close()
     written = []
     if out:
-        result.to_csv(out)
+        result.to_csv(outputs["--out"])
         written.append(out)
     if plot:
         if len(s.objectives) >= 2 and result.pareto:
-            result.plot(Path(plot))
+            result.plot(outputs["--plot"])
             written.append(plot)
         if result.chosen is not None:
-            result.plot_workspace(_workspace_path(plot))
-            written.append(str(_workspace_path(plot)))
+            result.plot_workspace(outputs["--plot (workspace)"])
+            written.append(wpath)
     feasible = sum(r["feasible"] for r in result.rows)
     if json:
         emit_json(result.summary())
@@ -127,8 +189,6 @@ def run_cmd(
         _closed_loop(result)
     for path in written:
         typer.echo(f"written: {path}")
-    if plot and not any(p == plot for p in written) and len(s.objectives) < 2:
-        typer.echo("  (no Pareto plot: the study has one objective)")
     if not feasible:
         raise typer.Exit(1)
 

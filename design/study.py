@@ -69,6 +69,9 @@ SECTIONS = ("study", "variables", "objectives", "constraints", "params", "metric
             "robustness", "closed_loop")
 STUDY_KEYS = ("name", "model", "description")
 SENSES = ("max", "min")
+#: most values an integer variable of a study may take (each one is an integer combination)
+MAX_INTEGER_VALUES = 10_000
+
 OPTIMISER_DEFAULTS: dict[str, Any] = {"sampling": "grid", "samples": 64, "seed": 0,
                                       "epsilon_points": 10, "grid_points": 9, "polish": True,
                                       "refine": 2,
@@ -423,6 +426,10 @@ def _parse_variables(src, table, cls, optimiser) -> dict[str, Variable]:
                 hi = _number(src, f"{key}.max", spec["max"], True)
                 if hi < lo:
                     raise _err(src, f"{key}: min = {lo} must not exceed max = {hi}")
+                if hi - lo >= MAX_INTEGER_VALUES:
+                    raise _err(src, f"{key}: min = {lo} to max = {hi} is {hi - lo + 1} values, more than the "
+                                    f"{MAX_INTEGER_VALUES} an integer variable may take (each is a combination "
+                                    "to optimise)")
                 ivals = list(range(lo, hi + 1))
             for v in ivals:
                 if v < vs.minimum:

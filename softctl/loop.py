@@ -69,9 +69,17 @@ with ``overwrite=True`` (the default of the Python API; the CLI asks for ``--for
 
 Deadline misses: in simulated time a step misses when its compute time
 (estimator + controller) exceeds ``dt``; against the wall clock, when it ends
-after its tick. A step whose compute time (or lateness) exceeds
-``overrun_limit`` (default: the watchdog period) aborts the run with
-:class:`~softctl.errors.SafetyError` before its late command is sent.
+after its tick. Deadlines are enforced only against the wall clock, where a late
+command reaches real valves late: there a step whose compute time (or lateness)
+exceeds ``overrun_limit`` (default: the watchdog period) aborts the run with
+:class:`~softctl.errors.SafetyError` before its late command is sent. In simulated
+time nothing waits for the controller, so a slow step (the first IPOPT solve, a loaded
+machine) never aborts the run: it is counted (:attr:`RunResult.deadline_misses`,
+the ``miss`` column), and :meth:`RunResult.summary` says when the controller could not
+keep up with real time (``keeps_real_time``).
+
+``progress(done, total)``, if given, is called after every step (steps done, steps in
+all): a progress bar's hook (:class:`softctl.progress.Progress` throttles it).
 
 ``before_start(plant)``, if given, is called after the plant is open (vented,
 sensor keys probed) and before the first command: a place to refuse a run whose
@@ -98,6 +106,7 @@ import errno
 import io
 import json
 import math
+import numbers
 import os
 import time
 from dataclasses import dataclass, field
@@ -483,7 +492,27 @@ class RunResult:
                 "lateness_ms": ms(self.lateness), "fallbacks": self.fallbacks,
                 "clamps": self.clamps, "slew_limited": self.slew_limited,
                 "log": str(self.log_path) if self.log_path else None, "fault": self.fault,
-                "wall_time_s": self.wall_time, "safety": self.safety, **self.stop_summary()}
+                "wall_time_s": self.wall_time, "safety": self.safety, **self.timing_summary(),
+                **self.stop_summary()}
+
+    def timing_summary(self) -> dict:
+        """Whether the controller kept up with real time: ``late_steps`` (the deadline misses:
+        in simulated time, steps that computed longer than ``dt``) and ``keeps_real_time``."""
+        return {"late_steps": int(self.deadline_misses), "keeps_real_time": self.deadline_misses == 0}
+
+    def real_time_note(self) -> str | None:
+        """One sentence when steps were late (None when every step kept its deadline)."""
+        if not self.deadline_misses:
+            return None
+        c = np.asarray(self.compute_time, float)
+        c = c[np.isfinite(c)] * 1e3
+        times = f" (compute median {np.median(c):.3g} ms, max {np.max(c):.3g} ms)" if c.size else ""
+        dt_ms = 1e3 / self.rate
+        if self.realtime:
+            return (f"{self.deadline_misses} of {self.rows} steps missed their {dt_ms:g} ms deadline{times}")
+        return (f"the controller could not keep up with real time: {self.deadline_misses} of {self.rows} "
+                f"steps computed longer than the {dt_ms:g} ms period{times}; in simulated time the run "
+                "went on, against the wall clock these steps would be late")
 
     def stop_summary(self) -> dict:
         """How the run ended, for ``--json`` of every command that runs the loop."""
@@ -560,8 +589,9 @@ class _Run:
     """State of one run; :func:`run_loop` is the public entry point."""
 
     def __init__(self, plant, controller, estimator, steps, reference, logw, overrun_limit,
-                 log_truth, observer, before_start=None, record=()):
+                 log_truth, observer, before_start=None, record=(), progress=None):
         self.plant, self.controller, self.estimator = plant, controller, estimator
+        self.progress = progress
         self.steps, self.reference, self.logw = steps, reference, logw
         self.overrun_limit, self.log_truth, self.observer = overrun_limit, log_truth, observer
         self.before_start = before_start
@@ -594,8 +624,11 @@ class _Run:
                 self.before_start(plant)
             self._check_stop("before the first step")
             y = plant.measure()
+            progress = self.progress
             for k in range(self.steps):
                 y = self.step(k, y)
+                if progress is not None:
+                    progress(k + 1, self.steps)
         except BaseException:
             plant.close(failing=True)
             raise
@@ -647,7 +680,7 @@ class _Run:
             tm["est"][k], tm["ctrl"][k], tm["compute"][k] = t1 - t0, t3 - t2, compute
             row.update(est_time=t1 - t0, ctrl_time=t3 - t2, compute_time=compute)
             miss = plant.simulated and compute > self.dt
-            if compute > self.overrun_limit:
+            if plant.realtime and compute > self.overrun_limit:
                 raise SafetyError(f"deadline overrun at step {k}: the step took {compute:.4g} s, limit "
                                   f"{self.overrun_limit:.4g} s (dt {self.dt:.4g} s); late command not sent")
             t4 = time.perf_counter()
@@ -776,7 +809,7 @@ def run_loop(plant, controller, estimator=None, *, steps: int | None = None,
              rate: float = 100.0, on_fault: str = "raise", log_truth: bool = True,
              observer: Callable[[dict], None] | None = None,
              before_start: Callable[[Any], None] | None = None, overwrite: bool = True,
-             record: Sequence[str] = ()) -> RunResult:
+             record: Sequence[str] = (), progress: Callable[[int, int], None] | None = None) -> RunResult:
     """Run ``controller`` and ``estimator`` on ``plant`` for ``steps`` (or ``duration`` s).
 
     Parameters
@@ -789,8 +822,9 @@ def run_loop(plant, controller, estimator=None, *, steps: int | None = None,
     reference : ``r(times (m,)) -> (m, d)``, see the module docstring
     log : log file path (None: no file; timings are still returned)
     log_format : "csv", "parquet" or "mcap" (default: from the suffix)
-    overrun_limit : s; a step whose compute time or lateness exceeds it aborts the run
-        (default: the safety layer's watchdog period)
+    overrun_limit : s; against the wall clock, a step whose compute time or lateness exceeds
+        it aborts the run (default: the safety layer's watchdog period); in simulated time
+        late steps are counted, never fatal (module docstring)
     on_fault : "raise" (default: vent, close, finish the log, re-raise with the partial
         result as the exception's ``run_result``) or "return" (return the result with
         ``fault`` set). Stop requests (:class:`~softctl.stopping.Interrupted`) and a failed
@@ -803,7 +837,9 @@ def run_loop(plant, controller, estimator=None, *, steps: int | None = None,
     overwrite : replace an existing log file (False: refuse it, :class:`~softctl.errors.InputError`)
     record : log columns to keep per step as float arrays (:attr:`RunResult.recorded`), so a
         caller needs neither the rows nor the log file afterwards; memory is allocated once,
-        before the run, and does not grow with it
+        before the run, and does not grow with it (checked first against the memory limit,
+        :func:`softctl.budget.check_loop`)
+    progress : called as ``progress(steps done, steps)`` after every step
 
     Returns
     -------
@@ -821,16 +857,20 @@ def run_loop(plant, controller, estimator=None, *, steps: int | None = None,
         d = float(duration)
         if not (math.isfinite(d) and d > 0):
             raise InputError(f"duration = {duration!r} s must be finite and > 0")
-        steps = int(round(d * plant.rate))
-    if int(steps) != steps or steps < 1:
+        n = d * plant.rate
+        steps = round(n) if math.isfinite(n) else n
+    from .budget import check_loop
+
+    if isinstance(steps, bool) or not isinstance(steps, numbers.Real) or not steps >= 1:
         raise InputError(f"steps = {steps!r} must be a positive integer")
+    steps = check_loop(steps, record)          # whole, and within the memory limit
     if overrun_limit is None:
         overrun_limit = plant.safe.watchdog
     if not overrun_limit > 0:
         raise InputError(f"overrun_limit = {overrun_limit!r} s must be > 0")
     logw = StepLog(log, log_format, overwrite=overwrite) if log is not None else None
     run = _Run(plant, controller, estimator if estimator is not None else PassThrough(), int(steps),
-               reference, logw, float(overrun_limit), log_truth, observer, before_start, record)
+               reference, logw, float(overrun_limit), log_truth, observer, before_start, record, progress)
     fault: BaseException | None = None
     log_path = None
     undo = stopping.install()

@@ -158,10 +158,11 @@ def test_workspace_chain_reports_base_and_gravity(tmp_path, capsys):
     code, out, _ = run(capsys, "workspace", "chain", "--chain", path, "--samples", "200", "--json")
     assert code == 0
     s = json.loads(out)
-    ws = Chain.from_file(path).sample_workspace(200, seed=0)
+    # --samples 200 gives 200 samples: the 2^10 corners of the pressure box are more than half of them
+    ws = Chain.from_file(path).sample_workspace(200, seed=0, include_corners=False)
     assert s["bbox"]["min"] == pytest.approx(list(ws.bbox_min), abs=1e-15)
     assert s["base"] == {"orientation": "horizontal", "gravity": 9.81, "payload": 0.5}
-    assert s["no_equilibrium"] == 0 and s["samples"] == 200 + 2 ** 10       # and the pressure box corners
+    assert s["no_equilibrium"] == 0 and s["samples"] == 200 and s["corner_samples"] == 0
     code, out, _ = run(capsys, "workspace", "chain", "--chain", path, "--samples", "50")
     assert code == 0 and "base horizontal, gravity 9.81 m/s^2, payload 0.5 kg" in out
 

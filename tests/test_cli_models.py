@@ -96,11 +96,11 @@ def test_pose_csv_with_and_without_header(capsys, tmp_path):
     (["pose", "extensa", "--pressures", "300,0,0,0,0,0", "--unit", "kPa"], "outside the limits"),
     (["pose", "extensa", "--pressures", "0,0,0,0,0,0", "--param", "radiuss=1"], "unknown parameter 'radiuss'"),
     (["pose", "extensa", "--pressures", "0,0", "--param", "n_bellows=2"], "n_bellows = 2 is below 3"),
-    (["pose", "nosuch", "--pressures", "0"], "unknown model 'nosuch'"),
-    (["pose", "extensa", "--pressures", "0,0,0,0,0,0", "--unit", "psi"], "unknown pressure unit 'psi'"),
+    (["pose", "nosuch", "--pressures", "0"], "'nosuch' is not one of 'extensa', 'foldable'"),
+    (["pose", "extensa", "--pressures", "0,0,0,0,0,0", "--unit", "psi"], "'psi' is not one of 'Pa', 'kPa'"),
     (["pose", "extensa"], "exactly one of --pressures or --input"),
     (["pose", "extensa", "--input", "/nonexistent.csv"], "cannot read /nonexistent.csv"),
-    (["workspace", "extensa", "--samples", "0"], "samples = 0"),
+    (["workspace", "extensa", "--samples", "0"], "--samples 0 must be >= 1"),
     (["pose", "extensa", "--nosuchoption"], "No such option"),
 ])
 def test_bad_input_one_line_exit_2(capsys, args, message):
@@ -127,10 +127,11 @@ def test_workspace_json_and_plot(capsys, tmp_path, monkeypatch):
     code, out, _ = run(capsys, "workspace", "extensa", "--samples", "300", "--plot", str(png), "--json")
     assert code == 0
     s = json.loads(out)
-    assert s["samples"] == 300 + 2 ** 6
+    # --samples 300: the 2^6 corners of the pressure box and 236 random pressures
+    assert s["samples"] == s["requested"] == 300 and s["corner_samples"] == 2 ** 6
     # the longest reach is the straight arm at full pressure: A 6 p_max / (6 k) + l0
     assert s["bbox"]["max"][2] == pytest.approx(2.8e-3 * 200e3 / 1900 + 0.25, rel=1e-12)
-    tips = BellowsArm().sample_workspace(300, seed=0).tips
+    tips = BellowsArm().sample_workspace(300 - 2 ** 6, seed=0).tips
     np.testing.assert_allclose(s["bbox"]["min"], tips.min(axis=0), rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(s["bbox"]["max"], tips.max(axis=0), rtol=1e-12, atol=1e-15)
     assert s["max_reach_m"] == pytest.approx(np.linalg.norm(tips, axis=1).max(), rel=1e-12)

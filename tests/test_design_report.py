@@ -157,27 +157,22 @@ def test_one_objective_writes_no_pareto_plot_and_says_so(tmp_path, capsys):
     with pytest.raises(SystemExit) as ei:
         main(["design", "run", str(study), "--plot", str(plot), "--workers", "1"])
     assert ei.value.code == 0
-    text = capsys.readouterr().out
+    cap = capsys.readouterr()
+    text = cap.out
     assert not plot.exists() and (tmp_path / "p_workspace.png").exists()
     assert f"written: {tmp_path / 'p_workspace.png'}" in text and f"written: {plot}\n" not in text
-    assert "no Pareto plot: the study has one objective" in text
+    assert cap.err == ("softctl: warning: --plot has no effect: study 'small' has one objective, so there is "
+                       "no Pareto front to plot (the chosen design's workspace is still written)\n")
 
 
-def test_progress_bar_only_on_a_terminal():
-    from design.cli import _Bar
+def test_progress_bar_only_on_a_terminal(tmp_path, capsys):
+    """The study's bar is the shared one (softctl.progress): nothing on a redirected stderr."""
+    from softctl.cli.main import main
 
-    class Tty(io.StringIO):
-        def isatty(self):
-            return True
-
-    tty, pipe = Tty(), io.StringIO()
-    for stream in (tty, pipe):
-        bar = _Bar(stream)
-        for done in range(4):
-            bar(done, 3)
-        bar.close()
-    assert "\r" in tty.getvalue() and "3/3 tasks" in tty.getvalue() and tty.getvalue().endswith("\n")
-    assert pipe.getvalue() == ""
+    with pytest.raises(SystemExit) as ei:
+        main(["design", "run", str(write(tmp_path, SMALL)), "--workers", "1"])
+    assert ei.value.code == 0
+    assert capsys.readouterr().err == ""                 # captured stderr is not a terminal
 
 
 def test_cli_errors_exit_2_with_one_line(tmp_path, capsys):
@@ -187,7 +182,7 @@ def test_cli_errors_exit_2_with_one_line(tmp_path, capsys):
     bad = write(tmp_path, '[study]\nname = "t"\nmodel = "extensa"\n[objectives]\nmax_bending = "max"\n'
                           '[variables]\nn_bellows = [6, 8]\n', "bad.toml")
     for argv, words in ((["design", "run", str(bad)], ["{ values = [6, 8] }"]),
-                        (["design", "run", str(study), "--executor", "cloud"], ["cloud", "local, dask"]),
+                        (["design", "run", str(study), "--executor", "cloud"], ["cloud", "'local', 'dask'"]),
                         (["design", "run", str(tmp_path / "missing.toml")], ["missing.toml"])):
         with pytest.raises(SystemExit) as ei:
             main(argv)

@@ -245,6 +245,8 @@ def test_fault_return_mode_gives_the_partial_result(tmp_path):
 
 
 def test_deadline_overrun_aborts_before_sending(tmp_path):
+    """Against the wall clock a step slower than the overrun limit is a fault: its late
+    command never reaches the valves."""
     class Hang(Const):
         def make_step(self, x):
             if self.calls == 4:
@@ -252,12 +254,33 @@ def test_deadline_overrun_aborts_before_sending(tmp_path):
             return super().make_step(x)
 
     log = tmp_path / "overrun.csv"
-    rec, plant = rec_plant()
+    rec = RecordingController(3)
+    plant = HardwarePlant(rec, rate=100, realtime=True)
     with pytest.raises(SafetyError, match="deadline overrun at step 4"):
         run_loop(plant, Hang(np.full(3, 1e3)), steps=10, log=log, overrun_limit=0.2)
     _assert_fault_handled(rec, log, 4, "SafetyError", None)
     assert rec.writes == 4                       # the late command of step 4 was not sent
     assert np.isnan(read_log(log)["sent_1"][-1])
+
+
+def test_slow_step_in_simulated_time_is_counted_not_fatal(tmp_path):
+    """In simulated time nothing waits for the controller: a step slower than the overrun
+    limit (the first IPOPT solve, a loaded machine) is a late step, and the summary says the
+    controller did not keep up with real time."""
+    class Hang(Const):
+        def make_step(self, x):
+            if self.calls == 4:
+                time.sleep(0.3)
+            return super().make_step(x)
+
+    rec, plant = rec_plant()
+    res = run_loop(plant, Hang(np.full(3, 1e3)), steps=10, log=tmp_path / "slow.csv", overrun_limit=0.2)
+    assert res.fault is None and res.steps == 10 and rec.writes == 10
+    assert res.deadline_misses >= 1 and res.compute_time[4] > 0.2
+    s = res.summary()
+    assert s["late_steps"] == res.deadline_misses and s["keeps_real_time"] is False
+    assert "could not keep up with real time" in res.real_time_note()
+    assert read_log(tmp_path / "slow.csv")["miss"][4] == 1
 
 
 def test_stuck_sensor_detected(tmp_path):

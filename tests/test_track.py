@@ -17,7 +17,7 @@ from softctl.models import get_model
 #: the keys of ``softctl track --json`` (README)
 SUMMARY_KEYS = {"rms_tip_error_m", "max_tip_error_m", "solve_ms", "constraint_violations", "fallbacks", "steps",
                 "channel_map", "unused_measurements", "fault", "stop_signal", "vent_failure", "sensor_rejects",
-                "sensor_rejects_by_key", "log_rows", "fault_row_lost"}
+                "sensor_rejects_by_key", "log_rows", "fault_row_lost", "late_steps", "keeps_real_time"}
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +26,7 @@ def arm():
 
 
 def test_figure8_is_the_benchmark_shape(arm):
-    tr = builtin("figure8", arm, duration=10.0, dt=0.02)
+    tr = builtin("figure8", arm, duration=10.0, dt=0.02, approach=0.0)
     bx, by, length = tr.pose.T
     alpha = np.degrees(np.hypot(bx, by))
     assert alpha.min() == pytest.approx(20.0, abs=0.05) and alpha.max() == pytest.approx(60.0, abs=0.05)

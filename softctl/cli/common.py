@@ -1,24 +1,142 @@
-"""Helpers shared by the CLI commands: option parsing, JSON output, model set-up."""
+"""Helpers shared by the CLI commands: the rules every command follows.
+
+* **Inputs are checked before work starts**: numbers by :func:`number` (finite, in range,
+  the option named), repeated names by :func:`no_duplicates` and :func:`parse_kv` (an
+  option given twice is an error, never "the last one wins"), sizes by
+  :mod:`softctl.budget` (memory and work a request implies, refused before allocating).
+* **Outputs are checked before the run** (:func:`check_outputs`): every file a command
+  will write, by the one check :func:`softctl.io.check_output_path` (extension, folder,
+  never an input or another output, never through a symbolic link, an existing file only
+  with ``--force``).
+* **Nothing is silently ignored**: an option that is legitimate but has no effect in this
+  request is named on stderr (:func:`no_effect`, one ``softctl: warning:`` line); one that
+  contradicts the request is an error.
+
+Also JSON output (:func:`emit_json`) and model set-up (:func:`load_model`, :func:`load_arm`).
+"""
 from __future__ import annotations
 
 import json
 import math
 import sys
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
-from ..errors import InputError, ParameterError
+from ..errors import InputError, LimitError, ParameterError
+
+
+def choice(names) -> Any:
+    """A ``Literal`` of ``names``, as an option's annotation: typer shows the choices in
+    ``--help`` and refuses any other value (exit 2, the choices named)."""
+    return Literal[tuple(names)]
+
+
+def warn(msg: str) -> None:
+    """One ``softctl: warning: ...`` line on stderr."""
+    sys.stderr.write(f"softctl: warning: {' '.join(str(msg).split())}\n")
+    sys.stderr.flush()
+
+
+def no_effect(option: str, reason: str) -> None:
+    """Say on stderr that ``option`` was given but changes nothing in this request."""
+    warn(f"{option} has no effect: {reason}")
+
+
+def number(option: str, value, *, lo: float | None = None, hi: float | None = None,
+           lo_open: bool = False, hi_open: bool = False, unit: str = "") -> float:
+    """``value`` of ``option`` as a finite float within ``[lo, hi]`` (open ends with
+    ``lo_open``/``hi_open``); :class:`~softctl.errors.InputError` or
+    :class:`~softctl.errors.LimitError` naming the option, the value and the range."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{option} {value!r} is not a number") from None
+    u = f" {unit}" if unit else ""
+    if not math.isfinite(v):
+        raise InputError(f"{option} {value!r}{u} is not finite")
+    below = lo is not None and (v <= lo if lo_open else v < lo)
+    above = hi is not None and (v >= hi if hi_open else v > hi)
+    if below or above:
+        left = "(" if lo_open else "["
+        right = ")" if hi_open else "]"
+        rng = (f"{left}{lo:g}, {hi:g}{right}" if lo is not None and hi is not None
+               else (f"{'>' if lo_open else '>='} {lo:g}" if lo is not None else f"{'<' if hi_open else '<='} {hi:g}"))
+        raise LimitError(f"{option} {v:g}{u} must be {'in ' if lo is not None and hi is not None else ''}{rng}{u}")
+    return v
+
+
+def no_duplicates(option: str, values) -> list:
+    """``values`` of a repeatable option, refused when one is given twice."""
+    seen = set()
+    for v in values or []:
+        if v in seen:
+            raise ParameterError(f"{option} {v} is given twice")
+        seen.add(v)
+    return list(values or [])
 
 
 def parse_kv(items: list[str] | None, what: str = "--opt") -> dict[str, str]:
-    """``["a=1", "b=x"]`` -> ``{"a": "1", "b": "x"}``; a malformed item raises ParameterError."""
+    """``["a=1", "b=x"]`` -> ``{"a": "1", "b": "x"}``; a malformed item or a key given twice
+    raises ParameterError."""
     out = {}
     for item in items or []:
         if "=" not in item:
             raise ParameterError(f"{what} {item!r} is not of the form KEY=VALUE")
         k, v = item.split("=", 1)
-        out[k.strip()] = v.strip()
+        k = k.strip()
+        if not k:
+            raise ParameterError(f"{what} {item!r} has no KEY before '='")
+        if k in out:
+            raise ParameterError(f"{what} {k} is given twice ({out[k]!r} and {v.strip()!r}); give it once")
+        out[k] = v.strip()
+    return out
+
+
+def option_files(*groups) -> list[str]:
+    """Values of ``KEY=VALUE`` option items that name existing files (a command's inputs:
+    never to be written)."""
+    from pathlib import Path
+
+    files = []
+    for group in groups:
+        for item in group or []:
+            v = str(item).split("=", 1)[-1].strip()
+            if v and Path(v).is_file():
+                files.append(v)
+    return files
+
+
+def check_outputs(outputs, inputs=(), force: bool = False, exists_hint: str | None = None) -> dict:
+    """Every file a command will write, checked before any work (one rule for all commands).
+
+    Parameters
+    ----------
+    outputs : ``[(option, path or None, suffixes), ...]``; ``suffixes`` the allowed
+        extensions (lower case with the dot) or None for any
+    inputs : paths the command reads (never written; None entries skipped)
+    force : replace existing files (``--force``); given without any output it has no effect,
+        which is said on stderr
+    exists_hint : what to tell about an existing file (default: use --force)
+
+    Returns
+    -------
+    dict
+        option -> :class:`pathlib.Path` (None where no path was given)
+    """
+    from ..io import check_output_path
+
+    out = {}
+    for j, (option, path, suffixes) in enumerate(outputs):
+        if not path:
+            out[option] = None
+            continue
+        kw = {"exists_hint": exists_hint} if exists_hint else {}
+        others = [p for i, (_, p, _) in enumerate(outputs) if p and i != j]
+        out[option] = check_output_path(path, [i for i in inputs if i], force, what=option,
+                                        suffixes=suffixes, others=others, **kw)
+    if force and not any(p for _, p, _ in outputs):
+        no_effect("--force", f"no output file is written ({', '.join(o for o, _, _ in outputs)} not given)")
     return out
 
 
@@ -68,6 +186,7 @@ def load_model(name: str, params: list[str] | None = None, params_file: str | No
 
         p = load_params(params_file, p, name)
     if params:
+        no_duplicates("--param", [str(q).split("=", 1)[0].strip() for q in params])
         p = p.with_strings(params)
     m = get_model(name, p)
     if params_file and with_correction and getattr(m, "supports_payload", False):
@@ -76,4 +195,24 @@ def load_model(name: str, params: list[str] | None = None, params_file: str | No
         corr = load_correction(params_file, m.n_inputs)
         if corr is not None:
             m = CalibratedBellowsArm(m.params, corr)
+    return m
+
+
+def load_arm(model: str, param=None, params=None, chain=None, with_correction: bool = True):
+    """The model of a command: ``--chain FILE`` for the model ``chain``, else
+    ``--params FILE`` then ``--param NAME=VALUE`` (:func:`load_model`)."""
+    if model != "chain":
+        if chain is not None:
+            raise ParameterError(f"--chain is for the model name 'chain', not {model!r}")
+        return load_model(model, param, params, with_correction=with_correction)
+    if chain is None:
+        raise ParameterError("model 'chain' needs --chain FILE.toml (the chain file; see softctl models)")
+    if params is not None:
+        raise ParameterError("--params is for single models; a chain's parameters are in its --chain file")
+    from ..models.chain import Chain
+
+    m = Chain.from_file(chain)
+    if param:
+        no_duplicates("--param", [str(p).split("=", 1)[0].strip() for p in param])
+        m = Chain(m.params.with_strings(param))
     return m

@@ -5,10 +5,12 @@ from typing import List, Optional
 
 import typer
 
-from .common import emit_json, load_model
+from .common import choice, emit_json, load_model, no_effect, number
 
 export_app = typer.Typer(help="Export the controller as code for an embedded target.",
-                         no_args_is_help=True)
+                         no_args_is_help=True, rich_markup_mode=None)
+#: models the C export takes (the single models)
+EXPORT_MODELS = ("extensa", "foldable", "manipulator", "module")
 
 
 def register(app: typer.Typer) -> None:
@@ -32,41 +34,52 @@ def _knots(text: str, horizon: int):
 
 @export_app.command("c")
 def export_c_cmd(
-    model: str = typer.Argument(..., help="extensa, foldable or manipulator"),
-    out: str = typer.Option(..., "--out", help="output directory (created)"),
-    horizon: int = typer.Option(20, "--horizon", help="MPC horizon, steps"),
+    model: choice(EXPORT_MODELS) = typer.Argument(..., help="the arm's model (softctl models)"),
+    out: str = typer.Option(..., "--out", help="output directory (created; an existing one that is not "
+                            "empty only with --force)"),
+    force: bool = typer.Option(False, "--force", help="write into an existing directory that is not empty "
+                               "(the tree's files are replaced, others left alone)"),
+    horizon: int = typer.Option(20, "--horizon", help="MPC horizon, steps (2-2000)"),
     knots: str = typer.Option("default", "--knots",
                               help="input knots: step indices 0,..,horizon-1 (e.g. 0,1,2,4,7,12,19), "
                                    "'default' (Fibonacci-spaced) or 'all'"),
-    rate: float = typer.Option(1000.0, "--rate", help="controller rate, Hz (dt = 1/rate)"),
+    rate: float = typer.Option(1000.0, "--rate", help="controller rate, Hz (dt = 1/rate; up to 100 kHz)"),
     rate_limit: float = typer.Option(1000.0, "--rate-limit", help="command rate bound, kPa/s"),
     tau: float = typer.Option(0.1, "--tau", help="pressure time constant of the prediction, s"),
     dead_time: float = typer.Option(0.01, "--dead-time", help="valve dead time of the prediction, s"),
-    ekf: bool = typer.Option(True, "--ekf/--no-ekf", help="include the payload EKF step (extensa)"),
+    ekf: Optional[bool] = typer.Option(None, "--ekf/--no-ekf", help="include the payload EKF step (default: "
+                                       "yes for extensa; the other models have no payload)"),
     param: Optional[List[str]] = typer.Option(None, "--param", help="model parameter NAME=VALUE (SI)"),
     params: Optional[str] = typer.Option(None, "--params", help="model parameter file (TOML)"),
     json: bool = typer.Option(False, "--json", help="print what was written as one JSON object"),
 ):
     """Write the C library of the RTI MPC step (DAQP vendored) with a Makefile and a 1 kHz loop example."""
+    import math
+
+    from ..budget import check_horizon, check_mpc
     from ..control.mpc import MPCSettings
-    from ..control.prediction import knot_matrix
-    from ..errors import InputError
+    from ..control.prediction import default_knots, knot_matrix
     from ..export import export_c
 
-    if not (rate > 0 and rate <= 1e5):
-        raise InputError(f"--rate {rate!r} Hz must be in (0, 100000]")
-    if not 2 <= horizon <= 2000:
-        raise InputError(f"--horizon {horizon} must be in 2..2000 steps")
-    if not rate_limit > 0:
-        raise InputError(f"--rate-limit {rate_limit!r} kPa/s must be > 0")
-    m = load_model(model, param, params)
+    rate = number("--rate", rate, lo=0.0, hi=1e5, lo_open=True, unit="Hz")
+    horizon = check_horizon(horizon, "--horizon")
+    rate_limit = number("--rate-limit", rate_limit, lo=0.0, lo_open=True, unit="kPa/s")
+    tau = number("--tau", tau, lo=0.0, lo_open=True, unit="s")
+    dead_time = number("--dead-time", dead_time, lo=0.0, unit="s")
+    out_dir = _check_out_dir(out, force)
     kn = _knots(knots, horizon)
     if isinstance(kn, list):
         knot_matrix(horizon, kn)            # names the problem before any work
+    m = load_model(model, param, params)
+    n_knots = horizon if kn is None else len(default_knots(horizon) if kn == "default" else set(kn))
+    check_mpc(m.n_inputs, horizon, n_knots, int(math.ceil(dead_time * rate)) + 1, what="the C controller")
+    with_ekf = getattr(m, "supports_payload", False)
+    if ekf and not with_ekf:
+        no_effect("--ekf", f"{model} has no payload, so there is no payload EKF to export")
     dt = 1.0 / rate
     s = MPCSettings(dt=dt, horizon=horizon, tau=tau, dead_time=dead_time, rate_max=rate_limit * 1e3 * dt,
                     knots=kn)
-    tree = export_c(m, out, s, ekf=ekf,
+    tree = export_c(m, out_dir, s, ekf=with_ekf and ekf is not False,
                     description=f"`softctl export c {model} --horizon {horizon} --knots {knots} --rate {rate:g}`")
     cfg = (tree.path / "softctl_mpc_config.h").read_text()
     k_used = [int(v) for v in (s.knot_list() or range(horizon))]
@@ -81,3 +94,33 @@ def export_c_cmd(
                f"knots {info['knots']}, dt {dt:g} s{', with the payload EKF' if tree.has_ekf else ''})")
     typer.echo(f"  build: make -C {tree.path}   (PRECISION=single for float); "
                f"run: {tree.path}/loop_example 5")
+
+
+def _check_out_dir(out: str, force: bool):
+    """``--out`` of the C export, checked before any work: not a symbolic link or a file; an
+    existing directory that is not empty only with ``--force``; a new one where it can be
+    created (its first existing ancestor writable)."""
+    import os
+    from pathlib import Path
+
+    from ..errors import InputError
+
+    p = Path(out)
+    if p.is_symlink():
+        raise InputError(f"--out {out} is a symbolic link; refusing to write through it")
+    if p.exists():
+        if not p.is_dir():
+            raise InputError(f"--out {out} exists and is not a directory")
+        if any(p.iterdir()) and not force:
+            raise InputError(f"--out {out} exists and is not empty; use --force to replace the tree's files in it")
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise InputError(f"--out {out}: directory is not writable")
+        return p
+    if force:
+        no_effect("--force", f"--out {out} does not exist yet")
+    parent = p.parent if str(p.parent) else Path(".")
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"--out {out}: {parent} is not a writable folder")
+    return p

@@ -7,10 +7,13 @@ from typing import List, Optional
 import numpy as np
 import typer
 
-from .common import emit_json, parse_kv
+from ..models import MODELS
+from ..units import PRESSURE_UNITS
+from .common import check_outputs, choice, emit_json, no_duplicates, no_effect, number, option_files, parse_kv
 
-hw_app = typer.Typer(name="hw", no_args_is_help=True,
+hw_app = typer.Typer(name="hw", no_args_is_help=True, rich_markup_mode=None,
                      help="Pressure controllers and sensors: list plug-ins, check a device.")
+Unit = choice(PRESSURE_UNITS)
 
 
 def register(app: typer.Typer) -> None:
@@ -19,7 +22,7 @@ def register(app: typer.Typer) -> None:
 
 @hw_app.command("list")
 def list_cmd(
-    kind: Optional[str] = typer.Option(None, "--kind", help="controller or sensor (default both)"),
+    kind: Optional[choice(("controller", "sensor"))] = typer.Option(None, "--kind", help="default: both"),
     json: bool = typer.Option(False, "--json", help="one JSON object per plug-in"),
 ):
     """Installed pressure controllers and sensors (entry points), built-ins included."""
@@ -79,10 +82,14 @@ SAFETY_HELP = ("safety option KEY=VALUE, repeatable: slew_rate (Pa/s, 1e3..1e8),
 
 
 def safety_from_cli(safety: list[str] | None):
-    """The :class:`~softctl.hardware.safety.SafetyConfig` of ``--safety KEY=VALUE`` items."""
+    """The :class:`~softctl.hardware.safety.SafetyConfig` of ``--safety KEY=VALUE`` items; a
+    ``p_min``/``p_max`` outside the driver's own limits is refused when the plant is built
+    (``only_narrow``: it could only narrow them)."""
+    import dataclasses
+
     from ..hardware.safety import SafetyConfig
 
-    return SafetyConfig.from_options(parse_kv(safety, "--safety"))
+    return dataclasses.replace(SafetyConfig.from_options(parse_kv(safety, "--safety")), only_narrow=True)
 
 
 def plant_from_cli(controller: str, opt: list[str] | None, sensor: list[str] | None,
@@ -98,7 +105,9 @@ def plant_from_cli(controller: str, opt: list[str] | None, sensor: list[str] | N
 
     cfg = safety_from_cli(safety)
     health = SensorHealth.from_options(parse_kv(sensor_health, "--sensor-health"))
-    return build_plant(controller, parse_kv(opt), sensor_options(list(sensor or []), sensor_opt),
+    if sensor_health and not sensor:
+        no_effect("--sensor-health", "no --sensor is given")
+    return build_plant(controller, parse_kv(opt), sensor_options(no_duplicates("--sensor", sensor), sensor_opt),
                        rate=rate, realtime=realtime, safety=cfg, channel_map=channel_map, n_inputs=n_inputs,
                        health=health)
 
@@ -162,8 +171,8 @@ def check_cmd(
     pressure: Optional[float] = typer.Option(None, "--pressure",
                                              help="test pressure on every channel (default: 10 % of the "
                                                   "upper limit, at most 10 kPa)"),
-    unit: str = typer.Option("kPa", "--unit", help="unit of --pressure, --tolerance and the printout"),
-    settle: float = typer.Option(0.5, "--settle", help="time to hold the test pressure and the vent, s"),
+    unit: Unit = typer.Option("kPa", "--unit", help="unit of --pressure, --tolerance and the printout"),
+    settle: float = typer.Option(0.5, "--settle", help="time to hold the test pressure and the vent, s (0-60)"),
     rate: float = typer.Option(50.0, "--rate", help="command rate while holding, Hz (50-1000)"),
     tolerance: Optional[float] = typer.Option(None, "--tolerance",
                                               help="allowed read-back error (default: 25 % of the test "
@@ -182,12 +191,18 @@ def check_cmd(
     3 when venting failed, 128 + the signal when stopped by SIGINT/SIGTERM/SIGHUP (the device is
     vented first, and ``--json`` still prints the report of what ran, with ``stopped``).
     """
-    from ..errors import InputError, LimitError
+    from ..errors import LimitError
+    from ..hardware.plant import check_rate
+    from ..progress import Progress
     from ..units import pressure_scale
 
     scale = pressure_scale(unit)
-    if not (math.isfinite(settle) and 0 < settle <= 60):
-        raise InputError(f"--settle = {settle!r} s must be in (0, 60]")
+    settle = number("--settle", settle, lo=0.0, hi=60.0, lo_open=True, unit="s")
+    rate = check_rate(rate)
+    if pressure is not None:
+        pressure = number("--pressure", pressure, unit=unit)
+    if tolerance is not None:
+        tolerance = number("--tolerance", tolerance, lo=0.0, unit=unit)
     plant = plant_from_cli(controller, opt, sensor, sensor_opt, safety, rate,
                            channel_map=wiring_from_cli(params), sensor_health=sensor_health)
     lo, hi = plant.limits
@@ -195,8 +210,6 @@ def check_cmd(
     if pressure is None:
         target = _default_target(lo, hi)
     else:
-        if not math.isfinite(pressure):
-            raise InputError(f"--pressure = {pressure!r} is not finite")
         target = np.full(n, pressure * scale)
         bad = np.flatnonzero((target < lo) | (target > hi))
         if bad.size:
@@ -211,7 +224,8 @@ def check_cmd(
               "settle_s": settle, "driver_channels": plant.driver_channels,
               "channel_map": channel_map_json(plant)}
     try:
-        yv = _check_run(plant, target, steps, report)
+        with Progress(f"hw check {controller}", 2 * steps, "steps") as bar:
+            yv = _check_run(plant, target, steps, report, bar)
     except BaseException as e:
         if json and report.get("opened"):          # the device was driven: report what ran
             stopped_report(report, e)
@@ -249,7 +263,7 @@ def check_cmd(
         raise typer.Exit(1)
 
 
-def _check_run(plant, target, steps: int, report: dict):
+def _check_run(plant, target, steps: int, report: dict, progress=None):
     """The device part of ``hw check``, filling ``report``; returns the vented measurement."""
     with plant:
         report["opened"] = True
@@ -257,15 +271,19 @@ def _check_run(plant, target, steps: int, report: dict):
         report["initial_pa"] = y0.pressures
         report["initial_sensors"] = dict(y0.sensors)
         y = y0
-        for _ in range(steps):
+        for k in range(steps):
             y = plant.make_step(target)
+            if progress is not None:
+                progress(k + 1)
         report["sent_pa"] = plant.last_command
         report["driver_sent_pa"] = plant.safe.last_command
         report["readback_pa"] = y.pressures
         report["readback_sensors"] = dict(y.sensors)
         plant.safe.vent()
-        for _ in range(steps):
+        for k in range(steps):
             plant.tick()
+            if progress is not None:
+                progress(steps + k + 1)
         yv = plant.measure()
         report["vented_pa"] = yv.pressures
         report["driver_vented_pa"] = plant.driver_pressures
@@ -275,7 +293,8 @@ def _check_run(plant, target, steps: int, report: dict):
 
 @hw_app.command("identify")
 def identify_cmd(
-    model: str = typer.Argument("extensa", help="the arm's model (softctl models)"),
+    model: choice(m for m in MODELS if m != "chain") = typer.Argument("extensa", help="the arm's model "
+                                                                                     "(softctl models)"),
     controller: str = typer.Option("sim", "--controller", help="controller plug-in name (softctl hw list)"),
     opt: Optional[List[str]] = typer.Option(None, "--opt", help="controller option KEY=VALUE, repeatable; "
                                             "channel_map=... is the map believed so far (not applied)"),
@@ -289,8 +308,9 @@ def identify_cmd(
                                          "table is the map believed so far"),
     pressure: Optional[float] = typer.Option(None, "--pressure", help="test pressure (default: 10 % of each "
                                              "channel's upper limit, at most 10 kPa)"),
-    unit: str = typer.Option("kPa", "--unit", help="unit of --pressure and the printout"),
-    settle: float = typer.Option(1.0, "--settle", help="hold time of the baseline and the test pressure, s"),
+    unit: Unit = typer.Option("kPa", "--unit", help="unit of --pressure and the printout"),
+    settle: float = typer.Option(1.0, "--settle", help="hold time of the baseline and the test pressure, s "
+                                 "(0-60)"),
     rate: float = typer.Option(50.0, "--rate", help="command rate, Hz (50-1000)"),
     out: Optional[str] = typer.Option(None, "--out", help="write the channel map as a [wiring] table to this "
                                       "parameter file"),
@@ -308,18 +328,21 @@ def identify_cmd(
     signal when stopped by SIGINT/SIGTERM/SIGHUP (vented first; ``--json`` prints
     ``stopped`` and the channels done).
     """
-    import sys
-
-    from ..errors import InputError
     from ..hardware.identify import identify
-    from ..hardware.wiring import resolve_map, split_options
+    from ..hardware.plant import check_rate
+    from ..hardware.wiring import TABLE, resolve_map, split_options
+    from ..progress import Progress
     from ..units import pressure_scale
     from .common import load_model
 
     scale = pressure_scale(unit)
+    settle = number("--settle", settle, lo=0.0, hi=60.0, lo_open=True, unit="s")
+    rate = check_rate(rate)
+    if pressure is not None:
+        pressure = number("--pressure", pressure, unit=unit)
+    out_path = check_outputs([("--out", out, (".toml",))], [params, *option_files(opt, sensor_opt)], force,
+                             exists_hint=f"use --force to replace its [{TABLE}] table")["--out"]
     m = load_model(model, param, params, with_correction=False)
-    inputs = _input_files(params, opt, sensor_opt)
-    out_path = _check_out(out, inputs, force) if out else None
     options, believed = split_options(parse_kv(opt))
     table = wiring_from_cli(params)
     plant = plant_from_cli(controller, [f"{k}={v}" for k, v in options.items()], sensor, sensor_opt,
@@ -327,28 +350,21 @@ def identify_cmd(
     current = None
     if believed is not None or table is not None:
         current = resolve_map(plant.driver_channels, believed, table, m.n_inputs, f"controller {controller!r}")
-    if pressure is not None and not math.isfinite(pressure):
-        raise InputError(f"--pressure = {pressure!r} is not finite")
-
     done = {"channels_started": 0}
+    bar = Progress(f"hw identify {controller}", plant.driver_channels, "channels")
 
     def progress(c, n):
         done["channels_started"] = c + 1
-        if sys.stderr.isatty() and not json:
-            sys.stderr.write(f"\rchannel {c + 1}/{n} ...")
-            sys.stderr.flush()
+        bar(c, n)
 
     try:
-        res = identify(plant, m, None if pressure is None else pressure * scale, settle=settle,
-                       current=current, progress=progress)
+        with bar:
+            res = identify(plant, m, None if pressure is None else pressure * scale, settle=settle,
+                           current=current, progress=progress)
     except BaseException as e:
-        if sys.stderr.isatty() and not json:
-            sys.stderr.write("\r" + " " * 24 + "\r")
         if json and done["channels_started"]:     # the device was driven: report what ran
             emit_json(stopped_report({"controller": controller, **done}, e))
         raise
-    if sys.stderr.isatty() and not json:
-        sys.stderr.write("\r" + " " * 24 + "\r")
     report = res.as_dict()
     report["controller"] = controller
     if current is not None:
@@ -369,24 +385,6 @@ def identify_cmd(
         typer.echo(f"softctl: error: no complete channel map; {out_path} not written", err=True)
     if not res.complete:
         raise typer.Exit(1)
-
-
-def _input_files(params, opt, sensor_opt) -> list:
-    """Files this command reads (never to be written): --params and option values naming files."""
-    from pathlib import Path
-
-    files = [params] if params else []
-    for item in list(opt or []) + list(sensor_opt or []):
-        v = item.split("=", 1)[-1].strip()
-        if v and Path(v).is_file():
-            files.append(v)
-    return files
-
-
-def _check_out(out, inputs, force):
-    from ..hardware.wiring import check_output_path
-
-    return check_output_path(out, inputs, force)
 
 
 def _write_wiring(path, res, controller: str, model: str):

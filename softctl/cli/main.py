@@ -28,9 +28,55 @@ from ..errors import SoftctlError
 
 app = typer.Typer(
     name="softctl", add_completion=False, no_args_is_help=True,
-    pretty_exceptions_enable=False,
+    pretty_exceptions_enable=False, rich_markup_mode=None,
     help="Model-based control and design of soft pneumatic arms.",
+    epilog="Bad input: one line on stderr, exit status 2. A request is refused before it starts when it "
+           "needs more than 2 GiB of memory (environment variable SOFTCTL_MEMORY_LIMIT), 1e9 model "
+           "evaluations or 1e5 NLP solves (README, section Limits).",
 )
+
+
+def _version(value: bool) -> None:
+    if value:
+        from .. import __version__
+
+        typer.echo(f"softctl {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", is_eager=True, callback=_version,
+                                 help="print the version and exit"),
+    verbose: int = typer.Option(0, "--verbose", "-v", count=True,
+                                help="log on stderr what the drivers and the safety layer do (reconnects, "
+                                     "retries, vents); -vv for more"),
+) -> None:
+    """Model-based control and design of soft pneumatic arms."""
+    configure_logging(verbose)
+
+
+def configure_logging(verbosity: int) -> None:
+    """Operator messages of the ``softctl`` loggers on stderr: quiet by default (warnings
+    only), ``-v`` info (reconnects, retries, vents), ``-vv`` debug."""
+    import logging
+
+    class Handler(logging.Handler):
+        def emit(self, record):
+            try:
+                sys.stderr.write(self.format(record) + "\n")
+                sys.stderr.flush()
+            except Exception:  # noqa: BLE001 - logging must never end a run
+                self.handleError(record)
+
+    logger = logging.getLogger("softctl")
+    for h in [h for h in logger.handlers if getattr(h, "_softctl_cli", False)]:
+        logger.removeHandler(h)
+    handler = Handler()
+    handler._softctl_cli = True
+    handler.setFormatter(logging.Formatter("softctl: %(levelname)s: %(message)s"))
+    logger.addHandler(handler)
+    logger.setLevel(logging.WARNING if verbosity <= 0 else logging.INFO if verbosity == 1 else logging.DEBUG)
 
 
 def _register() -> None:
@@ -115,7 +161,8 @@ def describe_failure(e: BaseException, ce=None) -> tuple[int, str | None]:
     if isinstance(e, SoftctlError):
         return 2, f"softctl: error: {e}{where}"
     if ce is not None and isinstance(e, ce.ClickException):
-        return 2, f"softctl: error: {e.format_message()}"
+        # typer's validation (pydantic) prefixes its messages with "Value error, "
+        return 2, f"softctl: error: {e.format_message().replace('Value error, ', '')}"
     if isinstance(e, OSError):
         name = f"{e.filename}: " if getattr(e, "filename", None) else ""
         return 2, f"softctl: error: {name}{e.strerror or e}{where}"

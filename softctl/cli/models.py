@@ -6,7 +6,18 @@ from typing import List, Optional
 import numpy as np
 import typer
 
-from .common import emit_json, load_model, parse_floats
+from ..io import PLOT_SUFFIXES
+from ..models import MODELS
+from ..units import PRESSURE_UNITS
+from .common import check_outputs, choice, emit_json, load_arm, no_effect, number, parse_floats
+
+#: model names of the commands that take any model
+ModelName = choice(MODELS)
+Unit = choice(PRESSURE_UNITS)
+PayloadModel = choice(("exact", "approx"))
+#: points a workspace plot shows at most (a random subset of the samples beyond it: a 3-D
+#: scatter of a million points takes minutes and gigabytes to draw)
+PLOT_POINTS = 50_000
 
 
 def register(app: typer.Typer) -> None:
@@ -53,48 +64,34 @@ def _chain_format(doc: str, json: bool) -> None:
     typer.echo(f"    segment models: {', '.join(KINDS)} (their parameters as listed here)")
 
 
-def _load(model: str, param, params, chain):
-    """The model of a command: ``--chain FILE`` for ``chain``, else ``--params``/``--param``."""
-    from ..errors import ParameterError
-
-    if model != "chain":
-        if chain is not None:
-            raise ParameterError(f"--chain is for the model name 'chain', not {model!r}")
-        return load_model(model, param, params)
-    if chain is None:
-        raise ParameterError("model 'chain' needs --chain FILE.toml (the chain file; see softctl models)")
-    if params is not None:
-        raise ParameterError("--params is for single models; a chain's parameters are in its --chain file")
-    from ..models.chain import Chain
-
-    m = Chain.from_file(chain)
-    if param:
-        m = Chain(m.params.with_strings(param))
-    return m
-
-
 def pose_cmd(
-    model: str = typer.Argument(..., help="extensa, foldable, manipulator, module or chain"),
+    model: ModelName = typer.Argument(..., help="the arm's model (softctl models)"),
     pressures: Optional[str] = typer.Option(None, "--pressures", help="comma-separated, one per channel"),
     input: Optional[str] = typer.Option(None, "--input", help="CSV file, one row of pressures per line"),
-    unit: str = typer.Option("Pa", "--unit", help="Pa, kPa, bar, mbar or MPa"),
+    unit: Unit = typer.Option("Pa", "--unit", help="unit of the pressures (output is SI)"),
     payload: Optional[float] = typer.Option(None, "--payload",
                                             help="payload at the end plate / chain tip, kg (extensa, chain)"),
-    payload_model: str = typer.Option("exact", "--payload-model", help="exact (eq. 19) or approx (eqs. 20-21)"),
+    payload_model: Optional[PayloadModel] = typer.Option(
+        None, "--payload-model", help="exact (eq. 19, the default) or approx (eqs. 20-21); extensa with --payload"),
     param: Optional[List[str]] = typer.Option(None, "--param", help="NAME=VALUE (SI), repeatable"),
     params: Optional[str] = typer.Option(None, "--params", help="parameter file (TOML)"),
     chain: Optional[str] = typer.Option(None, "--chain", help="chain file (TOML) for the model 'chain'"),
     json: bool = typer.Option(False, "--json", help="one JSON object per line"),
 ):
     """Pose and tip for given channel pressures (SI output)."""
+    from ..budget import check_file
     from ..errors import InputError, ParameterError
     from ..io import read_numeric_csv
     from ..units import pressure_scale
 
-    m = _load(model, param, params, chain)
-    scale = pressure_scale(unit)
     if (pressures is None) == (input is None):
         raise InputError("give exactly one of --pressures or --input")
+    if payload is not None:
+        payload = number("--payload", payload, lo=0.0, unit="kg")
+    if input is not None:
+        check_file(input, "--input")
+    m = load_arm(model, param, params, chain)
+    scale = pressure_scale(unit)
     if pressures is not None:
         P = parse_floats(pressures, "--pressures")[None, :]
         if P.shape[1] != m.n_inputs:
@@ -103,11 +100,18 @@ def pose_cmd(
     else:
         P, _ = read_numeric_csv(input, n_cols=m.n_inputs)
     P = P * scale
-    if payload and not m.supports_payload:
-        raise ParameterError(f"--payload is modelled only for extensa and chains, not {model}")
     kw = {}
-    if m.supports_payload:
-        kw["payload_model"] = payload_model
+    if not m.supports_payload:
+        if payload:
+            raise ParameterError(f"--payload is modelled only for extensa and chains, not {model}")
+        if payload is not None:
+            no_effect("--payload", f"{model} has no payload term")
+        if payload_model is not None:
+            no_effect("--payload-model", f"{model} has no payload term")
+    else:
+        if payload_model is not None and not payload and model != "chain":
+            no_effect("--payload-model", "without a payload the exact and approximate models agree")
+        kw["payload_model"] = payload_model or "exact"
         if payload is not None or model != "chain":     # a chain file's payload is the default
             kw["payload"] = 0.0 if payload is None else payload
     for rec in m.pose_records(P, **kw):
@@ -117,66 +121,124 @@ def pose_cmd(
             typer.echo(_human_chain(rec) if model == "chain" else _human(rec))
 
 
+def _num(v: float, digits: int = 4) -> str:
+    """``v`` to ``digits`` decimals, never "-0.0000"."""
+    return f"{round(float(v), digits) + 0.0:.{digits}f}"
+
+
+def _vec(v, digits: int = 4) -> str:
+    return "[" + ", ".join(_num(x, digits) for x in v) + "]"
+
+
 def _human_chain(rec: dict) -> str:
-    lines = [f"tip=[{', '.join(f'{x:.4f}' for x in rec['tip'])}] m  payload={rec['payload']:.4g} kg  "
+    lines = [f"tip={_vec(rec['tip'])} m  payload={rec['payload']:.4g} kg  "
              f"within_limits={rec['within_limits']}"]
     for s in rec["segments"]:
         if s["model"] == "extensa":
-            pose = (f"alpha={np.degrees(s['alpha']):.2f} deg beta={np.degrees(s['beta']):.2f} deg "
-                    f"length={s['length']:.4f} m")
+            pose = (f"alpha={_num(np.degrees(s['alpha']), 2)} deg beta={_num(np.degrees(s['beta']), 2)} deg "
+                    f"length={_num(s['length'])} m")
         elif s["model"] == "foldable":
-            pose = f"tilt={np.degrees(s['tilt']):.2f} deg bend_direction={np.degrees(s['bend_direction']):.2f} deg"
+            pose = (f"tilt={_num(np.degrees(s['tilt']), 2)} deg "
+                    f"bend_direction={_num(np.degrees(s['bend_direction']), 2)} deg")
         else:
-            pose = (f"l={s['length']:.4f} m kappa={s['kappa']:.3f} 1/m phi={np.degrees(s['phi']):.1f} deg")
+            pose = f"l={_num(s['length'])} m kappa={_num(s['kappa'], 3)} 1/m phi={_num(np.degrees(s['phi']), 1)} deg"
         load = s["load"]
-        lines.append(f"  segment {s['segment']} ({s['model']}): {pose}  end=[{', '.join(f'{x:.4f}' for x in s['tip'])}] m"
-                     f"  load {load['force']:.3f} N, [{load['moment'][0]:.3f}, {load['moment'][1]:.3f}] N m")
+        lines.append(f"  segment {s['segment']} ({s['model']}): {pose}  end={_vec(s['tip'])} m"
+                     f"  load {_num(load['force'], 3)} N, {_vec(load['moment'][:2], 3)} N m")
     for v in rec["violations"]:
         lines.append(f"  outside limits: {v}")
     return "\n".join(lines)
 
 
+#: units of the pose fields in human output (angles also in deg); JSON stays SI
+_ANGLES = ("alpha", "beta", "bend_direction", "phi", "theta", "tilt")
+_UNITS = {"length": "m", "tip": "m", "tip_world": "m", "grasp_point": "m", "channel_lengths": "m",
+          "bellows_lengths": "m", "bend": "rad", "kappa": "1/m", "gripper_pressure": "Pa",
+          "gripper_closure": "(1 = closed)", "payload": "kg", "margin": "m^2"}
+
+
 def _human(rec: dict) -> str:
     parts = []
     for k, v in rec.items():
+        unit = _UNITS.get(k, "")
+        tail = f" {unit}" if unit else ""
         if k == "backbone":
             parts.append(f"backbone={len(v)} points")
         elif k == "segments":
             parts.append("segments=[" + "; ".join(
-                f"l={s['length']:.4f} m kappa={s['kappa']:.3f} 1/m phi={np.degrees(s['phi']):.1f} deg"
+                f"l={_num(s['length'])} m kappa={_num(s['kappa'], 3)} 1/m phi={_num(np.degrees(s['phi']), 1)} deg"
                 for s in v) + "]")
         elif isinstance(v, list):
-            parts.append(f"{k}=[{', '.join(f'{x:.4f}' for x in v)}]")
+            parts.append(f"{k}={_vec(v)}{tail}")
         elif isinstance(v, bool):
             parts.append(f"{k}={v}")
-        elif k in ("alpha", "beta", "bend_direction"):
-            parts.append(f"{k}={v:.4f} rad ({np.degrees(v):.2f} deg)")
+        elif k in _ANGLES:
+            parts.append(f"{k}={_num(v)} rad ({_num(np.degrees(v), 2)} deg)")
+        elif isinstance(v, (int, float)):
+            parts.append(f"{k}={_num(v)}{tail}")
         else:
-            parts.append(f"{k}={v:.4f}")
+            parts.append(f"{k}={v}")
     return "  ".join(parts)
 
 
 def workspace_cmd(
-    model: str = typer.Argument(..., help="extensa, foldable, manipulator, module or chain"),
-    samples: int = typer.Option(2000, "--samples", help="random pressure samples"),
-    seed: int = typer.Option(0, "--seed", help="random seed"),
-    plot: Optional[str] = typer.Option(None, "--plot", help="write a PNG (3-D view and x-y projection)"),
+    model: ModelName = typer.Argument(..., help="the arm's model (softctl models)"),
+    samples: int = typer.Option(2000, "--samples", help="pressure samples in all (the corners of the pressure "
+                                "box among them when they are at most half); up to the memory limit"),
+    seed: int = typer.Option(0, "--seed", help="random seed (>= 0)"),
+    plot: Optional[str] = typer.Option(None, "--plot", help="write a figure (.png, .pdf or .svg): 3-D view and "
+                                       "x-y projection"),
+    force: bool = typer.Option(False, "--force", help="replace an existing --plot file"),
     param: Optional[List[str]] = typer.Option(None, "--param", help="NAME=VALUE (SI), repeatable"),
     params: Optional[str] = typer.Option(None, "--params", help="parameter file (TOML)"),
     chain: Optional[str] = typer.Option(None, "--chain", help="chain file (TOML) for the model 'chain'"),
     json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
 ):
-    """Sampled tip workspace: bounding box, reach, and a plot."""
-    m = _load(model, param, params, chain)
-    ws = m.sample_workspace(samples, seed=seed)
+    """Sampled tip workspace: bounding box, reach, and a plot.
+
+    --samples N gives N samples: the 2^n corners of the pressure box (n channels, n <= 10,
+    when they are at most half of N) and uniform random pressures. A chain leaves out the
+    samples in which it has no equilibrium, and says how many.
+    """
+    from ..budget import check_workspace
+    from ..errors import InputError
+
+    if samples < 1:
+        raise InputError(f"--samples {samples} must be >= 1")
+    if seed < 0:
+        raise InputError(f"--seed {seed} must be >= 0")
+    outputs = check_outputs([("--plot", plot, PLOT_SUFFIXES)], [params, chain], force)
+    m = load_arm(model, param, params, chain)
+    n = m.n_inputs
+    samples = check_workspace(n, samples)
+    corners = 2 ** n if n <= 10 and 2 ** n <= samples // 2 else 0
+    ws = m.sample_workspace(samples - corners, seed=seed, include_corners=corners > 0)
     if plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        shown = ws
+        if ws.tips.shape[0] > PLOT_POINTS:
+            from ..workspace import Workspace
+
+            pick = np.random.default_rng(seed).choice(ws.tips.shape[0], PLOT_POINTS, replace=False)
+            shown = Workspace(ws.model, ws.pressures[pick], ws.tips[pick])
+        title = (f"{model}: {ws.tips.shape[0]} samples" if shown is ws
+                 else f"{model}: {PLOT_POINTS} of {ws.tips.shape[0]} samples shown")
         overlay = getattr(m, "workspace_overlay", None)
         if overlay is not None:
             xy, label = overlay()
-            ws.plot(plot, overlay_xy=xy, overlay_label=label)
+            fig = shown.plot(None, overlay_xy=xy, overlay_label=label, title=title)
         else:
-            ws.plot(plot)
+            fig = shown.plot(None, title=title)
+        from ..io import save_figure
+        import matplotlib.pyplot as plt
+
+        save_figure(fig, outputs["--plot"])
+        plt.close(fig)
     s = ws.summary()
+    s["requested"] = samples
+    s["corner_samples"] = corners
     if model == "chain":
         p = m.params
         s["base"] = {"orientation": p.orientation if isinstance(p.orientation, str) else p.rotation.tolist(),
@@ -186,17 +248,19 @@ def workspace_cmd(
         s["plot"] = plot
     if json:
         emit_json(s)
-    else:
-        lo, hi = s["bbox"]["min"], s["bbox"]["max"]
-        typer.echo(f"{model}: {s['samples']} samples")
-        for i, ax in enumerate("xyz"):
-            typer.echo(f"  {ax}: [{lo[i]:+.4f}, {hi[i]:+.4f}] m")
-        typer.echo(f"  max reach {s['max_reach_m']:.4f} m, max lateral {s['max_lateral_m']:.4f} m")
-        if model == "chain":
-            b = s["base"]
-            typer.echo(f"  base {b['orientation']}, gravity {b['gravity']:g} m/s^2, payload {b['payload']:g} kg "
-                       "(tips in the base frame)")
-            if s["no_equilibrium"]:
-                typer.echo(f"  {s['no_equilibrium']} samples left out: no equilibrium (the chain buckles)")
-        if plot:
-            typer.echo(f"  plot written to {plot}")
+        return
+    lo, hi = s["bbox"]["min"], s["bbox"]["max"]
+    kind = f" ({corners} corners of the pressure box, {samples - corners} random)" if corners else " (random)"
+    typer.echo(f"{model}: {s['samples']} samples{kind}")
+    if s["samples"] != samples:
+        typer.echo(f"  {samples} asked for; {samples - s['samples']} left out: no equilibrium (the chain "
+                   "buckles under its weight there)")
+    for i, ax in enumerate("xyz"):
+        typer.echo(f"  {ax}: [{round(lo[i], 4) + 0.0:+.4f}, {round(hi[i], 4) + 0.0:+.4f}] m")
+    typer.echo(f"  max reach {s['max_reach_m']:.4f} m, max lateral {s['max_lateral_m']:.4f} m")
+    if model == "chain":
+        b = s["base"]
+        typer.echo(f"  base {b['orientation']}, gravity {b['gravity']:g} m/s^2, payload {b['payload']:g} kg "
+                   "(tips in the base frame)")
+    if plot:
+        typer.echo(f"  plot written to {plot}")

@@ -6,8 +6,21 @@ from typing import List, Optional
 
 import typer
 
-from .common import emit_json, load_model, parse_kv
-from .hw import SAFETY_HELP
+from ..io import PLOT_SUFFIXES
+from .common import (check_outputs, choice, emit_json, load_arm, no_duplicates, no_effect, number,
+                     option_files, parse_kv, warn)
+from .hw import SAFETY_HELP, SENSOR_HEALTH_HELP
+
+#: models ``track`` drives (every model with a tip; a chain with --chain)
+TRACK_MODELS = ("extensa", "foldable", "manipulator", "module", "chain")
+#: ``softctl.control.mpc.CONTROLLERS`` and ``BACKENDS`` (not imported here: the CLI starts light;
+#: tests/test_cli_track.py checks they agree)
+SOLVERS = ("rti", "ipopt")
+BACKENDS = ("python", "c")
+#: extensions of ``--log`` (``softctl.loop.LOG_SUFFIXES``)
+LOG_SUFFIXES = (".csv", ".parquet", ".pq", ".mcap")
+#: samples of the trajectory the workspace check solves at most (a coarser grid on long runs)
+WORKSPACE_CHECK_SAMPLES = 20_000
 
 
 def register(app: typer.Typer) -> None:
@@ -15,133 +28,130 @@ def register(app: typer.Typer) -> None:
 
 
 def track_cmd(
-    model: str = typer.Argument(..., help="extensa, foldable or manipulator"),
+    model: choice(TRACK_MODELS) = typer.Argument(..., help="the arm's model (a chain with --chain)"),
     trajectory: str = typer.Option("figure8", "--trajectory",
-                                   help="figure8, circle, step, or a CSV file t,x,y,z / t,alpha,beta,length"),
+                                   help="figure8, circle, step (each from the rest pose, a smooth approach "
+                                        "first), or a CSV file t,x,y,z / t,alpha,beta,length"),
     duration: Optional[float] = typer.Option(None, "--duration", help="s (default: 10 s, or the file's)"),
-    rate: float = typer.Option(50.0, "--rate", help="loop rate, Hz"),
-    horizon: int = typer.Option(20, "--horizon", help="MPC horizon, steps"),
-    solver: str = typer.Option("rti", "--solver", help="rti (OSQP) or ipopt"),
-    controller: str = typer.Option("sim", "--controller", help="pressure-controller plug-in"),
+    rate: float = typer.Option(50.0, "--rate", help="loop rate, Hz (50-1000)"),
+    horizon: int = typer.Option(20, "--horizon", help="MPC horizon, steps (2-2000)"),
+    solver: choice(SOLVERS) = typer.Option("rti", "--solver",
+                                           help="rti (one QP per step: DAQP or OSQP) or ipopt (full NMPC)"),
+    controller: str = typer.Option("sim", "--controller", help="pressure-controller plug-in (softctl hw list)"),
     opt: Optional[List[str]] = typer.Option(None, "--opt", help="controller option KEY=VALUE"),
     sensor: Optional[List[str]] = typer.Option(None, "--sensor", help="sensor plug-in, repeatable"),
     sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt",
                                                    help="sensor option [NAME.]KEY=VALUE"),
     safety: Optional[List[str]] = typer.Option(None, "--safety", help=SAFETY_HELP),
-    payload: float = typer.Option(0.0, "--payload", help="payload the controller assumes, kg"),
+    payload: float = typer.Option(0.0, "--payload", help="payload the controller assumes, kg (extensa, chain)"),
     estimate_payload: bool = typer.Option(False, "--estimate-payload",
                                           help="estimate the payload with the EKF (pressures + the --sensor "
                                                "values) and give it to the MPC; --payload is its start value"),
     log: Optional[str] = typer.Option(None, "--log", help="log file (.csv, .parquet or .mcap)"),
     plot: Optional[str] = typer.Option(None, "--plot", help="write a figure (.png, .pdf or .svg)"),
     force: bool = typer.Option(False, "--force", help="replace existing --log / --plot files"),
-    sensor_health: Optional[List[str]] = typer.Option(
-        None, "--sensor-health", help="sensor fault detection KEY=VALUE: silent_time (s, default 0.5), "
-        "stuck_time (s, 2), stuck_motion (Pa, 20e3)"),
+    sensor_health: Optional[List[str]] = typer.Option(None, "--sensor-health", help=SENSOR_HEALTH_HELP),
     realtime: bool = typer.Option(False, "--realtime", help="run the simulated rig at wall-clock time"),
     param: Optional[List[str]] = typer.Option(None, "--param", help="model parameter NAME=VALUE (SI)"),
     params: Optional[str] = typer.Option(None, "--params", help="model parameter file (TOML); its [wiring] "
                                          "table is the channel map"),
+    chain: Optional[str] = typer.Option(None, "--chain", help="chain file (TOML) for the model 'chain'"),
     json: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
-    backend: str = typer.Option("python", "--backend",
-                                help="RTI step in python (QP: DAQP or OSQP) or c (the generated C library; "
-                                     "needs a C compiler)"),
+    backend: choice(BACKENDS) = typer.Option(
+        "python", "--backend", help="RTI step in python (QP: DAQP or OSQP) or c (the generated C library; "
+                                    "needs a C compiler)"),
 ):
     """Track a tip trajectory with the MPC; prints RMS/max tip error and solve times.
 
     A driver with more channels than the model has inputs needs a channel map:
-    ``--opt channel_map=3,4,1,2,6,5`` (1-based driver channel of bellows 1, 2, ...) or a
-    [wiring] table in ``--params`` (``softctl hw identify --out`` writes one).
+    --opt channel_map=3,4,1,2,6,5 (1-based driver channel of bellows 1, 2, ...) or a
+    [wiring] table in --params (softctl hw identify --out writes one).
+
+    Every input is checked before anything runs; a run is refused when it needs more
+    memory or work than the limits allow (README, section Limits). In simulated time a
+    slow controller step never ends the run: late steps are counted and the summary says
+    when the controller could not keep up with real time (against the wall clock, with
+    --realtime or on hardware, a step later than the watchdog period is a fault).
 
     A run stopped early (a fault, SIGINT/SIGTERM/SIGHUP, a failed vent) still writes its
-    summary, ``--json`` and ``--plot`` for the steps that ran, then exits with one line on
+    summary, --json and --plot for the steps that ran, then exits with one line on
     stderr (2 on a fault, 128 + the signal, 3 when venting failed).
     """
-    from ..control.mpc import CONTROLLERS, MPCSettings
-    from ..models.base import check_payload
-    from ..control.trajectory import load
-    from ..control.tracking import run_tracking
+    from ..budget import check_horizon
+    from ..control.mpc import MPCSettings
+    from ..control.trajectory import BUILTINS, load
+    from ..control.tracking import check_request, run_tracking
     from ..control.workspace_check import check_trajectory
-    from ..errors import InputError, UnknownNameError
+    from ..errors import InputError
+    from ..hardware.plant import check_rate
+    from ..loop import log_format
+    from ..progress import Progress
     from .hw import safety_from_cli, sensor_options, wiring_from_cli
 
+    rate = check_rate(rate)
+    horizon = check_horizon(horizon, "--horizon")
+    if duration is not None:
+        duration = number("--duration", duration, lo=0.0, lo_open=True, unit="s")
+    payload = number("--payload", payload, lo=0.0, unit="kg")
     safety_cfg = safety_from_cli(safety)
-    outputs = check_outputs(log, plot, force, [trajectory, params, *_option_files(opt, sensor_opt)])
+    outputs = check_outputs([("--log", log, LOG_SUFFIXES), ("--plot", plot, PLOT_SUFFIXES)],
+                            [trajectory, params, chain, *option_files(opt, sensor_opt)], force)
+    if outputs["--log"] is not None:
+        log_format(outputs["--log"])              # pyarrow / mcap installed?
     health = _health(sensor_health)
-    m = load_model(model, param, params)        # with a [correction] table: the calibrated model
-    if solver not in CONTROLLERS:
-        raise UnknownNameError(f"unknown --solver {solver!r}; available: {', '.join(CONTROLLERS)}")
-    if not (rate > 0):
-        raise InputError(f"--rate {rate!r} must be > 0 Hz")
-    payload = check_payload(payload)
+    sensors = sensor_options(no_duplicates("--sensor", sensor), sensor_opt)
+    if backend != "python" and solver != "rti":
+        raise InputError(f"--backend {backend} is a backend of the RTI controller; --solver {solver} has "
+                         "none (give --solver rti, or leave --backend out)")
+    m = load_arm(model, param, params, chain)        # with a [correction] table: the calibrated model
+    supports_payload = getattr(m, "supports_payload", False)
+    if payload > 0 and not supports_payload:
+        raise InputError(f"--payload {payload:g} kg: {model} has no payload term (only extensa and chains)")
+    if estimate_payload and not supports_payload:
+        raise InputError(f"--estimate-payload needs a model with a payload (extensa), not {model}")
+    if realtime and controller != "sim":
+        no_effect("--realtime", f"controller {controller!r} runs against the wall clock anyway")
+    if sensor_health and not sensor:
+        no_effect("--sensor-health", "no --sensor is given")
     dt = 1.0 / rate
-    traj = load(trajectory, m, duration=duration, dt=dt)
-    report = check_trajectory(m, traj, payload=payload, dt=dt)
-    if not report.inside:
-        typer.echo(f"softctl: warning: {report.message()}", err=True)
     settings = MPCSettings(dt=dt, horizon=horizon, tau=0.1, dead_time=0.01, rate_max=1e6 * dt)
-    sensors = sensor_options(list(sensor or []), sensor_opt)
+    if trajectory in BUILTINS:                       # before its samples are built
+        check_request(m, rate, duration if duration is not None else 10.0, settings)
+    traj = load(trajectory, m, duration=duration, dt=dt)
+    steps = check_request(m, rate, duration if duration is not None else max(traj.duration, dt), settings)
+    check_dt = max(dt, traj.duration / WORKSPACE_CHECK_SAMPLES)
+    report = check_trajectory(m, traj, payload=payload, dt=check_dt)
+    if not report.inside:
+        warn(report.message())
     estimator = None
     if estimate_payload:
         from ..estimation.ekf import PayloadEKF
 
-        if not getattr(m, "supports_payload", False):
-            raise InputError(f"--estimate-payload needs a model with a payload (extensa), not {model}")
         estimator = lambda plant: PayloadEKF.for_plant(m, plant, payload=payload)   # noqa: E731
     mpc = None
     if backend != "python":
-        from ..control.mpc import BACKENDS, make_controller
+        from ..control.mpc import make_controller
 
-        if backend not in BACKENDS or solver != "rti":
-            raise InputError(f"--backend {backend!r}: allowed python, or c with --solver rti")
         mpc = make_controller(m, solver, settings, backend=backend)
+    args = (report, outputs, estimate_payload, json, model, trajectory, rate, solver, realtime, backend)
+    bar = Progress(f"tracking {trajectory}", steps, "steps")
     try:
-        res = run_tracking(m, traj, solver=solver, settings=settings, controller=controller, mpc=mpc,
-                           options=parse_kv(opt), sensors=sensors, rate=rate, duration=duration,
-                           payload=payload, log=outputs["log"], realtime=True if realtime else None,
-                           check_workspace=False, label=f"{model} {solver} {trajectory}",
-                           estimator=estimator, channel_map=wiring_from_cli(params), notify=_warn,
-                           health=health, overwrite=force, safety=safety_cfg)
+        with bar:
+            res = run_tracking(m, traj, solver=solver, settings=settings, controller=controller, mpc=mpc,
+                               options=parse_kv(opt), sensors=sensors, rate=rate, duration=duration,
+                               payload=payload, log=outputs["--log"], realtime=True if realtime else None,
+                               check_workspace=False, label=f"{model} {solver} {trajectory}",
+                               estimator=estimator, channel_map=wiring_from_cli(params), notify=warn,
+                               health=health, overwrite=force, safety=safety_cfg, progress=bar)
     except BaseException as e:
         partial = getattr(e, "tracking_result", None)
         if partial is not None:             # the run started: report what ran, then stop
             try:
-                _report(partial, report, outputs, estimate_payload, json, model, trajectory, rate, solver,
-                        realtime, backend)
+                _report(partial, *args)
             except Exception:  # noqa: BLE001 - what ended the run is what the exit says
                 pass
         raise
-    _report(res, report, outputs, estimate_payload, json, model, trajectory, rate, solver, realtime, backend)
-
-
-def check_outputs(log, plot, force: bool, inputs) -> dict:
-    """``--log`` and ``--plot`` checked before any work (:func:`softctl.io.check_output_path`):
-    extension, folder, never an input or each other, existing files only with ``--force``."""
-    from ..io import PLOT_SUFFIXES, check_output_path
-    from ..loop import LOG_SUFFIXES, log_format
-
-    out = {"log": None, "plot": None}
-    if log:
-        out["log"] = check_output_path(log, inputs, force, what="--log", suffixes=tuple(LOG_SUFFIXES),
-                                       others=[plot])
-        log_format(out["log"])              # pyarrow / mcap installed?
-    if plot:
-        out["plot"] = check_output_path(plot, inputs, force, what="--plot", suffixes=PLOT_SUFFIXES,
-                                        others=[log])
-    return out
-
-
-def _option_files(*items) -> list:
-    """Values of ``--opt`` / ``--sensor-opt`` items that name existing files (inputs: never written)."""
-    from pathlib import Path
-
-    files = []
-    for group in items:
-        for item in group or []:
-            v = item.split("=", 1)[-1].strip()
-            if v and Path(v).is_file():
-                files.append(v)
-    return files
+    _report(res, *args)
 
 
 def _health(items):
@@ -154,7 +164,7 @@ def _report(res, report, outputs, estimate_payload, json, model, trajectory, rat
             realtime: bool = False, backend: str = "python") -> None:
     """Summary, ``--json`` and ``--plot`` of a run (complete or stopped early)."""
     object.__setattr__(res, "workspace", report)
-    plot, log = outputs["plot"], outputs["log"]
+    plot, log = outputs["--plot"], outputs["--log"]
     if plot and res.t.size:
         res.plot(plot)
     s = res.summary()
@@ -174,21 +184,29 @@ def _report(res, report, outputs, estimate_payload, json, model, trajectory, rat
     if res.channel_map is not None:
         typer.echo(f"  channel map: {res.channel_map.describe()}")
     typer.echo(f"  {report.message()}")
-    typer.echo(f"  tip error: RMS {s['rms_tip_error_m'] * 1e3:.3f} mm, max {s['max_tip_error_m'] * 1e3:.3f} mm")
-    rms1, max1 = res.settled_error(1.0)
-    if math.isfinite(rms1):
-        typer.echo(f"  after the first second (the arm starts at rest): RMS {rms1 * 1e3:.3f} mm, "
-                   f"max {max1 * 1e3:.3f} mm")
+    if math.isfinite(s["rms_tip_error_m"]):
+        typer.echo(f"  tip error: RMS {s['rms_tip_error_m'] * 1e3:.3f} mm, max {s['max_tip_error_m'] * 1e3:.3f} mm")
+    else:
+        typer.echo("  tip error: unknown (no tip sensor: add a tip tracker, e.g. --sensor sim-tip on the rig)")
+    from ..control.trajectory import BUILTINS
+
+    rms1, max1 = res.settled_error(1.0) if res.t.size else (math.nan, math.nan)
+    if trajectory not in BUILTINS and math.isfinite(rms1):
+        typer.echo(f"  after the first second (the arm starts at rest, the file may start elsewhere): "
+                   f"RMS {rms1 * 1e3:.3f} mm, max {max1 * 1e3:.3f} mm")
     sm = s["solve_ms"]
     typer.echo(f"  solve time: median {sm['median']:.3f} ms, p95 {sm['p95']:.3f}, p99 {sm['p99']:.3f}, "
                f"max {sm['max']:.3f} ms")
     typer.echo(f"  fallbacks {s['fallbacks']}, constraint violations {s['constraint_violations']}")
+    note = res.run.real_time_note() if res.run is not None else None
+    if note and not realtime:
+        typer.echo(f"  {note}")
     if realtime:
         r = s["realtime"]
         typer.echo(f"  real time at {rate:g} Hz ({backend} backend): deadline misses {r['deadline_misses']} "
                    f"({100 * r['miss_rate']:.2f} %), period p50 {r['period_ms']['p50']:.3f} ms, "
                    f"p99 {r['period_ms']['p99']:.3f} ms, max {r['period_ms']['max']:.3f} ms")
-    if estimate_payload:
+    if estimate_payload and math.isfinite(s["payload_estimate_kg"]):
         typer.echo(f"  payload estimate at the end: {s['payload_estimate_kg']:.3f} kg "
                    f"(2 sigma {2 * s['payload_std_kg']:.3f} kg)")
     if s.get("sensor_rejects"):
@@ -198,11 +216,6 @@ def _report(res, report, outputs, estimate_payload, json, model, trajectory, rat
         typer.echo(f"  log written to {log}")
     if plot and res.t.size:
         typer.echo(f"  plot written to {plot}")
-
-
-def _warn(msg: str) -> None:
-    """A notice of the run (an unused measurement, an estimate at its bound): one line on stderr."""
-    typer.echo(f"softctl: warning: {' '.join(msg.split())}", err=True)
 
 
 def _realtime_summary(res, dt: float) -> dict:

@@ -133,6 +133,7 @@ class TrackingResult:
             "channel_map": self.channel_map.as_dict() if self.channel_map is not None else None,
             "unused_measurements": list(self.unused_measurements),
             "fault": self.fault,
+            **(self.run.timing_summary() if self.run is not None else {}),
             **(self.run.stop_summary() if self.run is not None else {}),
         }
 
@@ -227,12 +228,52 @@ class OpenLoopInverse:
         return self.u.copy()
 
 
+#: bytes a tracking run keeps per step beyond the loop's recorded columns: the result's
+#: arrays (t, wall, ref, tip, commands, solve time, payload and its std: 10 + n float64), the
+#: trajectory's samples at the loop rate (t, tip, pose: 7 float64) and the workspace check's
+#: copy of them (7 more)
+TRACKING_BYTES_PER_STEP = 8 * (10 + 7 + 7)
+
+
+def check_request(model, rate: float, duration: float, settings: MPCSettings | None = None,
+                  what: str = "a tracking run") -> int:
+    """The steps of a tracking run of ``duration`` s at ``rate`` Hz, checked before anything is
+    built: the rate (50-1000 Hz), the MPC's horizon, the memory of the run loop's and the
+    result's arrays, of the trajectory's samples and of the MPC's set-up, and the work
+    (steps x horizon model evaluations) against :mod:`softctl.budget`'s limits.
+
+    Returns the number of steps; raises :class:`~softctl.errors.InputError` /
+    :class:`~softctl.errors.LimitError` naming the figure and the limit.
+    """
+    from ..budget import check_count, check_horizon, check_mpc, loop_bytes_per_step
+    from ..hardware.plant import check_rate
+
+    rate = check_rate(rate)
+    d = float(duration)
+    if not (math.isfinite(d) and d > 0):
+        raise InputError(f"duration = {duration!r} s must be finite and > 0")
+    n = model.n_inputs
+    if settings is None:
+        settings = MPCSettings(dt=1.0 / rate)
+    horizon = check_horizon(settings.horizon)
+    per_step = loop_bytes_per_step(recorded_columns(n)) + TRACKING_BYTES_PER_STEP + 8 * n
+    count = d * rate
+    steps = check_count(f"{what} of {d:g} s at {rate:g} Hz", round(count) if math.isfinite(count) else count,
+                        "steps", bytes_each=per_step, work_each=horizon)
+    if steps < 1:
+        raise InputError(f"duration = {d:g} s is shorter than one step ({1.0 / rate:g} s at {rate:g} Hz)")
+    knots = settings.knot_list()
+    delay = int(math.ceil(settings.dead_time * rate)) + 1
+    check_mpc(n, horizon, horizon if knots is None else len(knots), delay, steps)
+    return steps
+
+
 def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSettings | None = None,
                  controller: str | object = "sim", options: dict | None = None, sensors=(),
                  rate: float = 50.0, duration: float | None = None, payload: float = 0.0,
                  estimator=None, log=None, realtime: bool | None = None, safety=None,
                  check_workspace: bool = True, mpc=None, label: str = "", channel_map=None,
-                 notify=None, health=None, overwrite: bool = True) -> TrackingResult:
+                 notify=None, health=None, overwrite: bool = True, progress=None) -> TrackingResult:
     """Track ``trajectory`` with the MPC on a plant through the run loop.
 
     Parameters
@@ -260,6 +301,8 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
         default: :func:`warnings.warn`
     health : :class:`~softctl.hardware.plant.SensorHealth` of the plant (default: its defaults)
     overwrite : replace an existing ``log`` file (False: refuse it)
+    progress : ``progress(steps done, steps)`` after every step (e.g. a
+        :class:`softctl.progress.Progress`)
 
     Raises
     ------
@@ -272,12 +315,17 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
     from ..loop import run_loop
     from .workspace_check import check_trajectory
 
-    dt = 1.0 / float(rate)
+    from ..hardware.plant import check_rate
+
+    dt = 1.0 / check_rate(rate)
     if settings is None:
         settings = MPCSettings(dt=dt, tau=0.1, dead_time=0.01, rate_max=1e6 * dt)
     elif abs(settings.dt - dt) > 1e-12:
         raise ParameterError(f"MPC dt = {settings.dt} s does not match the loop rate {rate} Hz "
                              f"(dt = {dt} s)")
+    dur = float(duration) if duration is not None else max(trajectory.duration, dt)
+    steps = check_request(model, rate, dur, settings if mpc is None else
+                          getattr(mpc, "settings", settings))
     report = check_trajectory(model, trajectory, payload=payload) if check_workspace else None
     opts = dict(options or {})
     if controller == "sim":
@@ -301,8 +349,6 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
     est = estimator if estimator is not None else PassThrough(payload)
     if not hasattr(est, "make_step") and callable(est):
         est = est(plant)
-    dur = float(duration) if duration is not None else max(trajectory.duration, dt)
-    steps = max(1, int(round(dur * rate)))
     n = model.n_inputs
     violations = _ViolationCounter(model, lo, hi, getattr(getattr(mpc, "settings", None), "rate_max", math.inf), n)
     named: set[str] = set()
@@ -346,7 +392,7 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
     try:
         res = run_loop(plant, mpc, est, steps=steps, reference=reference, log=log, observer=violations,
                        on_fault="raise", before_start=check_sensors, overwrite=overwrite,
-                       record=recorded_columns(n))
+                       record=recorded_columns(n), progress=progress)
     except BaseException as e:
         res = getattr(e, "run_result", None)
         if res is not None:

@@ -17,6 +17,18 @@ Built-ins (:func:`builtin`):
 * ``step``: hold the first pose of ``figure8`` for a quarter period, then step to its
   point at a quarter period.
 
+Every built-in starts where the arm is at rest, at its vented pressures (0 Pa, clipped to
+the pressure limits), and joins its shape smoothly: the reference is
+``rest + s(t) (shape(t) - rest)``, with ``s`` the quintic smooth step
+``10 x^3 - 15 x^4 + 6 x^5`` (zero speed and acceleration at both ends) of ``x = t /
+approach`` over the first ``approach`` seconds (:data:`APPROACH_S`, at most a quarter of
+the duration). The blend is taken where the shape is defined: in pose space (bend vector,
+length) for ExtenSA-type arms, in pressure space for the others, so each blended point is
+a convex combination of two reachable points of a space in which the reachable set is
+convex (the ExtenSA pose is linear in the pressures; the pressure box is a box). The
+tracking error of a run is then the controller's error, not the jump from rest to the
+shape's first point. ``approach=0`` gives the bare shape (a periodic reference).
+
 A CSV file has a header and columns ``t,x,y,z`` (tip, m) or ``t,alpha,beta,length``
 (rad, rad, m; converted to the tip with the constant-curvature map of the model's
 ``length``/``bend`` outputs, i.e. for ExtenSA-type arms); time must increase strictly.
@@ -34,6 +46,8 @@ from ..backend import NUMPY
 from ..errors import FileFormatError, InputError, UnknownNameError
 
 BUILTINS = ("figure8", "circle", "step")
+#: default time over which a built-in joins its shape from the rest pose, s
+APPROACH_S = 1.5
 
 
 @dataclass(frozen=True)
@@ -102,18 +116,46 @@ class Trajectory:
     def resample(self, dt: float, duration: float | None = None) -> "Trajectory":
         """Samples every ``dt`` s from ``t[0]`` over ``duration`` (default: the whole)."""
         dur = self.duration if duration is None else float(duration)
-        times = self.t[0] + dt * np.arange(int(math.floor(dur / dt + 1e-9)) + 1)
+        times = self.t[0] + dt * np.arange(sample_count(dur, dt, "a resampled trajectory"))
         return Trajectory(times, self.at(times), self.name)
 
 
+def sample_count(duration: float, dt: float, what: str = "a trajectory") -> int:
+    """Samples of ``duration`` s every ``dt`` s (both ends included), checked against the
+    memory limit (:mod:`softctl.budget`) before anything is allocated."""
+    from ..budget import check_samples
+
+    if not (math.isfinite(dt) and dt > 0):
+        raise InputError(f"dt = {dt!r} s must be finite and > 0")
+    if not (math.isfinite(duration) and duration >= 0):
+        raise InputError(f"duration = {duration!r} s must be finite and >= 0")
+    n = math.floor(duration / dt + 1e-9) + 1
+    return check_samples(f"{what} of {duration:g} s every {dt:g} s", n)
+
+
 def _has_pose(model) -> bool:
-    f = model.casadi_function(None, **_opts(model))
+    f = model.casadi_function(None)
     names = {f.name_out(i) for i in range(f.n_out())}
     return {"bend", "length"} <= names
 
 
-def _opts(model):
-    return {}
+def _benchmark_pose(model) -> bool:
+    """The pose-space benchmark shape is for ExtenSA-type arms: a pose (bend, length) and the
+    bending limit of a bellows arm (the silicone module's 150 mm cannot reach its 0.35 m)."""
+    return hasattr(model.params, "alpha_max") and _has_pose(model)
+
+
+def smooth_step(x) -> np.ndarray:
+    """``10 x^3 - 15 x^4 + 6 x^5`` of ``x`` clipped to [0, 1]: 0 -> 1 with zero speed and
+    acceleration at both ends."""
+    x = np.clip(np.asarray(x, float), 0.0, 1.0)
+    return x ** 3 * (10.0 + x * (-15.0 + 6.0 * x))
+
+
+def rest_pressures(model) -> np.ndarray:
+    """The vented pressures the arm starts from, (n,) Pa: 0 Pa clipped to the limits."""
+    lo, hi = (np.asarray(v, float) for v in model.pressure_limits())
+    return np.clip(np.zeros(model.n_inputs), lo, hi)
 
 
 def pose_to_tip(bx, by, length) -> np.ndarray:
@@ -161,25 +203,44 @@ def _pressure_lissajous(model, t, period, ratio):
 
 
 def builtin(name: str, model, duration: float = 10.0, dt: float = 0.02,
-            period: float | None = None) -> Trajectory:
-    """Built-in trajectory ``name`` (figure8, circle, step) for ``model``, sampled every dt."""
+            period: float | None = None, approach: float | None = None) -> Trajectory:
+    """Built-in trajectory ``name`` (figure8, circle, step) for ``model``, sampled every dt.
+
+    Parameters
+    ----------
+    duration, dt : s
+    period : s of one loop of the shape (default: the duration)
+    approach : s over which the reference joins the shape from the rest pose (module
+        docstring); default :data:`APPROACH_S`, at most a quarter of the duration; 0: none
+    """
     if name not in BUILTINS:
         raise UnknownNameError(f"unknown trajectory {name!r}; built-in: {', '.join(BUILTINS)}, "
                                "or a CSV file t,x,y,z / t,alpha,beta,length")
     if not (math.isfinite(duration) and duration > 0):
         raise InputError(f"duration = {duration!r} s must be > 0")
+    if period is not None and not (math.isfinite(period) and period > 0):
+        raise InputError(f"period = {period!r} s must be finite and > 0")
+    ta = min(APPROACH_S, duration / 4) if approach is None else float(approach)
+    if not (math.isfinite(ta) and ta >= 0):
+        raise InputError(f"approach = {approach!r} s must be finite and >= 0")
     period = float(period if period is not None else max(duration, 1e-9))
-    t = dt * np.arange(int(math.floor(duration / dt + 1e-9)) + 1)
+    t = dt * np.arange(sample_count(duration, dt, f"trajectory {name!r}"))
     ratio = 1 if name == "circle" else 2
     ts = t
     if name == "step":
         ts = np.where(t < period / 4, 0.0, period / 4)
-    if _has_pose(model):
-        bx, by, length = figure8_pose(ts, period, ratio)
-        pose = np.stack([bx, by, length], axis=1)
+    s = smooth_step(t / ta)[:, None] if ta > 0 else np.ones((t.size, 1))
+    if _benchmark_pose(model):
+        pose = np.stack(figure8_pose(ts, period, ratio), axis=1)
+        rest = model.raw(rest_pressures(model)[None, :])
+        rest_pose = np.array([*np.ravel(rest["bend"])[:2], float(np.ravel(rest["length"])[0])])
+        pose = rest_pose + s * (pose - rest_pose)
+        bx, by, length = pose.T
         return Trajectory(t, pose_to_tip(bx, by, length), name, pose)
-    tip, _ = _pressure_lissajous(model, ts, period, ratio)
-    return Trajectory(t, tip, name)
+    _, P = _pressure_lissajous(model, ts, period, ratio)
+    p0 = rest_pressures(model)
+    P = p0 + s * (P - p0)
+    return Trajectory(t, np.asarray(model.raw(P)["tip"], float).reshape(-1, 3), name)
 
 
 def from_csv(path, model=None) -> Trajectory:
@@ -190,8 +251,10 @@ def from_csv(path, model=None) -> Trajectory:
     FileFormatError : missing column, non-numeric cell (line and column named),
         non-increasing time (line named), pose columns for a model without a pose.
     """
+    from ..budget import check_file
     from ..io import read_numeric_csv
 
+    check_file(path, "trajectory file")
     data, header = read_numeric_csv(path)
     if header is None:
         raise FileFormatError(f"{path} line 1: a header is required: t,x,y,z or t,alpha,beta,length")

@@ -271,7 +271,7 @@ def write_tree(ctl, out, ekf=None, demo_reference=None, description: str = "") -
         from ..control.trajectory import builtin
 
         period = 10.0
-        traj = builtin("figure8", ctl.model, duration=period, dt=period / 200, period=period)
+        traj = builtin("figure8", ctl.model, duration=period, dt=period / 200, period=period, approach=0.0)
         demo_reference = traj.at(np.linspace(0.0, period, 200, endpoint=False))
     ref = np.asarray(demo_reference, float).reshape(-1, 3)
     (out / "softctl_demo_ref.h").write_text(

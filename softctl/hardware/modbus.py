@@ -83,6 +83,9 @@ from ..errors import HardwareError, LimitError, ParameterError
 from .protocols import VentOnExit
 from .options import check_setpoints, number as _opt_number, rated_limits
 
+#: operator messages (reconnects, retries, side vents): ``softctl -v``
+_log = logging.getLogger(__name__)
+
 #: Pa per register count (1 mbar)
 PA_PER_COUNT = 100.0
 INT16_MIN, INT16_MAX = -32768, 32767
@@ -380,6 +383,9 @@ class ModbusController(VentOnExit):
             except (ModbusException, OSError) as e:
                 error = f"{type(e).__name__}: {e}"
                 drop()
+                if attempt < self.retries:
+                    _log.info("%s %s:%s: %s; reconnecting (retry %d of %d)", self.NAME, self.host,
+                              self.port, error, attempt + 1, self.retries)
         return False, None, attempts, error
 
     def _run(self, operation: str, fn, vent_on_failure: bool = True):
@@ -393,7 +399,10 @@ class ModbusController(VentOnExit):
                 # the set-points may have landed after the vent on the second connection
                 ok, error = False, "a vent ran on a second connection while this write was in flight"
             if ok:
-                self.reconnects += attempts > 1
+                if attempts > 1:
+                    self.reconnects += 1
+                    _log.info("%s %s:%s: %s succeeded after reconnecting (%d attempts)", self.NAME,
+                              self.host, self.port, operation, attempts)
                 return result
             self._fail(operation, attempts, error, vent_on_failure)
 
@@ -409,6 +418,8 @@ class ModbusController(VentOnExit):
 
         self._vent_gen += 1
         self.side_vents += 1
+        _log.info("%s %s:%s: venting on a second connection (another call holds the first)",
+                  self.NAME, self.host, self.port)
         side = []
 
         def connect():

@@ -56,6 +56,7 @@ probe reading is the first measurement's value, so nothing is read twice.
 """
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import dataclass
@@ -67,6 +68,9 @@ from ..errors import HardwareError, InputError, LimitError, SafetyError, ShapeEr
 from ..interfaces import Measurement
 from .safety import SafeController, SafetyConfig
 from .wiring import ChannelMap
+
+#: operator messages (vent retries): ``softctl -v``
+_log = logging.getLogger(__name__)
 
 RATE_RANGE = (50.0, 1000.0)
 
@@ -375,6 +379,8 @@ class HardwarePlant:
                 return None
             except BaseException as e:  # noqa: BLE001 - a vent must be retried, whatever it raised
                 error = e
+                _log.info("vent attempt %d of %d failed (%s: %s)", self.vent_attempts, len(VENT_PAUSES),
+                          type(e).__name__, e)
         self.vent_failure = (f"VENT FAILED, the device may still be pressurised: {self.vent_attempts} "
                              f"attempts to vent failed (last: {type(error).__name__}: {error})")
         return error

@@ -91,6 +91,7 @@ spidev is imported when the driver opens, not at module import (``pip install
 """
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -102,6 +103,9 @@ import numpy as np
 from ..errors import HardwareError, ParameterError
 from .options import check_setpoints, index_list, number, rated_limits
 from .protocols import VentOnExit
+
+#: operator messages (repeated transfers): ``softctl -v``
+_log = logging.getLogger(__name__)
 
 SEGMENTS, BELLOWS = 9, 6
 INFO_BYTES = 10
@@ -368,13 +372,16 @@ class PneuDrive(VentOnExit):
     def _exchange(self, operation: str) -> PneuDriveFrame:
         """Transfer the current commands; retry an implausible reply; vent and raise if it stays so."""
         why = ""
-        for _ in range(self.retries + 1):
+        for attempt in range(self.retries + 1):
             rx = self._transfer_once()
             why = self._implausible(rx)
             if not why:
                 return self._accept(rx)
             self.bad_replies += 1
             self.last_error = why
+            if attempt < self.retries:
+                _log.info("pneudrive: %s: implausible reply (%s); repeating the transfer (retry %d of %d)",
+                          operation, why, attempt + 1, self.retries)
         vented = self._vent_after_fault()
         raise HardwareError(f"pneudrive: {operation} failed after {self.retries + 1} transfer(s): "
                             f"{why}; tried to vent: {vented}")

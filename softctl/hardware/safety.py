@@ -104,6 +104,7 @@ closures) is outside any guarantee.
 """
 from __future__ import annotations
 
+import logging
 import contextlib
 import dataclasses
 import math
@@ -117,6 +118,9 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import HardwareError, InputError, SafetyError, ShapeError, VentError
+
+#: operator messages (trips and vents): ``softctl -v``
+_log = logging.getLogger(__name__)
 
 #: default slew-rate limit, Pa/s: 2 MPa/s = 40 kPa per 20 ms step, twice the MPC's rate bound.
 DEFAULT_SLEW_RATE = 2e6
@@ -132,6 +136,17 @@ VENT_TRIES = 2
 #: wall time after which a real-time driver's clock rate is checked against the wall clock, s
 CLOCK_CHECK_AFTER = 1.0
 _CLOCK_RATE_RANGE = (0.5, 2.0)
+
+
+def _check_narrows(ulo, uhi, lo, hi, name: str) -> None:
+    """Refuse finite safety limits outside the driver's own ``[lo, hi]`` (they would change nothing)."""
+    for what, user, own, wider in (("p_min", ulo, lo, ulo < lo), ("p_max", uhi, hi, uhi > hi)):
+        bad = np.flatnonzero(np.isfinite(user) & wider)
+        if bad.size:
+            c = int(bad[0])
+            raise InputError(f"safety {what} = {user[c]:g} Pa is outside controller {name}'s own limits "
+                             f"[{lo[c]:g}, {hi[c]:g}] Pa on channel {c + 1}: safety limits may only narrow "
+                             "them; give a value within them or leave it out")
 
 
 def _in_range(value, what: str, unit: str, rng: tuple[float, float]) -> float:
@@ -161,12 +176,16 @@ class SafetyConfig:
     thread : run the watchdog thread; False (checked only on calls and
         :meth:`SafeController.poll`) only for a driver in simulated time or with an
         injected wall clock (tests)
+    only_narrow : a finite ``limits`` value outside the driver's own limits is an error
+        rather than left without effect (the CLI's ``--safety p_min/p_max``, which a user
+        gives to narrow the limits: a wider one would change nothing)
     """
 
     limits: tuple | None = None
     slew_rate: float | tuple = DEFAULT_SLEW_RATE
     watchdog: float = DEFAULT_WATCHDOG
     thread: bool = True
+    only_narrow: bool = False
 
     def __post_init__(self):
         rates = np.atleast_1d(np.asarray(self.slew_rate, dtype=object))
@@ -324,6 +343,8 @@ class SafeController:
             uhi = _channel_array(self._config.limits[1], n, "safety limit max")
             if np.isnan(ulo).any() or np.isnan(uhi).any():
                 raise InputError(f"safety limits {self._config.limits!r} must not be NaN")
+            if self._config.only_narrow:
+                _check_narrows(ulo, uhi, lo, hi, name)
             lo, hi = np.maximum(lo, ulo), np.minimum(hi, uhi)
             bad = np.flatnonzero(~(lo <= hi))
             if bad.size:
@@ -732,6 +753,9 @@ class SafeController:
             self._vent(reason)
         finally:
             self.last_trip = TripRecord(reason, last, self._last_vent_wall, emergency)
+            # after the vent, never before it: a blocked stderr must not delay venting
+            _log.info("safety layer: %s: vented every channel%s", reason,
+                      " (without waiting for a driver call that hangs)" if emergency else "")
 
     def _due_in(self) -> float:
         """Seconds until the thread has something to do (0: now)."""

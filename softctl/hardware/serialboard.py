@@ -27,6 +27,7 @@ p_min, p_max         -100e3,    limits, Pa gauge (scalar or comma list per chann
 """
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from functools import partial
@@ -37,6 +38,9 @@ from ..errors import HardwareError, ParameterError
 from .options import check_setpoints, number as _opt_number, rated_limits
 from . import serial_protocol as sp
 from .protocols import VentOnExit
+
+#: operator messages (retransmissions): ``softctl -v``
+_log = logging.getLogger(__name__)
 
 _OPTIONS = ("port", "baud", "timeout", "retries", "heartbeat_timeout", "n_channels",
             "p_min", "p_max")
@@ -213,6 +217,8 @@ class SerialBoard(VentOnExit):
                 # whatever the decoder holds (a false start waiting for bytes, half a late
                 # reply) belongs to the failed try: start clean, the board repeats its reply
                 self.retransmissions += 1
+                _log.info("serial %s: %s: %s; retransmitting (retry %d of %d)", self.port, name, why, attempt,
+                          self.retries)
                 self._decoder.reset()
             try:
                 if attempt:

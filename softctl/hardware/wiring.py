@@ -198,6 +198,11 @@ class ChannelMap:
         if config.limits is not None:
             ulo = np.broadcast_to(np.asarray(config.limits[0], float), (self.n_driver,))
             uhi = np.broadcast_to(np.asarray(config.limits[1], float), (self.n_driver,))
+            if config.only_narrow:
+                from .safety import _check_narrows
+
+                _check_narrows(ulo, uhi, *(np.broadcast_to(np.asarray(v, float), (self.n_driver,))
+                                           for v in driver_limits), "driver")
             lo, hi = np.maximum(lo, ulo), np.minimum(hi, uhi)
         return dataclasses.replace(config, limits=(lo, hi))
 

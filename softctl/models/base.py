@@ -296,8 +296,11 @@ def _sample_workspace(self, samples: int = 2000, seed: int = 0, include_corners:
     """
     from ..workspace import Workspace
 
+    from ..budget import WORKSPACE_CHUNK, check_workspace
+
     if int(samples) != samples or samples < 1:
         raise InputError(f"samples = {samples!r} must be a positive integer")
+    check_workspace(self.n_inputs, samples)
     lo, hi = (np.asarray(x, float) for x in self.workspace_limits())
     rng = np.random.default_rng(seed)
     P = lo + (hi - lo) * rng.random((int(samples), self.n_inputs))
@@ -305,7 +308,9 @@ def _sample_workspace(self, samples: int = 2000, seed: int = 0, include_corners:
         n = self.n_inputs
         bits = (np.arange(2 ** n)[:, None] >> np.arange(n)) & 1
         P = np.vstack([lo + (hi - lo) * bits, P])
-    tips = self.raw(P)["tip"]
+    # in chunks: the model's working memory (a chain's Newton iterates) stays bounded
+    tips = np.concatenate([np.asarray(self.raw(P[i:i + WORKSPACE_CHUNK])["tip"], float).reshape(-1, 3)
+                           for i in range(0, P.shape[0], WORKSPACE_CHUNK)])
     return Workspace(model=self.name, pressures=P, tips=tips)
 
 
