@@ -185,6 +185,8 @@ def make_plan(model, duration: float = 20.0, known_payload: float = 0.0, loaded_
     slew = np.broadcast_to(np.asarray(DEFAULT_SLEW_RATE if slew_rate is None else slew_rate, float), (n,))
     if not np.all(np.isfinite(slew) & (slew > 0)):
         raise LimitError(f"slew rate {slew_rate!r} must be finite and > 0 Pa/s for a plan")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"seed = {seed!r} must be a whole number >= 0")
     rng = np.random.default_rng(seed)
     parts = [(0.0, float(duration))]
     if m > 0:

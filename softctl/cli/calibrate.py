@@ -19,7 +19,13 @@ from typing import List, Optional
 import typer
 from typer.core import TyperGroup
 
-from .common import emit_json, load_model, parse_kv
+from .common import check_outputs, emit_json, load_model, no_duplicates, no_effect, parse_kv, warn
+
+#: extensions of a calibrated parameter file and of a plan
+PARAMS_SUFFIXES = (".toml",)
+PLAN_SUFFIXES = (".csv",)
+#: extensions of the logs ``calibrate run`` writes (the run loop's formats)
+LOG_SUFFIXES = (".csv", ".parquet", ".pq", ".mcap")
 
 
 class _CalibrateGroup(TyperGroup):
@@ -96,6 +102,7 @@ def fit_cmd(
 
     m = load_model(model, param, params, with_correction=False)
     baseline = load_model(model, param, params)
+    _distinct_logs(logs, validate)
     inputs = list(logs) + [validate, params]
     out_path = _check_out(out, inputs, force)
     run = read_logs(logs, m, pressures=pressures, pressure_unit=unit, payload=payload)
@@ -133,7 +140,7 @@ def _finish(res, out_path, force, params, json, extra: dict) -> None:
         elif out_path is None and res.refusals:
             typer.echo(f"  would be refused for --out: {'; '.join(res.refusals)}")
     if wrote and res.refusals:
-        _warn(f"{wrote} written despite: {'; '.join(res.refusals)}")
+        warn(f"{wrote} written despite: {'; '.join(res.refusals)}")
     if out_path is not None and not wrote:
         typer.echo(f"softctl: error: calibration not written to {out_path}: {'; '.join(res.refusals)} "
                    "(--force writes it anyway)", err=True)
@@ -172,11 +179,12 @@ def plan_cmd(
     from ..hardware.safety import SafetyConfig
 
     m = load_model(model, param, params, with_correction=False)
-    out_path = _check_out(out, [params], force)
+    out_path = _check_out(out, [params], force, suffixes=PLAN_SUFFIXES)
     cfg = SafetyConfig.from_options(parse_kv(safety, "--safety"))
     limits = None
     if cfg.limits is not None:
         lo, hi = m.pressure_limits()
+        _within_model(m, cfg.limits, lo, hi, parse_kv(safety, "--safety"))
         limits = (np.maximum(lo, cfg.limits[0]), np.minimum(hi, cfg.limits[1]))
     plan = make_plan(m, duration=duration, known_payload=known_payload, loaded_duration=loaded_duration,
                      rate=rate, hold=hold, seed=seed, limits=limits, slew_rate=cfg.slew_rate)
@@ -252,7 +260,19 @@ def run_cmd(
 
     m = load_model(model, param, params, with_correction=False)
     baseline = load_model(model, param, params)
-    out_path = _check_out(out, [params, plan], force)
+    if log:
+        from pathlib import Path
+
+        from ..errors import InputError
+
+        if Path(log).suffix.lower() not in LOG_SUFFIXES:
+            raise InputError(f"--log {log}: unsupported extension {Path(log).suffix or '(none)'!r}; use "
+                             f"{', '.join(LOG_SUFFIXES)}")
+    if plan:
+        for name, given in (("--duration", duration != 20.0), ("--known-payload", known_payload != 0.0),
+                            ("--loaded-duration", loaded_duration is not None), ("--seed", seed != 0)):
+            if given:
+                no_effect(name, f"it shapes the default plan; the plan is read from {plan}")
     table = wiring_from_cli(params)
     base_opts = parse_kv(opt)
     loaded_opts = {**base_opts, **parse_kv(loaded_opt, "--loaded-opt")}
@@ -280,8 +300,8 @@ def run_cmd(
                          f"(the simulated rig: --loaded-opt payload={loaded[0].payload:g})")
     base = log or f"calibration-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}.csv"
     logs = segment_logs(base, len(segs))
-    for p in logs:
-        _check_out(str(p), [params, plan, out], force, what="log")
+    out_path = check_outputs([("--out", out, PARAMS_SUFFIXES)] + [("--log", str(p), LOG_SUFFIXES) for p in logs],
+                             [params, plan], force)["--out"]
     progress = _Progress(len(segs))
 
     def before(seg):
@@ -312,52 +332,65 @@ def run_cmd(
 
 
 class _Progress:
-    """A progress bar on stderr, only when stderr is a terminal (rich, as typer brings it)."""
+    """The run's progress per plan segment (:class:`softctl.progress.Progress`: on stderr,
+    only when it is a terminal), paused while the operator is asked to hang a weight."""
 
     def __init__(self, segments: int):
         self.segments = segments
-        self.bar = self.task = None
-        self.enabled = sys.stderr.isatty()
+        self.bar = None
 
     def start(self, seg) -> None:
-        if not self.enabled:
-            return
-        from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+        from ..progress import Progress
 
-        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                            TimeRemainingColumn(), console=Console(stderr=True), transient=True)
-        self.bar.start()
-        self.task = self.bar.add_task(f"segment {seg.index + 1}/{self.segments} ({seg.payload:g} kg)",
-                                      total=max(seg.duration, 1e-9))
-        self._seg_total = seg.duration
+        self.bar = Progress(f"segment {seg.index + 1}/{self.segments} ({seg.payload:g} kg)",
+                            total=max(seg.duration, 1e-9), unit="s")
 
     def row(self, row) -> None:
         if self.bar is not None and row.get("t") is not None:
-            self.bar.update(self.task, completed=min(float(row["t"]), self._seg_total))
+            self.bar(min(float(row["t"]), self.bar.total))
 
     def stop(self) -> None:
         if self.bar is not None:
-            self.bar.stop()
+            self.bar.close()
             self.bar = None
 
 
-def _check_out(out, inputs, force, what: str = "--out"):
-    """Where ``out`` may be written (:func:`softctl.io.check_output_path`), checked before any work."""
-    if not out:
-        return None
-    import os
+def _distinct_logs(logs, validate) -> None:
+    """The fitted logs given once each, and a --validate log that is not one of them (held-out
+    data that was also fitted validates nothing)."""
+    from pathlib import Path
 
     from ..errors import InputError
-    from ..io import check_output_path
 
-    p = check_output_path(out, [i for i in inputs if i], force, what=what)
-    folder = p.parent if str(p.parent) else type(p)(".")
-    if not folder.is_dir():
-        raise InputError(f"{what} {out}: folder {folder} does not exist")
-    if not os.access(folder, os.W_OK):
-        raise InputError(f"{what} {out}: folder {folder} is not writable")
-    return p
+    def key(p):
+        try:
+            return Path(p).resolve()
+        except OSError:
+            return Path(p)
+
+    no_duplicates("log", [key(p) for p in logs])
+    if validate and key(validate) in {key(p) for p in logs}:
+        raise InputError(f"--validate {validate} is also a fitted log: validate on a log that was not fitted "
+                         "(or leave --validate out to hold out time blocks)")
+
+
+def _within_model(model, limits, lo, hi, given) -> None:
+    """Safety limits may only narrow the model's pressure limits (as they may only narrow a driver's)."""
+    import numpy as np
+
+    from ..errors import LimitError
+
+    for name, v, ok in (("p_min", limits[0], np.all(np.asarray(limits[0]) >= lo - 1e-9)),
+                        ("p_max", limits[1], np.all(np.asarray(limits[1]) <= hi + 1e-9))):
+        if name in given and not ok:
+            vals = np.atleast_1d(v)
+            raise LimitError(f"safety {name} = {vals[0]:g} Pa is outside model {model.name}'s pressure limits "
+                             f"[{np.min(lo):g}, {np.max(hi):g}] Pa: safety limits may only narrow them")
+
+
+def _check_out(out, inputs, force, what: str = "--out", suffixes=PARAMS_SUFFIXES):
+    """Where ``out`` may be written, checked before any work (:func:`.common.check_outputs`)."""
+    return check_outputs([(what, out, suffixes)], inputs, force)[what]
 
 
 def wiring_table_text(params_file: str | None) -> str:
@@ -381,14 +414,10 @@ def wiring_table_text(params_file: str | None) -> str:
     return "\n".join(out).strip() + "\n"
 
 
-def _warn(msg: str) -> None:
-    typer.echo(f"softctl: warning: {' '.join(msg.split())}", err=True)
-
-
 def _warn_nan(log) -> None:
     n = log.skipped.get("nan", 0)
     if n:
-        _warn(f"{n} rows with NaN in a used column were skipped (first: {log.skipped['first_nan']}); "
+        warn(f"{n} rows with NaN in a used column were skipped (first: {log.skipped['first_nan']}); "
               "leave a cell empty when a sensor has no value")
 
 
