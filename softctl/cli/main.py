@@ -133,8 +133,47 @@ def _invoke(argv):
     into a silent exit 130) and of errors (standalone mode off)."""
     cmd = typer.main.get_command(app)
     args = list(sys.argv[1:] if argv is None else argv)
+    refuse_repeated_options(cmd, args)
     with cmd.make_context("softctl", args) as ctx:
         return cmd.invoke(ctx)
+
+
+def refuse_repeated_options(cmd, args) -> None:
+    """An option that takes one value given twice (``--out a --out b``) is an error, never "the
+    last one wins" (click's default): the command and its subcommands are followed through
+    ``args``, and each single-valued option's spellings counted."""
+    from ..errors import ParameterError
+
+    counts: dict[str, int] = {}
+    spell: dict[str, object] = {}
+    current = cmd
+    i = 0
+    while i < len(args):
+        a = args[i]
+        if a == "--":
+            break
+        name = a.split("=", 1)[0] if a.startswith("--") else a
+        for p in getattr(current, "params", []):
+            if a.startswith("-") and name in getattr(p, "opts", []) + getattr(p, "secondary_opts", []):
+                spell[p.name] = p
+                if not (getattr(p, "multiple", False) or getattr(p, "count", False)):
+                    counts[p.name] = counts.get(p.name, 0) + 1
+                    if counts[p.name] > 1:
+                        raise ParameterError(f"{p.opts[0]} is given twice; give it once")
+                if not getattr(p, "is_flag", False) and "=" not in a:
+                    i += 1                          # its value: never a subcommand or an option
+                break
+        else:
+            sub = getattr(current, "commands", {}).get(a) if not a.startswith("-") else None
+            if sub is not None:
+                current = sub
+                counts = {}
+            elif getattr(current, "commands", None) and not a.startswith("-"):
+                sub = current.commands.get("fit") if current.name == "calibrate" else None
+                if sub is not None:
+                    current = sub
+                    counts = {}
+        i += 1
 
 
 def describe_failure(e: BaseException, ce=None) -> tuple[int, str | None]:
