@@ -14,20 +14,20 @@ Run:  .venv/bin/python examples/calibrate_log.py [--out-dir out] [--seed 1]
 """
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 
+from softctl.cli.common import ExampleParser
 from softctl.cli.main import main as softctl
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = ExampleParser(__doc__.splitlines()[0])
     ap.add_argument("--out-dir", default="out")
     ap.add_argument("--seed", type=int, default=1, help="seed of the rig (its hidden offsets and noise)")
     ap.add_argument("--payload", type=float, default=0.9, help="known weight of the plan, kg")
-    a = ap.parse_args(argv)
+    a = ap.parse(argv, {"--seed": dict(lo=0), "--payload": dict(lo=0, hi=5, lo_open=True, unit="kg")})
     out = Path(a.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log, params = out / "calibration.csv", out / "extensa_calibrated.toml"

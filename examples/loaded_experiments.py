@@ -22,24 +22,26 @@ Run:  .venv/bin/python examples/loaded_experiments.py [--controller inverse|mpc|
 """
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
+from softctl.cli.common import ExampleParser
 from softctl.estimation.experiments import (calibrate_on_sim_rig, plot_runs, run_mpc_on_sim_rig,
                                             run_on_sim_rig)
 from softctl.models.extensa import BellowsArm
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = ExampleParser(__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=1, help="seed of the rig (its hidden offsets and noise)")
     ap.add_argument("--dither", type=float, default=1e-3, help="length dither amplitude, m (0: off)")
     ap.add_argument("--encoder-noise", type=float, default=0.0, help="encoder noise std before 1 mm steps, m")
     ap.add_argument("--phase", type=float, default=20.0, help="seconds per payload phase")
     ap.add_argument("--controller", default="both", choices=["inverse", "mpc", "both"])
     ap.add_argument("--out-dir", default="out", help="plots: loaded_experiments_<controller>.png")
-    a = ap.parse_args(argv)
+    # sizes checked before the calibration starts: a phase of 6 s .. 1 h (a run is 3 phases)
+    a = ap.parse(argv, {"--seed": dict(lo=0), "--dither": dict(lo=0, hi=0.05, unit="m"),
+                        "--encoder-noise": dict(lo=0, hi=0.05, unit="m"), "--phase": dict(lo=6, hi=3600, unit="s")})
 
     t0 = time.perf_counter()
     cal = calibrate_on_sim_rig(seed=a.seed, encoder_noise=a.encoder_noise)

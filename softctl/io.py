@@ -130,9 +130,6 @@ def check_output_path(out, inputs=(), force: bool = False, what: str = "--out",
     from .errors import InputError
 
     p = Path(out)
-    if suffixes is not None and p.suffix.lower() not in suffixes:
-        raise InputError(f"{what} {out}: unsupported extension {p.suffix or '(none)'!r}; use "
-                         f"{', '.join(suffixes)}")
     for kind, paths in (("an input of this command", inputs), ("another output of this command", others)):
         for i in paths:
             if i is None:
@@ -143,6 +140,9 @@ def check_output_path(out, inputs=(), force: bool = False, what: str = "--out",
                 same = False
             if same or p.resolve() == Path(i).resolve():
                 raise InputError(f"{what} {out}: it is {kind} ({i}); write to another file")
+    if suffixes is not None and p.suffix.lower() not in suffixes:
+        raise InputError(f"{what} {out}: unsupported extension {p.suffix or '(none)'!r}; use "
+                         f"{', '.join(suffixes)}")
     if p.is_symlink():
         raise InputError(f"{what} {out} is a symbolic link; refusing to write through it")
     if p.exists() and not p.is_file():

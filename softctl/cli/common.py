@@ -216,3 +216,43 @@ def load_arm(model: str, param=None, params=None, chain=None, with_correction: b
         no_duplicates("--param", [str(p).split("=", 1)[0].strip() for p in param])
         m = Chain(m.params.with_strings(param))
     return m
+
+
+class ExampleParser:
+    """The command line of an example script (``examples/*.py``) under the CLI's rules: a bad
+    argument is one line ``<script>: error: ...`` on stderr and exit status 2 (argparse's own
+    error prints its usage first), numbers checked by :func:`number` before any work.
+
+    ``ExampleParser(description).parse(argv, {"--phase": dict(lo=6, hi=3600, unit="s"), ...})``
+    wraps :class:`argparse.ArgumentParser` (``.add_argument`` as usual) and checks the named
+    options' values after parsing.
+    """
+
+    def __init__(self, description: str, prog: str | None = None):
+        import argparse
+
+        outer = self
+
+        class _Parser(argparse.ArgumentParser):
+            def error(self, message):               # one line, no usage block
+                outer.fail(message)
+
+        self.parser = _Parser(description=description, prog=prog)
+        self.add_argument = self.parser.add_argument
+
+    def fail(self, message: str) -> None:
+        sys.stderr.write(f"{self.parser.prog}: error: {' '.join(str(message).split())}\n")
+        sys.stderr.flush()
+        sys.exit(2)
+
+    def parse(self, argv=None, ranges: dict | None = None):
+        """Parsed arguments; every option in ``ranges`` (``{"--seed": dict(lo=0)}``, the
+        keywords of :func:`number`) checked, and a whole-number one kept an int."""
+        a = self.parser.parse_args(argv)
+        for option, rng in (ranges or {}).items():
+            attr = option.lstrip("-").replace("-", "_")
+            try:
+                number(option, getattr(a, attr), **rng)
+            except (InputError, LimitError) as e:
+                self.fail(str(e))
+        return a
