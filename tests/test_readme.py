@@ -1,0 +1,132 @@
+"""The README runs as printed (issue 12): every shell command and Python snippet in its fenced
+blocks is executed, in the README's order, in one scratch folder, and must exit 0.
+
+* Blocks: ```` ```sh ```` / ```` ```bash ```` (one command per line; a trailing ``\\`` continues
+  it; ``#`` starts a comment), ```` ```python ```` (each block one program), and unlabelled
+  blocks whose every line is a ``softctl`` command (the design-study commands; other
+  unlabelled blocks are printed output).
+* The scratch folder is the repository as a user has it after ``make demo``: ``examples/``,
+  ``design/`` and ``.venv`` (this interpreter's environment) linked in, and ``out/`` (which
+  ``make demo`` creates) present. Commands write their outputs there, and later commands read
+  them (``calibrate run`` writes the logs the offline ``calibrate`` commands fit).
+* Not run, each for a stated reason (:data:`NOT_RUN`): ``make demo`` / ``make test`` (they
+  build the environment this test runs in) and the commands that address hardware that is not
+  here (a Modbus terminal at 192.168.0.10, a PneuDrive board, a VTEM at 192.168.4.2: tests
+  never leave the loopback interface). Every entry must still match a README command, so the
+  list cannot go stale.
+"""
+from __future__ import annotations
+
+import os
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+TIMEOUT_S = 900
+
+#: README commands (their start, after joining continuations) that are not run, and why
+NOT_RUN = {
+    "make demo": "builds the environment this test runs in",
+    "make test": "runs this test suite",
+    "softctl track extensa --controller modbus --opt host=192.168.0.10": "a Modbus terminal on the lab network",
+    "softctl hw check --controller NAME --opt host=192.168.0.10": "a placeholder driver NAME on the lab network",
+    "softctl hw check --controller pneudrive": "a PneuDrive board on this machine's SPI bus",
+    "softctl track extensa --controller pneudrive": "a PneuDrive board on this machine's SPI bus",
+    "from softctl.hardware.vtem import VtemController": "a Festo VTEM at 192.168.4.2 on the lab network",
+}
+
+
+def _blocks(text: str):
+    """``(line number, kind, body)`` of every fenced block, in order."""
+    out, lines, i = [], text.splitlines(), 0
+    while i < len(lines):
+        m = re.match(r"^```(\w*)\s*$", lines[i])
+        if not m:
+            i += 1
+            continue
+        j = i + 1
+        while j < len(lines) and not lines[j].startswith("```"):
+            j += 1
+        out.append((i + 1, m.group(1), lines[i + 1:j]))
+        i = j + 1
+    return out
+
+
+def readme_items():
+    """``(id, kind, text)``: ``kind`` ``"sh"`` (one command) or ``"python"`` (one program)."""
+    items = []
+    for line, kind, body in _blocks(README.read_text()):
+        if kind == "python":
+            items.append((f"L{line}-python", "python", "\n".join(body) + "\n"))
+            continue
+        if kind not in ("sh", "bash", ""):
+            continue
+        if kind == "" and not (body and all(b.startswith("softctl ") for b in body if b.strip())):
+            continue                                  # printed output, not commands
+        joined, k = [], 0
+        while k < len(body):
+            cmd, start = body[k], k
+            while cmd.rstrip().endswith("\\") and k + 1 < len(body):
+                k += 1
+                cmd = cmd.rstrip()[:-1] + " " + body[k].strip()
+            k += 1
+            words = shlex.split(cmd, comments=True)
+            if words:
+                joined.append((line + 1 + start, shlex.join(words)))
+        items += [(f"L{n}-{c[:60]}", "sh", c) for n, c in joined]
+    return items
+
+
+ITEMS = readme_items()
+
+
+def _why_not(kind, text):
+    for start, why in NOT_RUN.items():
+        if text.startswith(start):
+            return why
+    return None
+
+
+def test_every_not_run_entry_is_a_readme_command():
+    texts = [t for _, _, t in ITEMS]
+    for start in NOT_RUN:
+        assert any(t.startswith(start) for t in texts), f"NOT_RUN entry {start!r} is not in the README"
+    assert sum(k == "python" for _, k, _ in ITEMS) >= 8 and sum(k == "sh" for _, k, _ in ITEMS) >= 40
+
+
+@pytest.fixture(scope="module")
+def scratch(tmp_path_factory):
+    d = tmp_path_factory.mktemp("readme")
+    for name in ("examples", "design"):
+        (d / name).symlink_to(ROOT / name)
+    (d / ".venv").symlink_to(Path(sys.prefix))
+    (d / "out").mkdir()
+    return d
+
+
+def _env():
+    env = dict(os.environ)
+    env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), env.get("PATH", "")])
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    env["MPLBACKEND"] = "Agg"
+    return env
+
+
+@pytest.mark.parametrize("kind, text", [i[1:] for i in ITEMS], ids=[i[0] for i in ITEMS])
+def test_readme_item_runs_as_printed(scratch, kind, text):
+    why = _why_not(kind, text)
+    if why is not None:
+        pytest.skip(f"not run: {why}")
+    if kind == "python":
+        argv = [sys.executable, "-c", text]
+    else:
+        argv = ["bash", "-c", text]
+    r = subprocess.run(argv, cwd=scratch, env=_env(), capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert r.returncode == 0, f"{text}\nexit {r.returncode}\n{r.stdout[-1500:]}\n{r.stderr[-3000:]}"
+    assert "Traceback" not in r.stderr
