@@ -36,6 +36,7 @@ from softctl.estimation.ekf import PayloadEKF
 from softctl.hardware.sim import sim_options
 from softctl.interfaces import PassThrough
 from softctl.models.chain import Chain
+from softctl.progress import Progress
 
 CHAIN = Path(__file__).parent / "chains" / "extensa_two_horizontal.toml"
 DT = 0.02
@@ -65,12 +66,17 @@ def main(out="out/chain_horizontal_tool.png"):
     sensor_sets = {"encoders + IMUs": ["sim-length", "sim-imu"],
                    "+ tip tracker": ["sim-length", "sim-imu", "sim-tip"]}
     results = {}
-    for sname, sensors in sensor_sets.items():
-        for ename, est in estimators.items():
-            results[sname, ename] = run_tracking(
-                chain, traj, settings=settings, options=sim_options(chain, payload=TOOL), sensors=sensors,
-                rate=1 / DT, estimator=est, check_workspace=False, notify=lambda msg: None,
-                label=f"2 x ExtenSA horizontal, 0.5 kg tool, {sname}: {ename}")
+    steps = int(round(traj.duration / DT)) + 1
+    runs = len(sensor_sets) * len(estimators)
+    with Progress("chain runs", runs * steps, "steps") as bar:     # on stderr, only on a terminal
+        for sname, sensors in sensor_sets.items():
+            for ename, est in estimators.items():
+                done = len(results) * steps
+                results[sname, ename] = run_tracking(
+                    chain, traj, settings=settings, options=sim_options(chain, payload=TOOL), sensors=sensors,
+                    rate=1 / DT, estimator=est, check_workspace=False, notify=lambda msg: None,
+                    label=f"2 x ExtenSA horizontal, 0.5 kg tool, {sname}: {ename}",
+                    progress=lambda k, n, done=done: bar(done + k))
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     results["encoders + IMUs", "tool unknown, payload EKF"].plot(out)
     tracker_plot = str(Path(out).with_name(Path(out).stem + "_tracker.png"))

@@ -29,6 +29,7 @@ from softctl.cli.common import ExampleParser
 from softctl.estimation.experiments import (calibrate_on_sim_rig, plot_runs, run_mpc_on_sim_rig,
                                             run_on_sim_rig)
 from softctl.models.extensa import BellowsArm
+from softctl.progress import Progress
 
 
 def main(argv=None):
@@ -55,6 +56,7 @@ def main(argv=None):
     out = Path(a.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     kinds = ["inverse", "mpc"] if a.controller == "both" else [a.controller]
+    bar = Progress("loaded experiments", 4 * len(kinds), "runs")     # on stderr, only on a terminal
     for kind in kinds:
         runs = []
         for name in ("bending", "length"):
@@ -66,6 +68,8 @@ def main(argv=None):
                     runs.append(run_mpc_on_sim_rig(name, comp, model, c, seed=a.seed,
                                                    encoder_noise=a.encoder_noise, dither=a.dither,
                                                    phase=a.phase))
+                bar(bar.done + 1)
+        bar.close()
         label = "open-loop model inverse" if kind == "inverse" else "MPC (RTI, length feedback)"
         print(f"\n{label}; sensors: pressures + length encoder (1 mm, noise {a.encoder_noise * 1e3:g} mm), "
               f"dither {a.dither * 1e3:g} mm; rms errors after {runs[0].settle:g} s in each phase")

@@ -188,7 +188,7 @@ def test_settled_error_leaves_out_the_start_from_rest():
     (["--log", "{d}/link.csv"], "--log {d}/link.csv is a symbolic link; refusing to write through it"),
     (["--log", "{d}/none/run.csv"], "--log {d}/none/run.csv: folder {d}/none does not exist"),
     (["--log", "{d}/traj.csv", "--trajectory", "{d}/traj.csv"], "it is an input of this command"),
-    (["--log", "{d}/a.png", "--plot", "{d}/a.png"], "unsupported extension"),
+    (["--log", "{d}/a.png", "--plot", "{d}/a.png"], "--log {d}/a.png: it is another output of this command"),
     (["--log", "{d}/a.csv", "--plot", "{d}/b.png", "--trajectory", "{d}/b.png"], "--plot {d}/b.png: it is an input"),
     (["--sensor-health", "silent_time=0"], "sensor health silent_time = 0.0 s is outside [0.01, 60] s"),
 ])
