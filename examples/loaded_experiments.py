@@ -32,6 +32,11 @@ from softctl.models.extensa import BellowsArm
 from softctl.progress import Progress
 
 
+#: the experiments as the README table names them
+EXPERIMENTS = {"bending": "sinusoidal bending 30 +- 15 deg, l = 350 mm, beta = pi",
+               "length": "l = 325 mm, alpha = pi/6, beta = pi"}
+
+
 def main(argv=None):
     ap = ExampleParser(__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=1, help="seed of the rig (its hidden offsets and noise)")
@@ -56,6 +61,7 @@ def main(argv=None):
     out = Path(a.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     kinds = ["inverse", "mpc"] if a.controller == "both" else [a.controller]
+    table = []
     bar = Progress("loaded experiments", 4 * len(kinds), "runs")     # on stderr, only on a terminal
     for kind in kinds:
         runs = []
@@ -82,6 +88,10 @@ def main(argv=None):
             on = next(r for r in runs if r.name == name and r.compensate)
             for m in (0.0, 0.51, 0.9):
                 p0, p1 = off.phase_for(m), on.phase_for(m)
+                if m:
+                    first = not any(r[0] == kind for r in table)
+                    table.append((kind, "" if not first else ("model inverse" if kind == "inverse" else "MPC"),
+                                  EXPERIMENTS[name] if m == 0.51 else "", m, p0, p1))
                 print(f"{name:<10} {m:>7.2f} | {p0.rms_alpha_deg:>10.3f} {p1.rms_alpha_deg:>11.3f} | "
                       f"{p0.rms_tip_mm:>9.2f} {p1.rms_tip_mm:>9.2f} | {p1.payload_estimate:>7.3f} "
                       f"{2 * p1.payload_std:>8.3f}")
@@ -89,7 +99,14 @@ def main(argv=None):
         plot_runs(runs, path, title=f"ExtenSA loaded experiments on the simulated rig (seed {a.seed}): {label}, "
                                     f"payload 0 kg assumed vs EKF estimate (pressures + length encoder)")
         print(f"plot written to {path}")
-    print(f"({time.perf_counter() - t0:.1f} s)")
+    print("\nREADME table (section Payload compensation: the loaded experiments):\n")
+    print("| controller | experiment | payload | bending error, deg: without / with | tip error, mm: without / with "
+          "| EKF estimate, kg (2 sigma) |")
+    print("|---|---|---|---|---|---|")
+    for _, label, experiment, m, p0, p1 in table:
+        print(f"| {label} | {experiment} | {m:g} kg | {p0.rms_alpha_deg:.3f} / {p1.rms_alpha_deg:.3f} | "
+              f"{p0.rms_tip_mm:.2f} / {p1.rms_tip_mm:.2f} | {p1.payload_estimate:.3f} ({2 * p1.payload_std:.3f}) |")
+    print(f"\n({time.perf_counter() - t0:.1f} s)")
 
 
 if __name__ == "__main__":

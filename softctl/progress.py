@@ -67,7 +67,8 @@ class Progress:
         from rich.progress import (BarColumn, MofNCompleteColumn, Progress as RichProgress, TextColumn,
                                    TimeElapsedColumn, TimeRemainingColumn)
 
-        console = Console(file=self.stream, stderr=self.stream is sys.stderr)
+        # drawn only when enabled (a terminal, or asked for): rich must not second-guess it
+        console = Console(file=self.stream, stderr=self.stream is sys.stderr, force_terminal=True)
         cols = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn()]
         if self.unit:
             cols.append(TextColumn(self.unit))

@@ -19,7 +19,8 @@ from typing import List, Optional
 import typer
 from typer.core import TyperGroup
 
-from .common import check_outputs, emit_json, load_model, no_duplicates, no_effect, parse_kv, warn
+from ..units import PRESSURE_UNITS
+from .common import check_outputs, choice, emit_json, load_model, no_duplicates, no_effect, parse_kv, warn
 
 #: extensions of a calibrated parameter file and of a plan
 PARAMS_SUFFIXES = (".toml",)
@@ -71,8 +72,10 @@ def fit_cmd(
     logs: List[str] = typer.Argument(..., help="logs (CSV with a header, or Parquet/MCAP from the run loop; "
                                                "several are joined, each its own segment)"),
     fit: Optional[str] = typer.Option(None, "--fit", help=_FIT_HELP),
-    pressures: str = typer.Option("auto", "--pressures", help="auto, measured or commanded pressure columns"),
-    unit: str = typer.Option("Pa", "--unit", help="unit of the pressure columns: Pa, kPa, bar, mbar, MPa"),
+    pressures: choice(("auto", "measured", "commanded")) = typer.Option(
+        "auto", "--pressures", help="pressure columns: measured if the log has them all (auto), measured or "
+                                    "commanded"),
+    unit: choice(PRESSURE_UNITS) = typer.Option("Pa", "--unit", help="unit of the pressure columns"),
     payload: Optional[float] = typer.Option(None, "--payload",
                                             help="known payload during the run, kg (for logs without a "
                                                  "payload column)"),
