@@ -6,7 +6,7 @@ what that number implies and calls :func:`refuse_over` *before* allocating anyth
 that ``--samples 1e12`` or a trajectory spanning 1e9 s is one line naming the figure and
 the limit, not a ``MemoryError`` after minutes (or a process the kernel kills).
 
-The limits (also in the README, section "Limits"):
+The limits (also in the README, section "Limits and bad input"):
 
 * **memory**: the arrays one request keeps or builds at once, at most
   :data:`DEFAULT_MEMORY_LIMIT` (2 GiB); the environment variable ``SOFTCTL_MEMORY_LIMIT``

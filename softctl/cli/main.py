@@ -32,7 +32,7 @@ app = typer.Typer(
     help="Model-based control and design of soft pneumatic arms.",
     epilog="Bad input: one line on stderr, exit status 2. A request is refused before it starts when it "
            "needs more than 2 GiB of memory (environment variable SOFTCTL_MEMORY_LIMIT), 1e9 model "
-           "evaluations or 1e5 NLP solves (README, section Limits).",
+           "evaluations or 1e5 NLP solves (README, section 'Limits and bad input').",
 )
 
 

@@ -68,7 +68,7 @@ def track_cmd(
     [wiring] table in --params (softctl hw identify --out writes one).
 
     Every input is checked before anything runs; a run is refused when it needs more
-    memory or work than the limits allow (README, section Limits). In simulated time a
+    memory or work than the limits allow (README, section "Limits and bad input"). In simulated time a
     slow controller step never ends the run: late steps are counted and the summary says
     when the controller could not keep up with real time (against the wall clock, with
     --realtime or on hardware, a step later than the watchdog period is a fault).
