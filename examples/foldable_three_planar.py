@@ -31,6 +31,7 @@ from softctl.control.trajectory import Trajectory
 from softctl.control.workspace_check import check_trajectory
 from softctl.hardware.sim import sim_options
 from softctl.models.chain import Chain
+from softctl.progress import Progress
 
 CHAIN = Path(__file__).parent / "chains" / "foldable_three.toml"
 DT = 0.02
@@ -79,9 +80,11 @@ def main(out="out/foldable_three_planar.png"):
     print(check_trajectory(chain, traj, dt=0.5).message())
     settings = MPCSettings(dt=DT, horizon=20, tau=0.1, dead_time=0.01, rate_max=1e6 * DT)
     common = dict(options=sim_options(chain), rate=1 / DT, check_workspace=False, notify=lambda msg: None)
+    with Progress("MPC run", unit="steps") as bar:                  # on stderr, only on a terminal
+        mpc = run_tracking(chain, traj, settings=settings, sensors=["sim-tip"], progress=bar,
+                           label="three foldable modules, RTI MPC + tip tracker", **common)
     results = {
-        "RTI MPC + tip tracker": run_tracking(chain, traj, settings=settings, sensors=["sim-tip"],
-                                              label="three foldable modules, RTI MPC + tip tracker", **common),
+        "RTI MPC + tip tracker": mpc,
         "open-loop static inverse": run_tracking(chain, traj, mpc=OpenLoopInverse(chain, traj, DT, rate_max=20e3),
                                                  label="three foldable modules, open loop", **common),
     }
