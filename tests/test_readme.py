@@ -130,3 +130,27 @@ def test_readme_item_runs_as_printed(scratch, kind, text):
     r = subprocess.run(argv, cwd=scratch, env=_env(), capture_output=True, text=True, timeout=TIMEOUT_S)
     assert r.returncode == 0, f"{text}\nexit {r.returncode}\n{r.stdout[-1500:]}\n{r.stderr[-3000:]}"
     assert "Traceback" not in r.stderr
+
+
+def _table_after(text: str, marker: str) -> str:
+    """The markdown table that follows the first line containing ``marker``."""
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if marker in line)
+    rows, i = [], start + 1
+    while i < len(lines) and not lines[i].startswith("|"):
+        i += 1
+    while i < len(lines) and lines[i].startswith("|"):
+        rows.append(lines[i])
+        i += 1
+    return "\n".join(rows)
+
+
+def test_tables_are_the_output_of_the_script_named_beside_them():
+    """A README table of figures is what its script prints (here the quick ones; the loaded
+    experiments' table is printed by ``examples/loaded_experiments.py`` under the same name)."""
+    text = README.read_text()
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "foldable_gravity_error.py")], cwd=ROOT,
+                       env=_env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert _table_after(text, "examples/foldable_gravity_error.py") == r.stdout.strip()
+    assert "examples/loaded_experiments.py" in text.split("| controller | experiment | payload |")[0][-600:]
