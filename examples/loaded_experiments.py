@@ -99,7 +99,7 @@ def main(argv=None):
         plot_runs(runs, path, title=f"ExtenSA loaded experiments on the simulated rig (seed {a.seed}): {label}, "
                                     f"payload 0 kg assumed vs EKF estimate (pressures + length encoder)")
         print(f"plot written to {path}")
-    print("\nREADME table (section Payload compensation: the loaded experiments):\n")
+    print("\nREADME table (section \"Sensorless load compensation: the paper's loaded experiments\"):\n")
     print("| controller | experiment | payload | bending error, deg: without / with | tip error, mm: without / with "
           "| EKF estimate, kg (2 sigma) |")
     print("|---|---|---|---|---|---|")
