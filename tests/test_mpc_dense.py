@@ -139,7 +139,9 @@ def test_previous_active_set_warm_start_saves_iterations(arm):
 
 
 def test_lifted_nmpc_with_dead_time_tracks_like_rti(arm):
-    traj = builtin("figure8", arm, duration=2.0, dt=DT, period=2.0)
+    # the shape from t = 0 (no approach from rest): the first 20 steps, left out of the error, take
+    # up the start; the error after them is what a dead time modelled right or wrong costs
+    traj = builtin("figure8", arm, duration=2.0, dt=DT, period=2.0, approach=0.0)
     out = {}
     for cls in (IpoptController, RTIController):
         s = MPCSettings(horizon=10, dead_time=0.03, knots=None, qp_solver="daqp", **FAST)

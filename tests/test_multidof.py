@@ -546,13 +546,13 @@ def test_cli_pose_and_workspace(tmp_path, capsys):
     assert "m1.ch4" in capsys.readouterr().err
     png = tmp_path / "w.png"
     with pytest.raises(SystemExit) as e:
-        main(["workspace", "manipulator", "--samples", "300", "--plot", str(png), "--json"])
+        main(["workspace", "manipulator", "--samples", "556", "--plot", str(png), "--json"])
     assert e.value.code == 0
     s = json.loads(capsys.readouterr().out.strip())
     assert s["bbox"]["max"][2] == pytest.approx(md.Manipulator().tip(np.full(8, 10.19e3))[2])
-    # the bounding box is that of the tips at 300 seeded samples plus the 2^8 box corners
+    # --samples N gives N samples: the 2^8 box corners and 300 seeded random ones
     tips = md.Manipulator().sample_workspace(300, seed=0).tips
-    assert s["samples"] == 300 + 2 ** 8
+    assert s["samples"] == s["requested"] == 556 == 300 + 2 ** 8 and s["corner_samples"] == 2 ** 8
     np.testing.assert_allclose(s["bbox"]["min"], tips.min(axis=0), rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(s["bbox"]["max"], tips.max(axis=0), rtol=1e-12, atol=1e-15)
     assert png.read_bytes()[:4] == b"\x89PNG"
