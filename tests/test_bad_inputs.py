@@ -219,6 +219,7 @@ CASES = [
     ("cal-fit-unknown", ["calibrate", "extensa", "{d}/cal.csv", "--fit", "nosuch"], "nosuch"),
     ("cal-fit-twice", ["calibrate", "extensa", "{d}/cal.csv", "--fit", "A,A"], "twice"),
     ("cal-fit-gravity", ["calibrate", "extensa", "{d}/cal_unloaded.csv", "--fit", "gravity"], "gravity"),
+    ("cal-fit-scaled", ["calibrate", "extensa", "{d}/cal.csv", "--fit", "A,k,gravity"], "scale every force"),
     ("cal-fit-none", ["calibrate", "extensa", "{d}/cal.csv", "--fit", "none"], "--correction"),
     ("cal-log-twice", ["calibrate", "extensa", "{d}/cal.csv", "{d}/cal.csv"], "twice"),
     ("cal-validate-fitted", ["calibrate", "extensa", "{d}/cal.csv", "--validate", "{d}/cal.csv"], "fitted"),

@@ -382,9 +382,16 @@ class _ParamFit:
         if sv[-1] < 1e-8 * sv[0]:
             _, _, vt = np.linalg.svd(Js)
             comb = [self.names[i] for i in np.argsort(-np.abs(vt[-1]))[:2]]
-            hint = (" (without a payload, area and stiffness enter only as area/stiffness: fit one of them, "
-                    "or log a run with a known payload)" if {"area", "stiffness"} <= set(comb) else
-                    "; " + "; ".join(f"{c} needs {NEEDS[c]}" for c in comb if c in NEEDS))
+            scaled = {"area", "stiffness", "gravity"}
+            if scaled <= set(self.names) and set(comb) <= scaled:
+                # A p, k (l - l0) and m g all scale by the same factor: the equilibrium stays, payload or not
+                hint = (" (area, stiffness and gravity scale every force of the balance together: fit at "
+                        "most two of them)")
+            elif {"area", "stiffness"} <= set(comb):
+                hint = (" (without a payload, area and stiffness enter only as area/stiffness: fit one of them, "
+                        "or log a run with a known payload)")
+            else:
+                hint = "; " + "; ".join(f"{c} needs {NEEDS[c]}" for c in comb if c in NEEDS)
             raise NotExcited(f"parameters {', '.join(comb)} are not separately identifiable from this "
                              f"log{hint}")
 
