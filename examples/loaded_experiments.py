@@ -22,24 +22,32 @@ Run:  .venv/bin/python examples/loaded_experiments.py [--controller inverse|mpc|
 """
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
+from softctl.cli.common import ExampleParser
 from softctl.estimation.experiments import (calibrate_on_sim_rig, plot_runs, run_mpc_on_sim_rig,
                                             run_on_sim_rig)
 from softctl.models.extensa import BellowsArm
+from softctl.progress import Progress
+
+
+#: the experiments as the README table names them
+EXPERIMENTS = {"bending": "sinusoidal bending 30 +- 15 deg, l = 350 mm, beta = pi",
+               "length": "l = 325 mm, alpha = pi/6, beta = pi"}
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = ExampleParser(__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=1, help="seed of the rig (its hidden offsets and noise)")
     ap.add_argument("--dither", type=float, default=1e-3, help="length dither amplitude, m (0: off)")
     ap.add_argument("--encoder-noise", type=float, default=0.0, help="encoder noise std before 1 mm steps, m")
     ap.add_argument("--phase", type=float, default=20.0, help="seconds per payload phase")
     ap.add_argument("--controller", default="both", choices=["inverse", "mpc", "both"])
     ap.add_argument("--out-dir", default="out", help="plots: loaded_experiments_<controller>.png")
-    a = ap.parse_args(argv)
+    # sizes checked before the calibration starts: a phase of 6 s .. 1 h (a run is 3 phases)
+    a = ap.parse(argv, {"--seed": dict(lo=0), "--dither": dict(lo=0, hi=0.05, unit="m"),
+                        "--encoder-noise": dict(lo=0, hi=0.05, unit="m"), "--phase": dict(lo=6, hi=3600, unit="s")})
 
     t0 = time.perf_counter()
     cal = calibrate_on_sim_rig(seed=a.seed, encoder_noise=a.encoder_noise)
@@ -53,6 +61,8 @@ def main(argv=None):
     out = Path(a.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     kinds = ["inverse", "mpc"] if a.controller == "both" else [a.controller]
+    table = []
+    bar = Progress("loaded experiments", 4 * len(kinds), "runs")     # on stderr, only on a terminal
     for kind in kinds:
         runs = []
         for name in ("bending", "length"):
@@ -64,6 +74,8 @@ def main(argv=None):
                     runs.append(run_mpc_on_sim_rig(name, comp, model, c, seed=a.seed,
                                                    encoder_noise=a.encoder_noise, dither=a.dither,
                                                    phase=a.phase))
+                bar(bar.done + 1)
+        bar.close()
         label = "open-loop model inverse" if kind == "inverse" else "MPC (RTI, length feedback)"
         print(f"\n{label}; sensors: pressures + length encoder (1 mm, noise {a.encoder_noise * 1e3:g} mm), "
               f"dither {a.dither * 1e3:g} mm; rms errors after {runs[0].settle:g} s in each phase")
@@ -76,6 +88,10 @@ def main(argv=None):
             on = next(r for r in runs if r.name == name and r.compensate)
             for m in (0.0, 0.51, 0.9):
                 p0, p1 = off.phase_for(m), on.phase_for(m)
+                if m:
+                    first = not any(r[0] == kind for r in table)
+                    table.append((kind, "" if not first else ("model inverse" if kind == "inverse" else "MPC"),
+                                  EXPERIMENTS[name] if m == 0.51 else "", m, p0, p1))
                 print(f"{name:<10} {m:>7.2f} | {p0.rms_alpha_deg:>10.3f} {p1.rms_alpha_deg:>11.3f} | "
                       f"{p0.rms_tip_mm:>9.2f} {p1.rms_tip_mm:>9.2f} | {p1.payload_estimate:>7.3f} "
                       f"{2 * p1.payload_std:>8.3f}")
@@ -83,7 +99,14 @@ def main(argv=None):
         plot_runs(runs, path, title=f"ExtenSA loaded experiments on the simulated rig (seed {a.seed}): {label}, "
                                     f"payload 0 kg assumed vs EKF estimate (pressures + length encoder)")
         print(f"plot written to {path}")
-    print(f"({time.perf_counter() - t0:.1f} s)")
+    print("\nREADME table (section \"Sensorless load compensation: the paper's loaded experiments\"):\n")
+    print("| controller | experiment | payload | bending error, deg: without / with | tip error, mm: without / with "
+          "| EKF estimate, kg (2 sigma) |")
+    print("|---|---|---|---|---|---|")
+    for _, label, experiment, m, p0, p1 in table:
+        print(f"| {label} | {experiment} | {m:g} kg | {p0.rms_alpha_deg:.3f} / {p1.rms_alpha_deg:.3f} | "
+              f"{p0.rms_tip_mm:.2f} / {p1.rms_tip_mm:.2f} | {p1.payload_estimate:.3f} ({2 * p1.payload_std:.3f}) |")
+    print(f"\n({time.perf_counter() - t0:.1f} s)")
 
 
 if __name__ == "__main__":

@@ -28,9 +28,55 @@ from ..errors import SoftctlError
 
 app = typer.Typer(
     name="softctl", add_completion=False, no_args_is_help=True,
-    pretty_exceptions_enable=False,
+    pretty_exceptions_enable=False, rich_markup_mode=None,
     help="Model-based control and design of soft pneumatic arms.",
+    epilog="Bad input: one line on stderr, exit status 2. A request is refused before it starts when it "
+           "needs more than 2 GiB of memory (environment variable SOFTCTL_MEMORY_LIMIT), 1e9 model "
+           "evaluations or 1e5 NLP solves (README, section 'Limits and bad input').",
 )
+
+
+def _version(value: bool) -> None:
+    if value:
+        from .. import __version__
+
+        typer.echo(f"softctl {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", is_eager=True, callback=_version,
+                                 help="print the version and exit"),
+    verbose: int = typer.Option(0, "--verbose", "-v", count=True,
+                                help="log on stderr what the drivers and the safety layer do (reconnects, "
+                                     "retries, vents); -vv for more"),
+) -> None:
+    """Model-based control and design of soft pneumatic arms."""
+    configure_logging(verbose)
+
+
+def configure_logging(verbosity: int) -> None:
+    """Operator messages of the ``softctl`` loggers on stderr: quiet by default (warnings
+    only), ``-v`` info (reconnects, retries, vents), ``-vv`` debug."""
+    import logging
+
+    class Handler(logging.Handler):
+        def emit(self, record):
+            try:
+                sys.stderr.write(self.format(record) + "\n")
+                sys.stderr.flush()
+            except Exception:  # noqa: BLE001 - logging must never end a run
+                self.handleError(record)
+
+    logger = logging.getLogger("softctl")
+    for h in [h for h in logger.handlers if getattr(h, "_softctl_cli", False)]:
+        logger.removeHandler(h)
+    handler = Handler()
+    handler._softctl_cli = True
+    handler.setFormatter(logging.Formatter("softctl: %(levelname)s: %(message)s"))
+    logger.addHandler(handler)
+    logger.setLevel(logging.WARNING if verbosity <= 0 else logging.INFO if verbosity == 1 else logging.DEBUG)
 
 
 def _register() -> None:
@@ -87,8 +133,47 @@ def _invoke(argv):
     into a silent exit 130) and of errors (standalone mode off)."""
     cmd = typer.main.get_command(app)
     args = list(sys.argv[1:] if argv is None else argv)
+    refuse_repeated_options(cmd, args)
     with cmd.make_context("softctl", args) as ctx:
         return cmd.invoke(ctx)
+
+
+def refuse_repeated_options(cmd, args) -> None:
+    """An option that takes one value given twice (``--out a --out b``) is an error, never "the
+    last one wins" (click's default): the command and its subcommands are followed through
+    ``args``, and each single-valued option's spellings counted."""
+    from ..errors import ParameterError
+
+    counts: dict[str, int] = {}
+    spell: dict[str, object] = {}
+    current = cmd
+    i = 0
+    while i < len(args):
+        a = args[i]
+        if a == "--":
+            break
+        name = a.split("=", 1)[0] if a.startswith("--") else a
+        for p in getattr(current, "params", []):
+            if a.startswith("-") and name in getattr(p, "opts", []) + getattr(p, "secondary_opts", []):
+                spell[p.name] = p
+                if not (getattr(p, "multiple", False) or getattr(p, "count", False)):
+                    counts[p.name] = counts.get(p.name, 0) + 1
+                    if counts[p.name] > 1:
+                        raise ParameterError(f"{p.opts[0]} is given twice; give it once")
+                if not getattr(p, "is_flag", False) and "=" not in a:
+                    i += 1                          # its value: never a subcommand or an option
+                break
+        else:
+            sub = getattr(current, "commands", {}).get(a) if not a.startswith("-") else None
+            if sub is not None:
+                current = sub
+                counts = {}
+            elif getattr(current, "commands", None) and not a.startswith("-"):
+                sub = current.commands.get("fit") if current.name == "calibrate" else None
+                if sub is not None:
+                    current = sub
+                    counts = {}
+        i += 1
 
 
 def describe_failure(e: BaseException, ce=None) -> tuple[int, str | None]:
@@ -115,7 +200,8 @@ def describe_failure(e: BaseException, ce=None) -> tuple[int, str | None]:
     if isinstance(e, SoftctlError):
         return 2, f"softctl: error: {e}{where}"
     if ce is not None and isinstance(e, ce.ClickException):
-        return 2, f"softctl: error: {e.format_message()}"
+        # typer's validation (pydantic) prefixes its messages with "Value error, "
+        return 2, f"softctl: error: {e.format_message().replace('Value error, ', '')}"
     if isinstance(e, OSError):
         name = f"{e.filename}: " if getattr(e, "filename", None) else ""
         return 2, f"softctl: error: {name}{e.strerror or e}{where}"
