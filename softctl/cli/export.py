@@ -5,12 +5,12 @@ from typing import List, Optional
 
 import typer
 
-from .common import choice, emit_json, load_model, no_effect, number
+from .common import choice, emit_json, load_arm, no_effect, number
 
 export_app = typer.Typer(help="Export the controller as code for an embedded target.",
                          no_args_is_help=True, rich_markup_mode=None)
-#: models the C export takes (the single models)
-EXPORT_MODELS = ("extensa", "foldable", "manipulator", "module")
+#: models the C export takes (the single models; a chain with --chain)
+EXPORT_MODELS = ("extensa", "foldable", "manipulator", "module", "chain")
 
 
 def register(app: typer.Typer) -> None:
@@ -34,7 +34,8 @@ def _knots(text: str, horizon: int):
 
 @export_app.command("c")
 def export_c_cmd(
-    model: choice(EXPORT_MODELS) = typer.Argument(..., help="the arm's model (softctl models)"),
+    model: choice(EXPORT_MODELS) = typer.Argument(..., help="the arm's model (softctl models; a chain with "
+                                                  "--chain)"),
     out: str = typer.Option(..., "--out", help="output directory (created; an existing one that is not "
                             "empty only with --force)"),
     force: bool = typer.Option(False, "--force", help="write into an existing directory that is not empty "
@@ -48,15 +49,23 @@ def export_c_cmd(
     tau: float = typer.Option(0.1, "--tau", help="pressure time constant of the prediction, s"),
     dead_time: float = typer.Option(0.01, "--dead-time", help="valve dead time of the prediction, s"),
     ekf: Optional[bool] = typer.Option(None, "--ekf/--no-ekf", help="include the payload EKF step (default: "
-                                       "yes for extensa; the other models have no payload)"),
+                                       "yes for extensa; the other models have no payload, and a chain's "
+                                       "EKF runs in Python only)"),
     param: Optional[List[str]] = typer.Option(None, "--param", help="model parameter NAME=VALUE (SI)"),
     params: Optional[str] = typer.Option(None, "--params", help="model parameter file (TOML)"),
+    chain: Optional[str] = typer.Option(None, "--chain", help="chain file (TOML) for the model 'chain'"),
     json: bool = typer.Option(False, "--json", help="print what was written as one JSON object"),
 ):
-    """Write the C library of the RTI MPC step (DAQP vendored) with a Makefile and a 1 kHz loop example."""
+    """Write the C library of the RTI MPC step (DAQP vendored) with a Makefile and a 1 kHz loop example.
+
+    A chain (--chain FILE) exports the MPC step over all its pressures; the C EKF step is the
+    single-module one (one length encoder, one IMU), so a chain's payload EKF stays in
+    Python (--ekf with a chain is an error).
+    """
     import math
 
     from ..budget import check_horizon, check_mpc
+    from ..errors import ParameterError
     from ..control.mpc import MPCSettings
     from ..control.prediction import default_knots, knot_matrix
     from ..export import export_c
@@ -70,17 +79,22 @@ def export_c_cmd(
     kn = _knots(knots, horizon)
     if isinstance(kn, list):
         knot_matrix(horizon, kn)            # names the problem before any work
-    m = load_model(model, param, params)
+    m = load_arm(model, param, params, chain)
+    if model == "chain" and ekf:
+        raise ParameterError("--ekf: the C EKF step measures one length encoder and one IMU, not a chain's "
+                             "per-segment sensors; export the chain's MPC step alone (--no-ekf or leave "
+                             "--ekf out) and run PayloadEKF.for_plant in Python")
     n_knots = horizon if kn is None else len(default_knots(horizon) if kn == "default" else set(kn))
     check_mpc(m.n_inputs, horizon, n_knots, int(math.ceil(dead_time * rate)) + 1, what="the C controller")
-    with_ekf = getattr(m, "supports_payload", False)
+    with_ekf = getattr(m, "supports_payload", False) and model != "chain"
     if ekf and not with_ekf:
         no_effect("--ekf", f"{model} has no payload, so there is no payload EKF to export")
     dt = 1.0 / rate
     s = MPCSettings(dt=dt, horizon=horizon, tau=tau, dead_time=dead_time, rate_max=rate_limit * 1e3 * dt,
                     knots=kn)
     tree = export_c(m, out_dir, s, ekf=with_ekf and ekf is not False,
-                    description=f"`softctl export c {model} --horizon {horizon} --knots {knots} --rate {rate:g}`")
+                    description=f"`softctl export c {model}{f' --chain {chain}' if chain else ''} --horizon {horizon} "
+                                f"--knots {knots} --rate {rate:g}`")
     cfg = (tree.path / "softctl_mpc_config.h").read_text()
     k_used = [int(v) for v in (s.knot_list() or range(horizon))]
     info = {"out": str(tree.path), "model": model, "horizon": horizon, "knots": sorted(set(k_used)),

@@ -37,6 +37,7 @@ the CLI still writes the summary, ``--json`` and ``--plot`` of what ran.
 """
 from __future__ import annotations
 
+import inspect
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -256,7 +257,8 @@ def check_request(model, rate: float, duration: float, settings: MPCSettings | N
     if settings is None:
         settings = MPCSettings(dt=1.0 / rate)
     horizon = check_horizon(settings.horizon)
-    per_step = loop_bytes_per_step(recorded_columns(n)) + TRACKING_BYTES_PER_STEP + 8 * n
+    # the violation counter's true pressures and payload: 8 (n + 1) + 1 bytes a step
+    per_step = loop_bytes_per_step(recorded_columns(n)) + TRACKING_BYTES_PER_STEP + 8 * n + 8 * (n + 1) + 1
     count = d * rate
     steps = check_count(f"{what} of {d:g} s at {rate:g} Hz", round(count) if math.isfinite(count) else count,
                         "steps", bytes_each=per_step, work_each=horizon)
@@ -350,7 +352,8 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
     if not hasattr(est, "make_step") and callable(est):
         est = est(plant)
     n = model.n_inputs
-    violations = _ViolationCounter(model, lo, hi, getattr(getattr(mpc, "settings", None), "rate_max", math.inf), n)
+    violations = _ViolationCounter(model, lo, hi, getattr(getattr(mpc, "settings", None), "rate_max", math.inf), n,
+                                   steps)
     named: set[str] = set()
 
     def check_sensors(p):
@@ -417,16 +420,34 @@ def recorded_columns(n: int) -> list[str]:
 
 
 class _ViolationCounter:
-    """Counts constraint violations row by row (module docstring), keeping only the last command."""
+    """Counts constraint violations row by row (module docstring), keeping only the last command.
 
-    def __init__(self, model, lo, hi, rate_max, n):
+    Pose limits: a model whose parameters carry ``length_min``/``length_max``/``alpha_max``
+    (a single ExtenSA-type arm) is checked on the rig's true ``length`` and ``alpha`` as
+    the rows go by. Any other model with model-provided limits (:meth:`limits`: a chain's
+    per-segment lengths, bends and foldable margins, the foldable module's margin) is
+    checked on its own ``limits`` output at the rig's true pressures and payload
+    (``true_p_<i>``, ``true_payload``), which are kept per step (``8 (n + 1)`` bytes) and
+    evaluated as one batch when the count is read. A step without true pressures (hardware)
+    or whose pose has no equilibrium (NaN) counts only its command. A limit is broken by
+    more than ``1e-9`` of its own unit.
+    """
+
+    def __init__(self, model, lo, hi, rate_max, n, steps: int = 0):
         self.lo, self.hi, self.rmax = lo, hi, rate_max
         self.cmd_keys = [f"cmd_{i + 1}" for i in range(n)]
         p = model.params
         self.lmin, self.lmax = getattr(p, "length_min", None), getattr(p, "length_max", None)
         self.amax = getattr(p, "alpha_max", None)
         self.prev = None
-        self.count = 0
+        self._count = 0
+        self.model = model
+        self.rows = (limit_rows(model) if self.lmin is None and self.amax is None else [])
+        self.p_keys = [f"true_p_{i + 1}" for i in range(n)]
+        self.truth = np.full((int(steps), n + 1), math.nan) if self.rows else None
+        self.flags = np.zeros(int(steps), bool) if self.rows else None
+        self.k = 0
+        self._cache = None
 
     def __call__(self, row) -> None:
         if row.get("step") is None:
@@ -440,9 +461,53 @@ class _ViolationCounter:
             bad |= bool(length < self.lmin or length > self.lmax)
         if self.amax is not None and math.isfinite(alpha):
             bad |= bool(alpha > self.amax)
-        self.count += bad
         if np.all(np.isfinite(u)):
             self.prev = u
+        if self.truth is not None and self.k < self.truth.shape[0]:
+            self.truth[self.k, :-1] = [_f(row.get(k)) for k in self.p_keys]
+            self.truth[self.k, -1] = _f(row.get("true_payload"))
+            self.flags[self.k] = bad
+            self.k += 1
+            self._cache = None
+        else:
+            self._count += bad
+
+    @property
+    def count(self) -> int:
+        """Steps with a violation so far."""
+        if self.truth is None or self.k == 0:
+            return self._count
+        if self._cache is None:
+            self._cache = int(np.count_nonzero(self.flags[:self.k] | self._pose_bad(self.truth[:self.k])))
+        return self._count + self._cache
+
+    def _pose_bad(self, truth) -> np.ndarray:
+        """Per step: the model's limits broken at the true pressures and payload."""
+        bad = np.zeros(truth.shape[0], bool)
+        P, load = truth[:, :-1], truth[:, -1]
+        known = np.all(np.isfinite(P), axis=1)
+        lo = np.array([r[1] for r in self.rows], float)
+        hi = np.array([r[2] for r in self.rows], float)
+        opts = {}
+        if "unconverged" in inspect.signature(self.model.equations).parameters:
+            opts["unconverged"] = "nan"       # a pose without an equilibrium: not a limit broken
+        payloads = getattr(self.model, "supports_payload", False)
+        for m in np.unique(np.where(np.isfinite(load), load, -1.0)):
+            sel = known & (np.where(np.isfinite(load), load, -1.0) == m)
+            if not np.any(sel):
+                continue
+            kw = dict(opts, payload=float(m)) if payloads and m >= 0 else opts
+            with np.errstate(invalid="ignore"):
+                v = np.asarray(self.model.raw(P[sel], **kw)["limits"], float).reshape(int(sel.sum()), -1)
+                out = np.any((v < lo - 1e-9) | (v > hi + 1e-9), axis=1)
+            bad[np.flatnonzero(sel)] = out
+        return bad
+
+
+def limit_rows(model) -> list:
+    """The model-provided limits ``(name, lo, hi)`` (:meth:`ArmModel.limits`; empty: none)."""
+    fn = getattr(model, "limits", None)
+    return list(fn() or []) if callable(fn) else []
 
 
 #: sensor keys the tracking metrics read (a tip tracker)
