@@ -251,10 +251,43 @@ def _outside_pose(model, P, payload) -> np.ndarray:
     """(T,) True where the nominal pose leaves the inner part of the arm's limits."""
     p = model.params
     if not hasattr(p, "length_min"):
-        return np.zeros(len(P), bool)
+        return _outside_limits(model, P, payload)
     raw = model.raw(P, payload=payload) if getattr(model, "supports_payload", False) else model.raw(P)
     span = p.length_max - p.length_min
     shrink = 0.5 * (1 - POSE_FRACTION) * span
     length = np.asarray(raw["length"], float).ravel()
     alpha = np.asarray(raw["alpha"], float).ravel()
     return (length < p.length_min + shrink) | (length > p.length_max - shrink) | (alpha > POSE_FRACTION * p.alpha_max)
+
+
+def _outside_limits(model, P, payload) -> np.ndarray:
+    """(T,) True where the nominal pose leaves the inner part of the model-provided limits
+    (:meth:`~softctl.models.base.ArmModel.limits`: a chain's per-segment lengths, bends and
+    foldable margins). A row bounded on both sides keeps to the inner ``POSE_FRACTION`` of
+    its span, as the single arm's length; a row bounded on one side (a bend ``alpha^2`` at
+    most ``alpha_max^2``, a margin at least 0) to ``POSE_FRACTION`` of its bound's magnitude
+    (0.9 alpha_max^2: alpha within 95 % of alpha_max), a bound at 0 itself. A pose without
+    an equilibrium is outside. A model without limits: nothing is outside."""
+    import inspect
+    import math
+
+    fn = getattr(model, "limits", None)
+    rows = list(fn() or []) if callable(fn) else []
+    if not rows:
+        return np.zeros(len(P), bool)
+    opts = {"payload": payload} if getattr(model, "supports_payload", False) else {}
+    if "unconverged" in inspect.signature(model.equations).parameters:
+        opts["unconverged"] = "nan"
+    v = np.asarray(model.raw(P, **opts)["limits"], float).reshape(len(P), -1)
+    out = ~np.all(np.isfinite(v), axis=1)
+    for j, (_, lo, hi) in enumerate(rows):
+        if math.isfinite(lo) and math.isfinite(hi):
+            shrink = 0.5 * (1 - POSE_FRACTION) * (hi - lo)
+            lo, hi = lo + shrink, hi - shrink
+        elif math.isfinite(hi):
+            hi = hi - (1 - POSE_FRACTION) * abs(hi)
+        elif math.isfinite(lo):
+            lo = lo + (1 - POSE_FRACTION) * abs(lo)
+        with np.errstate(invalid="ignore"):
+            out |= (v[:, j] < lo) | (v[:, j] > hi)
+    return out

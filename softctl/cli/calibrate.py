@@ -19,7 +19,7 @@ from typing import List, Optional
 import typer
 from typer.core import TyperGroup
 
-from .common import emit_json, load_model, parse_kv
+from .common import emit_json, load_arm, load_model, parse_kv
 
 
 class _CalibrateGroup(TyperGroup):
@@ -54,6 +54,8 @@ _OUT = typer.Option(None, "--out", help="write the calibrated parameter file (TO
 _FORCE = typer.Option(False, "--force", help="replace existing files, and write even a refused calibration (the "
                       "file says so)")
 
+_CHAIN = typer.Option(None, "--chain", help="chain file (TOML) for the model 'chain' (calibrate plan only)")
+
 _FIT_HELP = ("comma-separated parameters to fit: field names (area,stiffness,rest_length,radius) or aliases "
              "A,k,l0,R; 'none' with --correction. Default: A,k,l0 if the log carries a payload, else A,l0 "
              "(unloaded, A and k enter only as A/k); with --correction: k if loaded, else none")
@@ -84,6 +86,7 @@ def fit_cmd(
     param: Optional[List[str]] = _PARAM,
     params: Optional[str] = typer.Option(None, "--params", help="parameter file (TOML) with start values; "
                                          "its wiring table is carried over to --out"),
+    chain: Optional[str] = _CHAIN,
     json: bool = _JSON,
 ):
     """Fit a logged run, validate on held-out data, write --out only if not worse than nominal.
@@ -94,6 +97,7 @@ def fit_cmd(
     """
     from ..calibration import calibrate, read_log, read_logs
 
+    refuse_chain("fit", model, chain)
     m = load_model(model, param, params, with_correction=False)
     baseline = load_model(model, param, params)
     inputs = list(logs) + [validate, params]
@@ -158,21 +162,23 @@ def plan_cmd(
                                                "defaults and the model's limits)"),
     param: Optional[List[str]] = _PARAM,
     params: Optional[str] = typer.Option(None, "--params", help="model parameter file (TOML)"),
+    chain: Optional[str] = _CHAIN,
     force: bool = typer.Option(False, "--force", help="replace an existing --out"),
     json: bool = typer.Option(False, "--json", help="print the plan summary as one JSON object"),
 ):
     """Write an excitation plan (random-level steps per bellows) for `calibrate run --plan`.
 
     The levels stay inside the pressure and pose limits and the slew limit, start from and return to
-    0 Pa, and a loaded segment follows for a known weight.
+    0 Pa, and a loaded segment follows for a known weight. A chain (--chain FILE) gets a plan over
+    every segment's pressures, base first, inside the chain's limits.
     """
     import numpy as np
 
     from ..calibration.plan import make_plan
     from ..hardware.safety import SafetyConfig
 
-    m = load_model(model, param, params, with_correction=False)
-    out_path = _check_out(out, [params], force)
+    m = load_arm(model, param, params, chain, with_correction=False)
+    out_path = _check_out(out, [params, chain], force)
     cfg = SafetyConfig.from_options(parse_kv(safety, "--safety"))
     limits = None
     if cfg.limits is not None:
@@ -233,6 +239,7 @@ def run_cmd(
     param: Optional[List[str]] = _PARAM,
     params: Optional[str] = typer.Option(None, "--params", help="model parameter file (TOML): start values, "
                                          "and its wiring table is the channel map (carried over to --out)"),
+    chain: Optional[str] = _CHAIN,
     json: bool = _JSON,
 ):
     """Drive the rig through an excitation plan, log, fit, validate, write --out only if it passes.
@@ -250,6 +257,7 @@ def run_cmd(
     from ..errors import InputError
     from .hw import plant_from_cli, wiring_from_cli
 
+    refuse_chain("run", model, chain)
     m = load_model(model, param, params, with_correction=False)
     baseline = load_model(model, param, params)
     out_path = _check_out(out, [params, plan], force)
@@ -309,6 +317,18 @@ def run_cmd(
             typer.echo(f"  segment {k + 1} ({s['payload_kg']:g} kg): {s['steps']} steps, {s['clamps']} clamped, "
                        f"{s['slew_limited']} slew-limited values; log {p}")
     _finish(done.result, out_path, force, params, json, extra)
+
+
+def refuse_chain(kind: str, model: str, chain) -> None:
+    """``calibrate fit`` and ``calibrate run`` are for the single models: one line for a chain."""
+    from ..errors import ParameterError
+
+    if model == "chain" or chain is not None:
+        if model != "chain":
+            raise ParameterError(f"--chain is for the model name 'chain', not {model!r}")
+        raise ParameterError(f"calibrate {kind} is not available for chains: it fits a single model's "
+                             "parameter file (its log columns are one module's length, angles and tip); "
+                             "a chain's parameters are set in its --chain file (calibrate plan takes a chain)")
 
 
 class _Progress:

@@ -43,7 +43,8 @@ def track_cmd(
     sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt",
                                                    help="sensor option [NAME.]KEY=VALUE"),
     safety: Optional[List[str]] = typer.Option(None, "--safety", help=SAFETY_HELP),
-    payload: float = typer.Option(0.0, "--payload", help="payload the controller assumes, kg (extensa, chain)"),
+    payload: Optional[float] = typer.Option(None, "--payload", help="payload the controller assumes, kg "
+                                            "(extensa, chain; default 0, a chain's the file's payload)"),
     estimate_payload: bool = typer.Option(False, "--estimate-payload",
                                           help="estimate the payload with the EKF (pressures + the --sensor "
                                                "values) and give it to the MPC; --payload is its start value"),
@@ -92,7 +93,8 @@ def track_cmd(
     horizon = check_horizon(horizon, "--horizon")
     if duration is not None:
         duration = number("--duration", duration, lo=0.0, lo_open=True, unit="s")
-    payload = number("--payload", payload, lo=0.0, unit="kg")
+    payload_given = payload is not None
+    payload = number("--payload", payload if payload_given else 0.0, lo=0.0, unit="kg")
     safety_cfg = safety_from_cli(safety)
     outputs = check_outputs([("--log", log, LOG_SUFFIXES), ("--plot", plot, PLOT_SUFFIXES)],
                             [trajectory, params, chain, *option_files(opt, sensor_opt)], force)
@@ -104,11 +106,12 @@ def track_cmd(
         raise InputError(f"--backend {backend} is a backend of the RTI controller; --solver {solver} has "
                          "none (give --solver rti, or leave --backend out)")
     m = load_arm(model, param, params, chain)        # with a [correction] table: the calibrated model
+    payload = chain_payload(m, model, payload, payload_given)
     supports_payload = getattr(m, "supports_payload", False)
     if payload > 0 and not supports_payload:
         raise InputError(f"--payload {payload:g} kg: {model} has no payload term (only extensa and chains)")
     if estimate_payload and not supports_payload:
-        raise InputError(f"--estimate-payload needs a model with a payload (extensa), not {model}")
+        raise InputError(f"--estimate-payload needs a model with a payload (extensa, chain), not {model}")
     if realtime and controller != "sim":
         no_effect("--realtime", f"controller {controller!r} runs against the wall clock anyway")
     if sensor_health and not sensor:
@@ -138,7 +141,7 @@ def track_cmd(
     try:
         with bar:
             res = run_tracking(m, traj, solver=solver, settings=settings, controller=controller, mpc=mpc,
-                               options=parse_kv(opt), sensors=sensors, rate=rate, duration=duration,
+                               options=plant_options(m, model, controller, opt), sensors=sensors, rate=rate, duration=duration,
                                payload=payload, log=outputs["--log"], realtime=True if realtime else None,
                                check_workspace=False, label=f"{model} {solver} {trajectory}",
                                estimator=estimator, channel_map=wiring_from_cli(params), notify=warn,
@@ -152,6 +155,25 @@ def track_cmd(
                 pass
         raise
     _report(res, *args)
+
+
+def chain_payload(m, model: str, payload: float, given: bool) -> float:
+    """The payload the controller assumes: ``--payload`` if given, else a chain file's
+    ``payload`` (the simulated rig carries it too), else 0 kg."""
+    if model == "chain" and not given:
+        return float(m.params.payload)
+    return payload
+
+
+def plant_options(m, model: str, controller: str, opt) -> dict:
+    """``--opt`` items as the plant's options; the simulated rig of a chain is built on the
+    chain of ``--chain`` (:func:`softctl.hardware.sim.sim_options`; its hidden offsets on top)."""
+    options = parse_kv(opt)
+    if model == "chain" and controller == "sim" and "params" not in options:
+        from ..hardware.sim import sim_options
+
+        return sim_options(m, **options)
+    return options
 
 
 def _health(items):
