@@ -853,3 +853,9 @@ def problem_class(model: str) -> type[DesignProblem]:
     except KeyError:
         raise UnknownNameError(f"no design problem for model {model!r}; "
                                f"allowed: {', '.join(PROBLEMS)}") from None
+
+
+# the chain of identical modules builds on the foldable problem above
+from .chain import ChainDesign  # noqa: E402
+
+PROBLEMS["chain"] = ChainDesign
