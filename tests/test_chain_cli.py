@@ -121,3 +121,33 @@ def test_chain_options_that_conflict_or_files_that_are_malformed_give_one_line(c
     assert needle.replace("MISSING", str(tmp_path / "MISSING.toml")) in lines[0] or needle in lines[0], lines[0]
     assert "Traceback" not in err
     assert not (tmp_path / "out").exists() and not (tmp_path / "out.csv").exists()
+
+
+def _readme_chain_commands():
+    text = (ROOT / "README.md").read_text()
+    blocks = text.split("```sh\n")[1:]
+    lines = []
+    for b in blocks:
+        for line in b.split("```", 1)[0].splitlines():
+            line = line.split("  #", 1)[0].strip()
+            if line.startswith("softctl ") and " chain --chain " in line:
+                lines.append(line)
+    return lines
+
+
+def test_readme_names_the_chain_commands():
+    cmds = _readme_chain_commands()
+    for sub in ("track chain", "export c chain", "calibrate plan chain", "workspace chain", "pose chain"):
+        assert any(f"softctl {sub} --chain" in c for c in cmds), sub
+
+
+@pytest.mark.parametrize("line", _readme_chain_commands())
+def test_readme_chain_commands_run_as_printed(capsys, tmp_path, monkeypatch, line):
+    import shlex
+
+    (tmp_path / "examples").symlink_to(ROOT / "examples")
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run(capsys, *shlex.split(line)[1:])
+    assert code == 0, (line, err)
+    assert out.strip()
+    assert "Traceback" not in err
