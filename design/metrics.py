@@ -23,7 +23,8 @@ A *design problem* (one class per model type) declares
   feasible when every margin is >= 0): the physical limits every design must respect;
 * tunable settings of the metric definitions (:attr:`DesignProblem.settings`).
 
-Problems: :class:`ExtensaDesign` (below) and :class:`FoldableDesign` (see its docstring).
+Problems: :class:`ExtensaDesign` (below), :class:`FoldableDesign` (see its docstring) and
+:class:`design.chain.ChainDesign` (a chain of identical foldable modules, ``n_segments`` an integer variable).
 
 ExtenSA-type bellows arm (:class:`ExtensaDesign`)
 -------------------------------------------------
@@ -170,8 +171,8 @@ def _cl_metrics() -> dict[str, MetricSpec]:
 class DesignProblem:
     """Base of the model-specific design problems (see the module docstring).
 
-    A problem (e.g. a future chain of modules with the number of segments as an integer
-    variable) declares the class attributes below and provides ``default_params()``,
+    A problem (e.g. :class:`design.chain.ChainDesign`, with the number of segments as an
+    integer variable) declares the class attributes below and provides ``default_params()``,
     ``defaults()``, ``arm_params(ints)`` (validated model parameters for the integer
     values), ``n_pressures(params)``, ``_view(ops, params, values)`` (a parameter view with
     batched arrays or CasADi symbols), ``_numeric(ints, values, batch)`` and

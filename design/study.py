@@ -5,7 +5,7 @@ Format (SI units; a bound may also be a string with a unit, e.g. ``"90 deg"``,
 
     [study]
     name = "extensa_bending_payload"
-    model = "extensa"                 # a model with a design problem: extensa, foldable
+    model = "extensa"                 # a model with a design problem: extensa, foldable, chain
     description = "..."               # optional
 
     [variables]                       # each variable: a number (fixed) or a table (free)
