@@ -11,9 +11,11 @@ Metrics (on the simulated rig, from its hidden truth; on hardware, from a tip
 tracker's ``x, y, z`` if one is attached, else not available): the tip error at step
 ``k`` is ``|tip(t_k) - r(t_k)|``. ``constraint_violations`` counts steps at which the
 controller's command broke a pressure bound or the MPC's rate bound (by more than
-1 Pa), or the true pose broke the length or bending limits of the model. (What the
-safety layer then sends may differ: its own slew limit and clamps are counted in the
-loop's log.)
+1 Pa), or the true pose broke the length or bending limits of the model: a single ExtenSA
+arm's true length and bend, any other model's own limits (``model.limits()``: a chain's
+per-segment rows, the foldable margin) at the rig's true pressures and payload
+(:class:`_ViolationCounter`). (What the safety layer then sends may differ: its own slew
+limit and clamps are counted in the loop's log.)
 
 Sensors and their consumers: the MPC's offset-free correction reads ``length``,
 ``alpha``, ``beta``; the payload EKF (an estimator with ``measurement_keys``) the
