@@ -85,7 +85,7 @@ def test_calibrate_plan_of_a_chain_stays_inside_every_segments_limits(capsys, tm
     assert np.ptp(P, axis=0).min() > 1e4               # every bellows is excited
     for load in np.unique(data["payload"]):
         rows = P[data["payload"] == load]
-        pose = m.evaluate(rows, payload=float(load))
+        pose = m.evaluate(rows, payload=m.params.payload + float(load))     # the tool and the known weight
         assert np.all(pose.within_limits), [v for v in pose.violations if v][:3]
 
 

@@ -267,7 +267,8 @@ def _outside_limits(model, P, payload) -> np.ndarray:
     its span, as the single arm's length; a row bounded on one side (a bend ``alpha^2`` at
     most ``alpha_max^2``, a margin at least 0) to ``POSE_FRACTION`` of its bound's magnitude
     (0.9 alpha_max^2: alpha within 95 % of alpha_max), a bound at 0 itself. A pose without
-    an equilibrium is outside. A model without limits: nothing is outside."""
+    an equilibrium is outside. A model without limits: nothing is outside. A chain carries its
+    file's payload (a tool) always: the plan's payload (the known weight) is added to it."""
     import inspect
     import math
 
@@ -275,7 +276,8 @@ def _outside_limits(model, P, payload) -> np.ndarray:
     rows = list(fn() or []) if callable(fn) else []
     if not rows:
         return np.zeros(len(P), bool)
-    opts = {"payload": payload} if getattr(model, "supports_payload", False) else {}
+    tool = float(getattr(model.params, "payload", 0.0) or 0.0)
+    opts = {"payload": tool + payload} if getattr(model, "supports_payload", False) else {}
     if "unconverged" in inspect.signature(model.equations).parameters:
         opts["unconverged"] = "nan"
     v = np.asarray(model.raw(P, **opts)["limits"], float).reshape(len(P), -1)
