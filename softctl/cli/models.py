@@ -62,6 +62,8 @@ def _chain_format(doc: str, json: bool) -> None:
     for line in FILE_FORMAT.splitlines():
         typer.echo(f"      {line}")
     typer.echo(f"    segment models: {', '.join(KINDS)} (their parameters as listed here)")
+    typer.echo("    --chain FILE also in: workspace, track, export c (the MPC step; the EKF stays in Python), "
+               "calibrate plan; design studies: model = \"chain\" (identical foldable modules)")
 
 
 def pose_cmd(
