@@ -35,7 +35,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+# one BLAS thread, as the softctl command line sets it (softctl/cli/__init__.py): small matrices
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from _hw_doubles import RecordingController  # noqa: E402

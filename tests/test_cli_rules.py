@@ -93,3 +93,25 @@ def test_a_redirected_track_run_has_no_carriage_returns(tmp_path):
                            stdout=subprocess.PIPE, stderr=f, text=True, timeout=300)
     assert r.returncode == 0
     assert "\r" not in err.read_text() and "\r" not in r.stdout and "tip error" in r.stdout
+
+
+@pytest.mark.parametrize("given, expected", [(None, "1"), ("3", "3")])
+def test_the_command_line_runs_one_blas_thread_unless_told_otherwise(given, expected):
+    """softctl/cli/__init__.py sets OPENBLAS_NUM_THREADS before numpy loads (when OpenBLAS reads
+    it); a value the user set is kept. Checked in a fresh interpreter, as the console script runs."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if given is not None:
+        env["OPENBLAS_NUM_THREADS"] = given
+    code = ("import os, sys; import softctl.cli.main; "
+            "print(os.environ.get('OPENBLAS_NUM_THREADS'))")
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    value = r.stdout.split()[0]
+    assert value == expected
+    # numpy may be loaded by the CLI's imports, but only after the variable is set: the package
+    # root must not load it first (otherwise the setting would come too late)
+    r = subprocess.run([sys.executable, "-c", "import sys, softctl; print('numpy' in sys.modules)"],
+                       env=env, capture_output=True, text=True, timeout=60)
+    assert r.stdout.strip() == "False", r.stdout
