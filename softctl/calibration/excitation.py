@@ -98,7 +98,7 @@ class ExcitationReport:
     condition : condition number of the centred pressure regressors (inf: a direction does not move)
     rank : principal directions of the centred pressures with a std of at least ``threshold`` (of N)
     payloads : distinct known payloads, kg
-    outputs : measured outputs (``length``, ``bend``, ``tip``)
+    outputs : measured outputs (``length``, ``bend``, ``tip``; a chain's ``s<k>.length``, ``s<k>.bend``)
     samples : rows the report is about
     missing : sentences naming what the log does not excite
     """
@@ -176,8 +176,9 @@ def excitation(model, log) -> ExcitationReport:
         mn, mx = (float(P[:, i].min()), float(P[:, i].max())) if len(P) else (0.0, 0.0)
         bellows.append({"bellows": i + 1, "min": mn, "max": mx, "std": float(P[:, i].std()) if len(P) else 0.0,
                         "coverage": (mx - mn) / float(hi[i] - lo[i]) if hi[i] > lo[i] else 0.0})
-    outputs = [o for o, keys in (("length", ("length",)), ("bend", ("alpha",)), ("tip", ("tip_x",)))
-               if all(k in log.measured for k in keys)]
+    from .validation import measured_outputs
+
+    outputs = list(measured_outputs(log))
     rep = ExcitationReport(modes=modes, bellows=bellows, threshold=thr, condition=cond, rank=rank,
                            payloads=log.payload_values(), outputs=outputs, samples=len(P))
     rep.missing = _missing(rep, bool(getattr(model, "supports_payload", False)))
@@ -206,8 +207,9 @@ def _missing(rep: ExcitationReport, payload_model: bool) -> list[str]:
                    + ": the spring rate (k) and gravity cannot be separated from the area (A enters the "
                    "unloaded model only as A/k); a known weight in part of the run separates them "
                    "(--known-payload)")
-    if "bend" not in rep.outputs and "tip" not in rep.outputs:
+    kinds = {o.rsplit(".", 1)[-1] for o in rep.outputs}
+    if "bend" not in kinds and "tip" not in kinds:
         out.append("no bend measurement (alpha/beta or tip): the bend cannot be calibrated")
-    if "length" not in rep.outputs and "tip" not in rep.outputs:
+    if "length" not in kinds and "tip" not in kinds:
         out.append("no length measurement (length or tip): the length cannot be calibrated")
     return out

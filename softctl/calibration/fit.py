@@ -55,7 +55,8 @@ from . import stats
 from .correction import (CORRECTABLE, CalibratedBellowsArm, OutputCorrection, candidate_terms,
                          fit_correction, regressors)
 from .excitation import ExcitationReport, excitation
-from .validation import OUTPUT_DIMS, ValidationReport, measured_outputs, output_rms, split_blocks
+from .validation import (ValidationReport, measured_outputs, output_dim, output_kind, output_rms,
+                         split_blocks)
 from .validation import validate as validate_models
 
 #: short names accepted by ``--fit`` for parameter fields
@@ -82,20 +83,37 @@ class CalibrationRefused(InputError):
     """A calibration that failed validation or is implausible was not written (``force`` writes it)."""
 
 
+def _segment_parts(name: str) -> tuple[str, str]:
+    """``("s2.", "stiffness")`` for a chain's segment-qualified name, ``("", name)`` otherwise."""
+    seg, dot, rest = name.partition(".")
+    if dot and seg[:1] == "s" and seg[1:].isdigit():
+        return seg + ".", rest
+    return "", name
+
+
+def _all_names(p) -> list[str]:
+    """Every parameter name of ``p`` (real-valued or not): its fields, for a chain the
+    segment-qualified rows of :meth:`describe`."""
+    return list(dict.fromkeys([f.name for f in dataclasses.fields(p)] + [r["name"] for r in p.describe()]))
+
+
 def resolve_names(model, names) -> list[str]:
-    """Parameter field names for ``names`` (field names or :data:`ALIASES`); float fields only."""
+    """Parameter names for ``names`` (names or :data:`ALIASES`; a chain's ``s<k>.<name>``,
+    segment k 1-based, takes the aliases too: ``s2.k`` is ``s2.stiffness``); float parameters only."""
     p = model.params
-    fields = {f.name for f in dataclasses.fields(p)}
+    fields = set(_all_names(p))
     floats = set(p.float_fields())
     out = []
     for raw in names:
         n = raw.strip()
         if not n:
             continue
-        n = ALIASES.get(n, n)
-        if n not in fields:
+        pre, rest = _segment_parts(n)
+        n = pre + ALIASES.get(rest, rest)
+        if n not in fields and n not in floats:
+            known = ", ".join(floats) if pre or hasattr(p, "segments") else ", ".join(sorted(fields))
             raise ParameterError(
-                f"unknown parameter {raw.strip()!r} for {model.name}; known: {', '.join(sorted(fields))} "
+                f"unknown parameter {raw.strip()!r} for {model.name}; known: {known} "
                 f"(aliases: {', '.join(f'{a}={b}' for a, b in ALIASES.items())})")
         if n not in floats:
             raise ParameterError(f"parameter {n!r} of {model.name} is not a real number and cannot be fitted")
@@ -105,6 +123,26 @@ def resolve_names(model, names) -> list[str]:
     if not out:
         raise ParameterError("--fit names no parameter")
     return out
+
+
+def param_value(params, name: str) -> float:
+    """The value of float parameter ``name`` (a chain's segment-qualified names too)."""
+    return float(params.value(name)) if hasattr(params, "value") else float(getattr(params, name))
+
+
+def with_values(params, values: dict):
+    """``params`` with the float parameters ``values`` (name -> SI value) replaced, validated."""
+    if not values:
+        return params
+    if hasattr(params, "segments"):
+        # a chain's names are segment-qualified; NAME=VALUE strings carry a float exactly (repr)
+        return params.with_strings([f"{k}={float(v)!r}" for k, v in values.items()])
+    return params.replace(**{k: float(v) for k, v in values.items()})
+
+
+def _units(params, names) -> list[str]:
+    units = {r["name"]: r["unit"] for r in params.describe()}
+    return [units.get(n, "kg" if n.endswith("mass") else "") for n in names]
 
 
 @dataclass
@@ -181,9 +219,14 @@ class CalibrationResult:
             return CalibratedBellowsArm(self.params, self.correction)
         return get_model(self.model, self.params)
 
-    def toml(self, wiring_text: str = "") -> str:
+    def toml(self, wiring_text: str = "", source=None) -> str:
         """The parameter file (``--params FILE.toml``): parameters, the ``[correction]`` table
-        (if any term was kept) and ``wiring_text`` (a ``[wiring]`` table carried over)."""
+        (if any term was kept) and ``wiring_text`` (a ``[wiring]`` table carried over).
+
+        A chain's is its chain file (``--chain FILE.toml``): the chain file ``source`` it was
+        loaded from with the calibrated values written in
+        (:func:`softctl.models.chain.chain_toml`), the report as comments on top.
+        """
         from ..params import params_toml
 
         lines = [f"calibrated by softctl calibrate from {self.fit_samples} of {self.samples} samples "
@@ -200,6 +243,13 @@ class CalibrationResult:
             lines += [ln.strip() for ln in self.validation.lines()]
         if self.refusals:
             lines.append("WRITTEN DESPITE: " + "; ".join(self.refusals))
+        if hasattr(self.params, "segments"):
+            from ..models.chain import chain_toml
+
+            if source is None:
+                raise InputError("a chain's calibration is written into its chain file: give the file it "
+                                 "was loaded from (source)")
+            return chain_toml(self.params, source, comment="\n".join(lines))
         text = params_toml(self.params, self.model, comment="\n".join(lines))
         if self.correction is not None and not self.correction.empty:
             text += "\n" + self.correction.toml()
@@ -207,15 +257,16 @@ class CalibrationResult:
             text += "\n" + wiring_text.strip() + "\n"
         return text
 
-    def save(self, path, force: bool = False, wiring_text: str = "") -> Path:
+    def save(self, path, force: bool = False, wiring_text: str = "", source=None) -> Path:
         """Write :meth:`toml` to ``path`` (whole or not at all); a calibration with
-        :attr:`refusals` raises :class:`CalibrationRefused` unless ``force``."""
+        :attr:`refusals` raises :class:`CalibrationRefused` unless ``force``; ``source``: a
+        chain's chain file (:meth:`toml`)."""
         from ..io import write_text_atomic
 
         if self.refusals and not force:
             raise CalibrationRefused(f"calibration not written to {path}: {'; '.join(self.refusals)} "
                                      "(--force writes it anyway)")
-        write_text_atomic(path, self.toml(wiring_text))
+        write_text_atomic(path, self.toml(wiring_text, source))
         return Path(path)
 
     def as_dict(self) -> dict:
@@ -270,7 +321,7 @@ class CalibrationResult:
             if c.not_excited:
                 out.append(f"    not excited (no term): {', '.join(c.not_excited)}")
         for k in self.rms_before:
-            scale, unit = (180 / math.pi, "deg") if k == "bend" else (1e3, "mm")
+            scale, unit = (180 / math.pi, "deg") if output_kind(k) == "bend" else (1e3, "mm")
             out.append(f"  residual RMS {k}: {self.rms_before[k] * scale:.4g} -> {self.rms_after[k] * scale:.4g} "
                        f"{unit} (all {self.samples} rows, start -> calibrated)")
         if self.validation is not None:
@@ -286,8 +337,10 @@ def _num(v):
     return float(v) if v is not None and math.isfinite(v) else None
 
 
-def _fmt(output, v):
-    return f"{math.degrees(v):.4g} deg" if output == "bend" else f"{v * 1e3:.4g} mm"
+def _labels(output: str) -> list[str]:
+    """Column labels of an output (a chain segment's prefixed by it: ``s2.bx``, ``s2.by``)."""
+    pre, kind = _segment_parts(output)
+    return [pre + c for c in _COLUMN_LABELS[kind]]
 
 
 class _ParamFit:
@@ -308,8 +361,8 @@ class _ParamFit:
         self.fmap = ca.Function("calib", args, [y, ca.jacobian(y, th)]).map(n)
         meas = measured_outputs(log)
         self.target = np.hstack([meas[o] for o in outs])                    # (n, d)
-        self.labels = [c for o in outs for c in _COLUMN_LABELS[o]]
-        self.w = np.concatenate([[weights[o]] * OUTPUT_DIMS[o] for o in outs])
+        self.labels = [c for o in outs for c in _labels(o)]
+        self.w = np.concatenate([[weights[output_kind(o)]] * output_dim(o) for o in outs])
         self.inputs = [log.pressures.T] + ([log.payload[None, :]] if self.has_payload else [])
         self.Q: dict[int, np.ndarray] = {}
         self.groups = log.groups()
@@ -453,8 +506,11 @@ def calibrate(model, log, fit=("area", "stiffness", "rest_length"),
         raise NotExcited(f"the log does not excite the model: {exc.missing[0]}")
     weights = {"length": 1 / length_std, "bend": 1 / angle_std, "tip": 1 / tip_std}
     measured = measured_outputs(train)
-    outs = [o for o in OUTPUT_DIMS if o in measured]
-    corr_outs = [c for o in outs for c in _COLUMN_LABELS[o] if c in CORRECTABLE]
+    outs = list(measured)
+    if correction and any(_segment_parts(o)[0] for o in outs):
+        raise ParameterError("the output correction is a single bellows arm's (its length and bend); a chain "
+                             "has none: fit the chain's parameters without --correction")
+    corr_outs = [c for o in outs for c in _labels(o) if c in CORRECTABLE]
     if correction and not corr_outs:
         raise InputError("the log measures none of length, alpha/beta: nothing to correct")
     cands, _ = candidate_terms(model, train) if correction else ([], [])
@@ -462,11 +518,11 @@ def calibrate(model, log, fit=("area", "stiffness", "rest_length"),
     n_tests = (1 if names else 0) + len(cands) * len(corr_outs)
     t_crit = stats.critical_t(n_tests)
     center = train.pressures.mean(axis=0)
-    n, d = len(train), sum(OUTPUT_DIMS[o] for o in outs)
+    n, d = len(train), sum(output_dim(o) for o in outs)
     if n * d <= len(names) + (len(cands) if correction else 0):
         raise InputError(f"{n} samples x {d} measured values cannot determine {len(names)} parameters")
 
-    theta0 = np.array([float(getattr(model.params, nm)) for nm in names])
+    theta0 = np.array([param_value(model.params, nm) for nm in names])
     est, se, tval = theta0.copy(), np.full(len(names), np.nan), np.full(len(names), np.nan)
     corr_mat = np.eye(len(names))
     condition, wald = math.nan, math.nan
@@ -488,7 +544,7 @@ def calibrate(model, log, fit=("area", "stiffness", "rest_length"),
         if select and wald < stats.critical_chi2(len(names), n_tests):
             est, fitted = theta0.copy(), {}
     active = list(fitted)
-    params = model.params.replace(**{nm: float(v) for nm, v in fitted.items()})
+    params = with_values(model.params, fitted)
     corr_map = None
     if correction:
         base = type(model)(params)
@@ -503,12 +559,11 @@ def calibrate(model, log, fit=("area", "stiffness", "rest_length"),
             cov, condition = pf.covariance(x)
             est[idx] = x
             se[idx] = np.sqrt(np.clip(np.diag(cov), 0, None))
-            params = model.params.replace(**{nm: float(v) for nm, v in zip(active, x)})
+            params = with_values(model.params, dict(zip(active, x)))
             refit = fit_correction(type(model)(params), train, payload_model, modes=cands[1:], t_crit=t_crit,
                                    terms=kept_terms)
             corr_map = dataclasses.replace(refit, dropped=corr_map.dropped, stats=corr_map.stats)
-    units = [next(fl.metadata.get("unit", "") for fl in dataclasses.fields(model.params) if fl.name == nm)
-             for nm in names]
+    units = _units(model.params, names)
     res = CalibrationResult(model=model.name, names=names, initial=theta0, estimate=est, std_error=se,
                             units=units, rms_before={}, rms_after={}, samples=len(log), params=params,
                             pressure_source=log.pressure_source, correlation=corr_mat, correction=corr_map,

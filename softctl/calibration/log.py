@@ -17,9 +17,12 @@ length                 ``length``, ``length_m``, ``l_m``, ``sens_length`` (run l
 bending angle          ``alpha``, ``alpha_rad``, ``sens_alpha`` (needs beta too)
 bending-plane angle    ``beta``, ``beta_rad``, ``sens_beta``
 tip position           ``tip_x``, ``tip_y``, ``tip_z`` or ``sens_x``, ``sens_y``, ``sens_z``
+segment sensors        a chain's per-segment sensor keys (:meth:`Chain.sensor_outputs`): ``s{k}.length``,
+                       ``s{k}.alpha``, ``s{k}.beta`` or, as the run loop logs them, ``sens_s{k}.length``,
+                       ``sens_s{k}.alpha``, ``sens_s{k}.beta`` (segment k, 1-based; m, rad)
 payload (known)        ``payload``, ``payload_kg``, ``ctrl_known_payload`` (a pressure program's
                        known weight, :mod:`softctl.control.program`), ``true_payload``
-                       (kg; else ``payload=``)
+                       (kg; else ``payload=``; a chain's: :func:`tool_payload`)
 =====================  ==================================================================
 
 All of them are 1-based, as the log, the papers and the model's input names number
@@ -69,6 +72,22 @@ _COLUMNS = {
 }
 #: measured outputs, in the order the fit stacks them
 MEASURED = ("length", "alpha", "beta", "tip_x", "tip_y", "tip_z")
+#: quantities of a segment-qualified sensor key (``s2.alpha``: segment 2's IMU)
+SEGMENT_QUANTITIES = ("length", "alpha", "beta")
+
+
+def segment_keys(model) -> list[str]:
+    """The model's segment-qualified sensor keys (``s<k>.length``, ``s<k>.alpha``, ``s<k>.beta``,
+    :meth:`~softctl.models.base.ArmModel.sensor_outputs`), in order; empty for a single module."""
+    out = []
+    for so in model.sensor_outputs():
+        out += [k for k in so.keys if "." in k and k.rsplit(".", 1)[1] in SEGMENT_QUANTITIES]
+    return out
+
+
+def _columns(model) -> dict:
+    """Quantity -> accepted column names for ``model``: :data:`_COLUMNS` and its segment keys."""
+    return {**_COLUMNS, **{k: (k, f"sens_{k}") for k in segment_keys(model)}}
 #: formats read by this module's CSV reader (line and column in errors); others go to softctl.loop.read_log
 CSV_SUFFIXES = (".csv", ".txt", "")
 #: a pressure beyond this many times the model's largest limit is not a measurement
@@ -141,6 +160,18 @@ class RunLog:
     def payload_values(self) -> list[float]:
         """Distinct known payloads in the log, kg, ascending."""
         return [float(v) for v in np.unique(self.payload)]
+
+
+def tool_payload(model) -> float:
+    """kg a chain carries at its tip always (its file's ``payload``: a tool); 0 for a single model.
+
+    A chain's log payload is the whole weight at the tip: a ``payload``, ``payload_kg`` or
+    ``true_payload`` column or ``--payload`` gives it; a log without one has the tool's; a
+    plan's known weight (``ctrl_known_payload``, :func:`~softctl.calibration.plan.make_plan`)
+    hangs on the tool, and the two are added.
+    """
+    p = getattr(model, "params", None)
+    return float(p.payload) if hasattr(p, "segments") else 0.0
 
 
 def _find(header, candidates, i=None):
@@ -295,22 +326,26 @@ def read_log(path, model, pressures: str = "auto", pressure_unit: str = "Pa",
     scale = pressure_scale(pressure_unit)
     found = {}
     used = {f"pressure_{i + 1}": c for i, c in enumerate(cols)}
-    for q, cands in _COLUMNS.items():
+    columns = _columns(model)
+    for q, cands in columns.items():
         c = _find(header, cands)
         if c is not None:
             found[q] = c
             used[q] = c
-    if ("alpha" in found) != ("beta" in found):
-        miss = "beta" if "alpha" in found else "alpha"
-        raise FileFormatError(f"{path} line 1: missing column {miss!r} (the angles are used as a pair)")
+    for pre in [""] + sorted({k.rsplit(".", 1)[0] + "." for k in columns if "." in k}):
+        if (pre + "alpha" in found) != (pre + "beta" in found):
+            miss = pre + ("beta" if pre + "alpha" in found else "alpha")
+            raise FileFormatError(f"{path} line 1: missing column {miss!r} (the angles are used as a pair)")
+    quantities = list(MEASURED) + [q for q in columns if "." in q]
     tips = [q for q in ("tip_x", "tip_y", "tip_z") if q in found]
     if tips and len(tips) < 3:
         miss = [q for q in ("tip_x", "tip_y", "tip_z") if q not in found][0]
         raise FileFormatError(f"{path} line 1: missing column {miss!r} (tip positions need x, y and z)")
-    if not any(q in found for q in MEASURED):
-        raise FileFormatError(
-            f"{path} line 1: missing measured column 'length' (or 'alpha' + 'beta', or tip_x/tip_y/tip_z); "
-            f"have {', '.join(header)}")
+    if not any(q in found for q in quantities):
+        seg = segment_keys(model)
+        want = (f"a segment sensor ({', '.join(f'sens_{k}' for k in seg)}) or the tip (sens_x/sens_y/sens_z)"
+                if seg else "'length' (or 'alpha' + 'beta', or tip_x/tip_y/tip_z)")
+        raise FileFormatError(f"{path} line 1: missing measured column {want}; have {', '.join(header)}")
     used_cols = list(cols) + [found[q] for q in found]
     values, nans = {}, {}
     for c in dict.fromkeys(used_cols):
@@ -327,13 +362,16 @@ def read_log(path, model, pressures: str = "auto", pressure_unit: str = "Pa",
     if not keep.any():
         raise FileFormatError(f"{path}: no row has all of {', '.join(dict.fromkeys(used_cols))}")
     P = np.stack([values[c][keep] for c in cols], axis=1) * scale
-    measured = {q: values[found[q]][keep] for q in MEASURED if q in found}
+    measured = {q: values[found[q]][keep] for q in quantities if q in found}
+    tool = tool_payload(model)
     if "payload" in found:
         m = values[found["payload"]][keep]
         if payload is not None:
             raise InputError(f"{path} has a payload column ({found['payload']}); do not also give --payload")
+        if found["payload"] == "ctrl_known_payload":
+            m = m + tool                    # a plan's known weight hangs on the chain's own tool
     else:
-        m = np.full(len(P), 0.0 if payload is None else float(payload))
+        m = np.full(len(P), tool if payload is None else float(payload))
     if np.any(m < 0):
         raise FileFormatError(f"{path}: payload column has negative values")
     if m.any() and not getattr(model, "supports_payload", False):
@@ -367,7 +405,7 @@ def _check_ranges(tab, model, cols, scale, found, values) -> None:
         bad = np.flatnonzero(np.abs(values[c]) > OUTPUT_SANITY)
         if bad.size:
             k = int(bad[0])
-            unit = "rad" if q in ("alpha", "beta") else "m"
+            unit = "rad" if q.rsplit(".", 1)[-1] in ("alpha", "beta") else "m"
             raise FileFormatError(f"{tab.where(c, k)}: {values[c][k]:.6g} {unit} is not a plausible "
                                   f"{q} (SI units: {unit})")
 

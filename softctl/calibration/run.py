@@ -47,9 +47,10 @@ def default_fit(correction: bool, loaded: bool) -> list[str]:
     return ["A", "k", "l0"] if loaded else ["A", "l0"]
 
 
-def _check_known_payloads(logs, segs) -> None:
+def _check_known_payloads(logs, segs, tool: float = 0.0) -> None:
     """A rig that reports its true payload (the simulated rig's ``true_payload``) must carry the
-    weight the plan says is hung: a forgotten weight would be fitted as a model error."""
+    weight the plan says is hung (on a chain's ``tool`` kg, :func:`~.log.tool_payload`): a
+    forgotten weight would be fitted as a model error."""
     import numpy as np
 
     from ..loop import read_log
@@ -60,10 +61,12 @@ def _check_known_payloads(logs, segs) -> None:
         if true is None or true.dtype.kind != "f" or not np.any(np.isfinite(true)):
             continue
         m = float(np.nanmedian(true))
-        if abs(m - seg.payload) > 1e-6 + 0.01 * seg.payload:
+        want = tool + seg.payload
+        if abs(m - want) > 1e-6 + 0.01 * want:
+            on = f" on the chain's {tool:g} kg tool" if tool else ""
             raise InputError(f"segment {seg.index + 1}: the rig reports a payload of {m:g} kg, but the plan's known "
-                             f"weight is {seg.payload:g} kg (was the weight hung? the simulated rig hangs it with "
-                             f"--loaded-opt payload={seg.payload:g}); log {path} kept, nothing fitted")
+                             f"weight is {seg.payload:g} kg{on} (was the weight hung? the simulated rig hangs it "
+                             f"with --loaded-opt payload={want:g}); log {path} kept, nothing fitted")
 
 
 def calibration_run(model, plan, make_plant: Callable, logs, *, fit=None, correction: bool = True,
@@ -88,7 +91,7 @@ def calibration_run(model, plan, make_plant: Callable, logs, *, fit=None, correc
     """
     from ..loop import run_loop
     from .fit import calibrate
-    from .log import read_logs
+    from .log import read_logs, tool_payload
 
     segs = plan.segments()
     logs = [Path(p) for p in logs]
@@ -101,7 +104,7 @@ def calibration_run(model, plan, make_plant: Callable, logs, *, fit=None, correc
         plant = make_plant(seg)
         steps = int(round(seg.duration * plant.rate)) + 1
         runs.append(run_loop(plant, plan.controller(seg), None, steps=steps, log=path, observer=observer))
-    _check_known_payloads(logs, segs)
+    _check_known_payloads(logs, segs, tool_payload(model))
     log = read_logs(logs, model)
     if fit is None:
         fit = default_fit(correction, bool(log.payload.any()))

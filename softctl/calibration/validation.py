@@ -70,32 +70,49 @@ def split_blocks(log, blocks: int = BLOCKS, held=HELD) -> tuple[np.ndarray, np.n
     return cat(fit), cat(out)
 
 
+def output_kind(output: str) -> str:
+    """``length``, ``bend`` or ``tip``: the kind of a compared output (``s2.bend`` -> ``bend``:
+    a chain segment's output, named by its 1-based segment)."""
+    return output.rsplit(".", 1)[-1]
+
+
+def output_dim(output: str) -> int:
+    """Dimension of a compared output (:data:`OUTPUT_DIMS` of its :func:`output_kind`)."""
+    return OUTPUT_DIMS[output_kind(output)]
+
+
 def measured_outputs(log) -> dict:
-    """``{output: (n, k)}`` measured ``length``, ``bend`` (bend vector), ``tip`` of ``log``."""
+    """``{output: (n, k)}`` measured ``length``, ``bend`` (bend vector), ``tip`` of ``log``,
+    and a chain's per-segment ``s<k>.length``, ``s<k>.bend`` (from ``s<k>.alpha``, ``s<k>.beta``)."""
     out = {}
-    if "length" in log.measured:
-        out["length"] = log.measured["length"][:, None]
-    if "alpha" in log.measured:
-        a, b = log.measured["alpha"], log.measured["beta"]
-        out["bend"] = np.stack([a * np.cos(b), a * np.sin(b)], axis=1)
+    pres = [""] + sorted({k.rsplit(".", 1)[0] + "." for k in log.measured if "." in k},
+                         key=lambda p: int(p[1:-1]) if p[1:-1].isdigit() else 0)
+    for pre in pres:
+        if pre + "length" in log.measured:
+            out[pre + "length"] = log.measured[pre + "length"][:, None]
+        if pre + "alpha" in log.measured:
+            a, b = log.measured[pre + "alpha"], log.measured[pre + "beta"]
+            out[pre + "bend"] = np.stack([a * np.cos(b), a * np.sin(b)], axis=1)
     if "tip_x" in log.measured:
         out["tip"] = np.stack([log.measured[q] for q in ("tip_x", "tip_y", "tip_z")], axis=1)
     return out
 
 
-def predict(model, pressures, payload, payload_model: str = "exact") -> dict:
-    """``{output: (n, k)}`` of ``model`` for pressures (n, N) Pa and payloads (n,) kg."""
+def predict(model, pressures, payload, payload_model: str = "exact", outputs=None) -> dict:
+    """``{output: (n, k)}`` of ``model`` for pressures (n, N) Pa and payloads (n,) kg: the
+    outputs named (default: ``length``, ``bend``, ``tip``), those the model has."""
     if getattr(model, "supports_payload", False):
         raw = model.raw(pressures, payload=payload, payload_model=payload_model)
     else:
         raw = model.raw(pressures)
-    return {o: np.asarray(raw[o], float).reshape(-1, k) for o, k in OUTPUT_DIMS.items() if o in raw}
+    names = OUTPUT_DIMS if outputs is None else outputs
+    return {o: np.asarray(raw[o], float).reshape(-1, output_dim(o)) for o in names if o in raw}
 
 
 def output_rms(model, log, payload_model: str = "exact") -> dict:
     """Per measured output, the RMS of the error norm of ``model`` on ``log`` (module docstring)."""
     meas = measured_outputs(log)
-    pred = predict(model, log.pressures, log.payload, payload_model)
+    pred = predict(model, log.pressures, log.payload, payload_model, outputs=list(meas))
     return {o: float(np.sqrt(np.mean(np.sum((pred[o] - y) ** 2, axis=1)))) for o, y in meas.items() if o in pred}
 
 
@@ -107,15 +124,16 @@ def payload_estimate(model, log, weights: dict, payload_model: str = "exact",
     """
     from scipy.optimize import minimize_scalar
 
-    meas = {o: y for o, y in measured_outputs(log).items() if o in ("length", "bend") and o in weights}
+    meas = {o: y for o, y in measured_outputs(log).items()
+            if output_kind(o) in ("length", "bend") and output_kind(o) in weights}
     if not meas:
         return math.nan, math.nan
     n = len(log)
     P = log.pressures
 
     def resid(m):
-        pred = predict(model, P, np.full(n, m), payload_model)
-        return np.concatenate([(pred[o] - y) * weights[o] for o, y in meas.items()], axis=1)
+        pred = predict(model, P, np.full(n, m), payload_model, outputs=list(meas))
+        return np.concatenate([(pred[o] - y) * weights[output_kind(o)] for o, y in meas.items()], axis=1)
 
     hi = upper if upper is not None else max(10.0, 5.0 * float(np.max(log.payload)))
     sol = minimize_scalar(lambda m: float(np.sum(resid(m) ** 2)), bounds=(0.0, hi), method="bounded",
@@ -181,7 +199,7 @@ class ValidationReport:
 
 
 def _fmt(output: str, v: float) -> str:
-    return f"{math.degrees(v):.4g} deg" if output == "bend" else f"{v * 1e3:.4g} mm"
+    return f"{math.degrees(v):.4g} deg" if output_kind(output) == "bend" else f"{v * 1e3:.4g} mm"
 
 
 def validate(nominal, calibrated, log, weights: dict, payload_model: str = "exact",

@@ -19,9 +19,12 @@ from typing import List, Optional
 import typer
 from typer.core import TyperGroup
 
+from ..models import model_names
 from ..units import PRESSURE_UNITS
 from .common import check_outputs, choice, emit_json, load_arm, load_model, no_duplicates, no_effect, parse_kv, warn
 
+#: models ``calibrate`` takes (a chain with --chain)
+CALIBRATE_MODELS = tuple(model_names())
 #: extensions of a calibrated parameter file and of a plan
 PARAMS_SUFFIXES = (".toml",)
 PLAN_SUFFIXES = (".csv",)
@@ -61,16 +64,20 @@ _OUT = typer.Option(None, "--out", help="write the calibrated parameter file (TO
 _FORCE = typer.Option(False, "--force", help="replace existing files, and write even a refused calibration (the "
                       "file says so)")
 
-_CHAIN = typer.Option(None, "--chain", help="chain file (TOML) for the model 'chain' (calibrate plan only)")
+_CHAIN = typer.Option(None, "--chain", help="chain file (TOML) for the model 'chain'; --out writes the same "
+                      "file with the fitted values in its [segment.params] (mass, [base] gravity) tables")
+_MODEL = typer.Argument(..., help="the arm's model (a chain with --chain)")
 
 _FIT_HELP = ("comma-separated parameters to fit: field names (area,stiffness,rest_length,radius) or aliases "
              "A,k,l0,R; 'none' with --correction. Default: A,k,l0 if the log carries a payload, else A,l0 "
-             "(unloaded, A and k enter only as A/k); with --correction: k if loaded, else none")
+             "(unloaded, A and k enter only as A/k); with --correction: k if loaded, else none. A chain's "
+             "are segment-qualified, segment k counted from 1 at the base: s2.stiffness (or s2.k), s1.area, "
+             "s2.mass, s1.rigid.mass, gravity (`softctl models` lists them); a chain needs --fit")
 
 
 @calibrate_app.command("fit")
 def fit_cmd(
-    model: str = typer.Argument(..., help="model name, e.g. extensa"),
+    model: choice(CALIBRATE_MODELS) = _MODEL,
     logs: List[str] = typer.Argument(..., help="logs (CSV with a header, or Parquet/MCAP from the run loop; "
                                                "several are joined, each its own segment)"),
     fit: Optional[str] = typer.Option(None, "--fit", help=_FIT_HELP),
@@ -106,11 +113,9 @@ def fit_cmd(
     """
     from ..calibration import calibrate, read_log, read_logs
 
-    refuse_chain("fit", model, chain)
-    m = load_model(model, param, params, with_correction=False)
-    baseline = load_model(model, param, params)
+    m, baseline = _models(model, param, params, chain, correction, fit)
     _distinct_logs(logs, validate)
-    inputs = list(logs) + [validate, params]
+    inputs = list(logs) + [validate, params, chain]
     out_path = _check_out(out, inputs, force)
     run = read_logs(logs, m, pressures=pressures, pressure_unit=unit, payload=payload)
     held = read_log(validate, m, pressures=pressures, pressure_unit=unit, payload=payload) if validate else None
@@ -125,14 +130,35 @@ def fit_cmd(
         fit_names = fit.split(",")
     res = calibrate(m, run, fit_names, length_std=length_std, angle_std=angle_std, correction=correction,
                     validate=held if held is not None else "blocks", baseline=baseline)
-    _finish(res, out_path, force, params, json, {})
+    _finish(res, out_path, force, params, json, {}, chain)
 
 
-def _finish(res, out_path, force, params, json, extra: dict) -> None:
-    """Print the report, write --out if allowed, exit 1 when refused."""
+def _models(model: str, param, params, chain, correction, fit):
+    """``(model, baseline)`` of ``calibrate fit`` / ``run``: the model to fit (without a
+    parameter file's correction) and the one to validate against (with it). A chain: its
+    --chain file; no output correction, and --fit is needed."""
+    from ..errors import ParameterError
+
+    if model != "chain":
+        if chain is not None:
+            raise ParameterError(f"--chain is for the model name 'chain', not {model!r}")
+        return load_model(model, param, params, with_correction=False), load_model(model, param, params)
+    m = load_arm(model, param, params, chain, with_correction=False)
+    if correction:
+        raise ParameterError("--correction is the output correction of a single bellows arm (its length and "
+                             "bend); a chain has none: fit the chain's parameters without it")
+    if not fit:
+        raise ParameterError(f"calibrate chain needs --fit NAMES, segment-qualified (segment 1 at the base), "
+                             f"e.g. s2.stiffness; float parameters: {', '.join(m.params.float_fields())}")
+    return m, m
+
+
+def _finish(res, out_path, force, params, json, extra: dict, chain=None) -> None:
+    """Print the report, write --out if allowed (a chain's into a copy of its --chain file),
+    exit 1 when refused."""
     wrote = None
     if out_path is not None and (res.accepted or force):
-        wrote = res.save(out_path, force=True, wiring_text=wiring_table_text(params))
+        wrote = res.save(out_path, force=True, wiring_text=wiring_table_text(params), source=chain)
     if json:
         d = dict(extra)
         d.update(res.as_dict())
@@ -143,7 +169,7 @@ def _finish(res, out_path, force, params, json, extra: dict) -> None:
         for line in res.lines():
             typer.echo(line)
         if wrote:
-            typer.echo(f"  parameters written to {wrote}")
+            typer.echo(f"  {'chain file' if chain else 'parameters'} written to {wrote}")
         elif out_path is None and res.refusals:
             typer.echo(f"  would be refused for --out: {'; '.join(res.refusals)}")
     if wrote and res.refusals:
@@ -156,7 +182,7 @@ def _finish(res, out_path, force, params, json, extra: dict) -> None:
 
 @calibrate_app.command("plan")
 def plan_cmd(
-    model: str = typer.Argument(..., help="model name, e.g. extensa"),
+    model: choice(CALIBRATE_MODELS) = _MODEL,
     out: str = typer.Option(..., "--out", help="plan file to write (CSV: t, P1..PN in Pa, payload in kg)"),
     duration: float = typer.Option(20.0, "--duration", help="unloaded segment, s"),
     known_payload: float = typer.Option(0.0, "--known-payload", help="known weight for a loaded segment, kg "
@@ -219,7 +245,7 @@ def _echo_plan(s: dict) -> None:
 
 @calibrate_app.command("run")
 def run_cmd(
-    model: str = typer.Argument(..., help="model name, e.g. extensa"),
+    model: choice(CALIBRATE_MODELS) = _MODEL,
     controller: str = typer.Option(..., "--controller", help="pressure-controller plug-in (sim: the "
                                    "simulated rig)"),
     opt: Optional[List[str]] = typer.Option(None, "--opt", help="controller option KEY=VALUE"),
@@ -242,7 +268,8 @@ def run_cmd(
                                       "(.parquet works too); default calibration-<time>.csv"),
     fit: Optional[str] = typer.Option(None, "--fit", help=_FIT_HELP.replace("with --correction", "with the "
                                                                             "correction (default)")),
-    correction: bool = typer.Option(True, "--correction/--no-correction", help="fit the output correction"),
+    correction: Optional[bool] = typer.Option(None, "--correction/--no-correction",
+                                              help="fit the output correction (default: on; a chain has none)"),
     length_std: float = _LENGTH_STD,
     angle_std: float = _ANGLE_STD,
     out: Optional[str] = _OUT,
@@ -260,17 +287,21 @@ def run_cmd(
     With --known-payload the plan has a loaded segment: the arm is vented and you are asked to hang the
     weight (or --loaded-opt sets it on a rig that simulates it); the held-out payload estimate of the
     calibrated model must then not be worse than the nominal model's.
+
+    A chain (--chain FILE, --fit needed, no output correction): the simulated rig is built on the
+    chain file (its hidden offsets on top), or on --opt params=TRUTH.toml, a second chain file.
     """
     import datetime
 
+    from ..calibration.log import tool_payload
     from ..calibration.plan import load_plan, make_plan
     from ..calibration.run import calibration_run, segment_logs
     from ..errors import InputError
     from .hw import plant_from_cli, wiring_from_cli
 
-    refuse_chain("run", model, chain)
-    m = load_model(model, param, params, with_correction=False)
-    baseline = load_model(model, param, params)
+    m, baseline = _models(model, param, params, chain, correction, fit)
+    if correction is None:
+        correction = model != "chain"
     if log:
         from pathlib import Path
 
@@ -284,14 +315,15 @@ def run_cmd(
                             ("--loaded-duration", loaded_duration is not None), ("--seed", seed != 0)):
             if given:
                 no_effect(name, f"it shapes the default plan; the plan is read from {plan}")
+    from .track import plant_options
+
     table = wiring_from_cli(params)
-    base_opts = parse_kv(opt)
+    base_opts = plant_options(m, model, controller, opt)
     loaded_opts = {**base_opts, **parse_kv(loaded_opt, "--loaded-opt")}
 
     def plant_for(loaded: bool):
-        o = loaded_opts if loaded else base_opts
-        return plant_from_cli(controller, [f"{k}={v}" for k, v in o.items()], sensor, sensor_opt, safety, rate,
-                              channel_map=table, n_inputs=m.n_inputs)
+        return plant_from_cli(controller, None, sensor, sensor_opt, safety, rate, channel_map=table,
+                              n_inputs=m.n_inputs, options=loaded_opts if loaded else base_opts)
 
     probe = plant_for(False)            # its limits and slew limit shape the plan; never opened
     lo, hi = probe.limits
@@ -308,11 +340,11 @@ def run_cmd(
     if loaded and not loaded_opt and not tty:
         raise InputError(f"the plan has a loaded segment ({loaded[0].payload:g} kg): hang the weight when asked "
                          "(needs a terminal), or give --loaded-opt KEY=VALUE for a rig that sets its own payload "
-                         f"(the simulated rig: --loaded-opt payload={loaded[0].payload:g})")
+                         f"(the simulated rig: --loaded-opt payload={tool_payload(m) + loaded[0].payload:g})")
     base = log or f"calibration-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}.csv"
     logs = segment_logs(base, len(segs))
     out_path = check_outputs([("--out", out, PARAMS_SUFFIXES)] + [("--log", str(p), LOG_SUFFIXES) for p in logs],
-                             [params, plan], force)["--out"]
+                             [params, plan, chain], force)["--out"]
     progress = _Progress(len(segs))
 
     def before(seg):
@@ -339,19 +371,7 @@ def run_cmd(
         for k, (s, p) in enumerate(zip(extra["segments"], done.logs)):
             typer.echo(f"  segment {k + 1} ({s['payload_kg']:g} kg): {s['steps']} steps, {s['clamps']} clamped, "
                        f"{s['slew_limited']} slew-limited values; log {p}")
-    _finish(done.result, out_path, force, params, json, extra)
-
-
-def refuse_chain(kind: str, model: str, chain) -> None:
-    """``calibrate fit`` and ``calibrate run`` are for the single models: one line for a chain."""
-    from ..errors import ParameterError
-
-    if model == "chain" or chain is not None:
-        if model != "chain":
-            raise ParameterError(f"--chain is for the model name 'chain', not {model!r}")
-        raise ParameterError(f"calibrate {kind} is not available for chains: it fits a single model's "
-                             "parameter file (its log columns are one module's length, angles and tip); "
-                             "a chain's parameters are set in its --chain file (calibrate plan takes a chain)")
+    _finish(done.result, out_path, force, params, json, extra, chain)
 
 
 class _Progress:

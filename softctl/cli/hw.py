@@ -95,19 +95,20 @@ def safety_from_cli(safety: list[str] | None):
 def plant_from_cli(controller: str, opt: list[str] | None, sensor: list[str] | None,
                    sensor_opt: list[str] | None, safety: list[str] | None, rate: float,
                    realtime: bool | None = None, channel_map=None, n_inputs: int | None = None,
-                   sensor_health: list[str] | None = None):
+                   sensor_health: list[str] | None = None, options: dict | None = None):
     """A HardwarePlant from the command-line options shared by the commands that drive
     hardware (``hw check`` here; ``track`` uses the same): ``--controller``, ``--opt``
     (``channel_map=...`` included), ``--sensor``, ``--sensor-opt``, ``--safety``,
     ``--sensor-health``, the rate and ``--realtime``; ``channel_map``: a ``[wiring]`` table
-    (:func:`wiring_from_cli`)."""
+    (:func:`wiring_from_cli`); ``options``: the controller's options as a dict, in place of
+    ``opt`` (e.g. :func:`softctl.hardware.sim.sim_options` of a chain)."""
     from ..hardware.plant import SensorHealth, build_plant
 
     cfg = safety_from_cli(safety)
     health = SensorHealth.from_options(parse_kv(sensor_health, "--sensor-health"))
     if sensor_health and not sensor:
         no_effect("--sensor-health", "no --sensor is given")
-    return build_plant(controller, parse_kv(opt), sensor_options(no_duplicates("--sensor", sensor), sensor_opt),
+    return build_plant(controller, parse_kv(opt) if options is None else options, sensor_options(no_duplicates("--sensor", sensor), sensor_opt),
                        rate=rate, realtime=realtime, safety=cfg, channel_map=channel_map, n_inputs=n_inputs,
                        health=health)
 

@@ -167,9 +167,12 @@ def chain_payload(m, model: str, payload: float, given: bool) -> float:
 
 def plant_options(m, model: str, controller: str, opt) -> dict:
     """``--opt`` items as the plant's options; the simulated rig of a chain is built on the
-    chain of ``--chain`` (:func:`softctl.hardware.sim.sim_options`; its hidden offsets on top)."""
+    chain of ``--chain`` (:func:`softctl.hardware.sim.sim_options`; its hidden offsets on top), or
+    on the chain file ``--opt params=FILE`` (the rig's truth differing from the model's)."""
     options = parse_kv(opt)
-    if model == "chain" and controller == "sim" and "params" not in options:
+    if model == "chain" and controller == "sim":
+        if "params" in options:             # a second chain file as the rig's truth
+            return {"model": "chain", **options}
         from ..hardware.sim import sim_options
 
         return sim_options(m, **options)

@@ -102,11 +102,11 @@ Newton's method reaches from the weightless load. Where gravity acts along a str
 potential (tested).
 """
 from .equilibrium import MAX_ITER, NEWTON_STEPS, PAYLOAD_MODELS, chain_equations
-from .files import FILE_FORMAT, load_chain
+from .files import FILE_FORMAT, chain_toml, load_chain
 from .model import Chain, ChainPose
 from .params import GRAVITY, ORIENTATIONS, ChainParams, Rigid, Segment
 from .segments import KINDS, equivalent_forces
 
-__all__ = ["Chain", "ChainParams", "ChainPose", "Segment", "Rigid", "load_chain", "FILE_FORMAT", "KINDS",
-           "ORIENTATIONS", "GRAVITY", "NEWTON_STEPS", "MAX_ITER", "PAYLOAD_MODELS", "chain_equations",
+__all__ = ["Chain", "ChainParams", "ChainPose", "Segment", "Rigid", "load_chain", "chain_toml", "FILE_FORMAT",
+           "KINDS", "ORIENTATIONS", "GRAVITY", "NEWTON_STEPS", "MAX_ITER", "PAYLOAD_MODELS", "chain_equations",
            "equivalent_forces"]

@@ -113,3 +113,79 @@ def load_chain(path) -> ChainParams:
         return ChainParams(segments=tuple(segs), orientation=orientation, gravity=gravity, payload=payload)
     except InputError as e:
         raise FileFormatError(f"{path}: {e}") from None
+
+
+def chain_toml(params: ChainParams, source, comment: str = "") -> str:
+    """The chain file ``source`` with the values of ``params`` that differ from it written in.
+
+    ``params`` is the chain of ``source`` with some parameters changed (a calibration):
+    every segment parameter that differs goes into its ``[segment.params]`` table, a
+    segment's ``mass``, a rigid section's ``mass``, ``[base] gravity`` and ``payload`` into
+    their keys; every other key and value of ``source`` is kept as it is (its comments are
+    not: the file is written anew, ``comment`` on top). :func:`load_chain` reads the text
+    back as ``params``.
+    """
+    import dataclasses
+
+    from ...io import read_toml
+
+    data = read_toml(source)
+    start = load_chain(source)
+    if [s.model for s in start.segments] != [s.model for s in params.segments]:
+        raise InputError(f"{source}: its segments ({', '.join(s.model for s in start.segments)}) are not the "
+                         f"calibrated chain's ({', '.join(s.model for s in params.segments)})")
+    if params.payload != start.payload:
+        data["payload"] = float(params.payload)
+    if params.gravity != start.gravity:
+        data.setdefault("base", {})["gravity"] = float(params.gravity)
+    for table, s, s0 in zip(data["segment"], params.segments, start.segments):
+        for f in dataclasses.fields(s.params):
+            v = getattr(s.params, f.name)
+            if v != getattr(s0.params, f.name):
+                table.setdefault("params", {})[f.name] = list(v) if isinstance(v, tuple) else v
+        if s.mass != s0.mass and s.mass is not None:
+            table["mass"] = float(s.mass)
+        if s.rigid is not None and s0.rigid is not None and s.rigid.mass != s0.rigid.mass:
+            table["rigid"]["mass"] = float(s.rigid.mass)
+    lines = [f"# {c}" if c else "#" for c in comment.splitlines()]
+    return "\n".join(lines + _toml_lines(data)).strip() + "\n"
+
+
+def _toml_lines(table: dict, prefix: str = "") -> list[str]:
+    """TOML text of a table read by ``tomllib`` (scalars, arrays, tables, arrays of tables)."""
+    def is_tables(v):
+        return isinstance(v, list) and v and all(isinstance(x, dict) for x in v)
+
+    out = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items()
+           if not isinstance(v, dict) and not is_tables(v)]
+    for k, v in table.items():
+        name = prefix + _toml_key(k)
+        if isinstance(v, dict):
+            out += ["", f"[{name}]"] + _toml_lines(v, name + ".")
+        elif is_tables(v):
+            for t in v:
+                out += ["", f"[[{name}]]"] + _toml_lines(t, name + ".")
+    return out
+
+
+def _toml_key(k: str) -> str:
+    import json
+    import re
+
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
+
+
+def _toml_value(v) -> str:
+    import json
+
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise FileFormatError(f"cannot write {v!r} ({type(v).__name__}) to a chain file")
