@@ -1,4 +1,5 @@
-"""The chain on the command line: track, export c, calibrate plan (and the refusals).
+"""The chain on the command line: track, export c, calibrate plan (and the refusals; calibrate fit and
+run of a chain: tests/test_chain_calibration.py).
 
 Checked against what the CLI does not compute itself: the Python API run with the chain's
 simulated rig, the chain file read here with tomllib, the chain's own per-segment pose
@@ -101,9 +102,12 @@ BAD_CHAIN = "[[segment]]\nmodel = \"extensa\"\n[segment.params]\nbogus_key = 1.0
     (["export", "c", "chain", "--chain", TWO, "--out", "OUT", "--ekf"], "C EKF"),
     (["export", "c", "chain", "--chain", "BAD", "--out", "OUT"], "bogus_key"),
     (["export", "c", "foldable", "--chain", TWO, "--out", "OUT"], "--chain is for the model name"),
-    (["calibrate", "chain", "LOG", "--chain", TWO], "not available for chains"),
+    (["calibrate", "chain", "LOG", "--chain", TWO], "calibrate chain needs --fit"),
+    (["calibrate", "chain", "LOG", "--chain", TWO, "--fit", "s2.k", "--correction"], "a chain has none"),
     (["calibrate", "fit", "extensa", "LOG", "--chain", TWO], "--chain is for the model name"),
-    (["calibrate", "run", "chain", "--controller", "sim", "--chain", TWO], "not available for chains"),
+    (["calibrate", "run", "chain", "--controller", "sim", "--chain", TWO], "calibrate chain needs --fit"),
+    (["calibrate", "run", "chain", "--controller", "sim", "--chain", TWO, "--fit", "s2.k", "--correction"],
+     "a chain has none"),
     (["calibrate", "plan", "chain", "--chain", "BAD", "--out", "OUT.csv"], "bogus_key"),
     (["calibrate", "plan", "extensa", "--chain", TWO, "--out", "OUT.csv"], "--chain is for the model name"),
 ])

@@ -111,10 +111,13 @@ def resolve_names(model, names) -> list[str]:
         pre, rest = _segment_parts(n)
         n = pre + ALIASES.get(rest, rest)
         if n not in fields and n not in floats:
-            known = ", ".join(floats) if pre or hasattr(p, "segments") else ", ".join(sorted(fields))
+            known = ", ".join(p.float_fields()) if hasattr(p, "segments") else ", ".join(sorted(fields))
             raise ParameterError(
                 f"unknown parameter {raw.strip()!r} for {model.name}; known: {known} "
                 f"(aliases: {', '.join(f'{a}={b}' for a, b in ALIASES.items())})")
+        if n == "payload" and "payload" in getattr(model, "casadi_scalar_inputs", ()):
+            raise ParameterError(f"payload is an input of {model.name} (the log's known payload), not a parameter "
+                                 "to fit")
         if n not in floats:
             raise ParameterError(f"parameter {n!r} of {model.name} is not a real number and cannot be fitted")
         if n in out:

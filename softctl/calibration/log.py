@@ -86,8 +86,13 @@ def segment_keys(model) -> list[str]:
 
 
 def _columns(model) -> dict:
-    """Quantity -> accepted column names for ``model``: :data:`_COLUMNS` and its segment keys."""
-    return {**_COLUMNS, **{k: (k, f"sens_{k}") for k in segment_keys(model)}}
+    """Quantity -> accepted column names for ``model``: :data:`_COLUMNS`; for a chain its
+    segment keys instead of a single module's length and angles (its tip and payload as ever)."""
+    seg = segment_keys(model)
+    if not seg:
+        return dict(_COLUMNS)
+    return {**{q: c for q, c in _COLUMNS.items() if q not in SEGMENT_QUANTITIES},
+            **{k: (k, f"sens_{k}") for k in seg}}
 #: formats read by this module's CSV reader (line and column in errors); others go to softctl.loop.read_log
 CSV_SUFFIXES = (".csv", ".txt", "")
 #: a pressure beyond this many times the model's largest limit is not a measurement

@@ -121,8 +121,8 @@ def chain_toml(params: ChainParams, source, comment: str = "") -> str:
     ``params`` is the chain of ``source`` with some parameters changed (a calibration):
     every segment parameter that differs goes into its ``[segment.params]`` table, a
     segment's ``mass``, a rigid section's ``mass``, ``[base] gravity`` and ``payload`` into
-    their keys; every other key and value of ``source`` is kept as it is (its comments are
-    not: the file is written anew, ``comment`` on top). :func:`load_chain` reads the text
+    their keys; every other key and value of ``source`` is kept as it is (of its comments only
+    its opening block: the file is written anew, ``comment`` on top). :func:`load_chain` reads the text
     back as ``params``.
     """
     import dataclasses
@@ -147,7 +147,14 @@ def chain_toml(params: ChainParams, source, comment: str = "") -> str:
             table["mass"] = float(s.mass)
         if s.rigid is not None and s0.rigid is not None and s.rigid.mass != s0.rigid.mass:
             table["rigid"]["mass"] = float(s.rigid.mass)
-    lines = [f"# {c}" if c else "#" for c in comment.splitlines()]
+    from pathlib import Path
+
+    head = []
+    for line in Path(source).read_text().splitlines():     # the file's own opening comment
+        if not line.startswith("#"):
+            break
+        head.append(line)
+    lines = [f"# {c}" if c else "#" for c in comment.splitlines()] + (["#"] if comment and head else []) + head
     return "\n".join(lines + _toml_lines(data)).strip() + "\n"
 
 
