@@ -100,18 +100,20 @@ def test_offline_fit_of_the_runs_log_is_the_runs_fit(ran, capsys, tmp_path):
     assert load_chain(tmp_path / "c.toml").value("s1.stiffness") == pytest.approx(by_run["s1.stiffness"], rel=1e-9)
 
 
-def test_unloaded_area_and_stiffness_of_one_segment_are_named_as_confounded(ran, capsys):
-    """The chain's own weight loads segment 2 only through its distal tool; with both of its A and k
-    the fit either separates them or says why not: it never reports them as determined when they are not."""
+def test_area_and_stiffness_of_a_segment_are_separated_by_the_tools_weight_at_a_cost(ran, capsys):
+    """Unloaded, a bellows segment's A and k enter only as A/k (eq. 18); the chain file's 0.5 kg tool on
+    the horizontal arm loads segment 2, so both are fitted, strongly correlated, each within its
+    (larger) standard error of the rig's truth."""
     code, out, err = run(capsys, "calibrate", "chain", "--chain", str(TWO), str(ran["dir"] / "run-1.csv"),
                          "--fit", "s2.area,s2.stiffness", "--json")
-    if code == 2:
-        assert "not separately identifiable" in err and len(err.strip().splitlines()) == 1
-    else:
-        res = json.loads(out)
-        got = {p["name"]: p for p in res["params"]}
-        assert abs(got["s2.stiffness"]["estimate"] - K_TRUE) <= 4 * got["s2.stiffness"]["std_error"]
-        assert abs(got["s2.area"]["estimate"] - 0.0028) <= 4 * got["s2.area"]["std_error"]
+    assert code == 0, err
+    res = json.loads(out)
+    got = {p["name"]: p for p in res["params"]}
+    assert abs(got["s2.stiffness"]["estimate"] - K_TRUE) <= 4 * got["s2.stiffness"]["std_error"]
+    assert abs(got["s2.area"]["estimate"] - 0.0028) <= 4 * got["s2.area"]["std_error"]
+    assert abs(res["correlation"][0][1]) > 0.99
+    alone = {p["name"]: p for p in ran["res"]["params"]}["s2.stiffness"]["std_error"]
+    assert got["s2.stiffness"]["std_error"] > 5 * alone
 
 
 def _single_log(path):

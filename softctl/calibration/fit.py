@@ -40,6 +40,14 @@ nominal values a real arm is within), its standard error exceeds ``UNDETERMINED`
 is most correlated with), or a correction reaches more than
 ``CORRECTION_LIMIT`` = 25 % of the nominal model's own span of that output over the
 pressure limits. It is also refused when held-out validation fails (:mod:`~.validation`).
+
+Chains (:class:`~softctl.models.chain.Chain`): the same fit over the chain's float
+parameters, named as :meth:`ChainParams.float_fields` names them (``s2.stiffness``,
+segment 2 counted from 1 at the base; ``s2.k`` etc. with the :data:`ALIASES`), on the
+outputs its sensors measure (``s<k>.length``, ``s<k>.bend``, ``tip``: the log columns of
+:mod:`~.log`), with the same weights per kind of output. There is no output correction for
+a chain (refused), and the result is written into a copy of the chain file
+(:meth:`CalibrationResult.toml` with ``source``).
 """
 from __future__ import annotations
 

@@ -7,6 +7,10 @@
 * ``softctl calibrate run MODEL --controller NAME ... [--known-payload KG] --out FILE.toml``:
   drive the rig through a plan, log, fit, validate, write only what passes.
 
+MODEL is a choice (``softctl models``); ``chain`` with ``--chain FILE.toml``: segment-qualified
+``--fit`` names (``s2.stiffness``), no output correction, ``--out`` the chain file with the
+fitted values written in.
+
 Exit status: 0 done (the file written when ``--out`` was given); 1 the calibration
 was refused for ``--out`` (failed validation, implausible or unidentifiable: the
 report says why, nothing is written; ``--force`` writes it anyway); 2 errors.
