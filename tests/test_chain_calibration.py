@@ -116,6 +116,27 @@ def test_area_and_stiffness_of_a_segment_are_separated_by_the_tools_weight_at_a_
     assert got["s2.stiffness"]["std_error"] > 5 * alone
 
 
+def test_foldable_chain_segment_stiffness_from_imus_and_tip(tmp_path):
+    """A chain of three foldable modules (no length encoders): segment 2's bending stiffness hidden
+    12 % low on the rig (its own offset, read from the rig itself) is recovered from the IMUs and the tip."""
+    from softctl.hardware.plugins import create_controller
+
+    chain = ROOT / "examples" / "chains" / "foldable_three.toml"
+    rig = {"model": "chain", "params": str(chain), "perturb": "s2.stiffness", "offset_scale": "0.2"}
+    true = create_controller("sim", rig).offsets["s2.stiffness"]
+    proc = softctl("calibrate", "run", "chain", "--chain", str(chain), "--controller", "sim",
+                   "--opt", "perturb=s2.stiffness", "--opt", "offset_scale=0.2", "--sensor", "sim-imu",
+                   "--sensor", "sim-tip", "--fit", "s2.k", "--duration", "8", "--log", str(tmp_path / "f.csv"),
+                   "--json")
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(proc.stdout)
+    p = res["params"][0]
+    assert p["name"] == "s2.stiffness" and abs(true / p["initial"] - 1) > 0.05
+    assert abs(p["estimate"] - true) <= 4 * p["std_error"] and p["std_error"] < 0.01 * true
+    assert set(res["rms_before"]) == {"s1.bend", "s2.bend", "s3.bend", "tip"} and res["accepted"]
+    assert not any("A/k" in m for m in res["excitation"]["missing"])
+
+
 def _single_log(path):
     path.write_text("meas_1,length\n0,0.25\n1000,0.26\n")
     return path

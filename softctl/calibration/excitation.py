@@ -181,7 +181,10 @@ def excitation(model, log) -> ExcitationReport:
     outputs = list(measured_outputs(log))
     rep = ExcitationReport(modes=modes, bellows=bellows, threshold=thr, condition=cond, rank=rank,
                            payloads=log.payload_values(), outputs=outputs, samples=len(P))
-    rep.missing = _missing(rep, bool(getattr(model, "supports_payload", False)))
+    # the A/k hint is a single bellows arm's; a chain's own weight loads its segments (the fit's
+    # identifiability check names what it cannot separate)
+    single = not hasattr(getattr(model, "params", None), "segments")
+    rep.missing = _missing(rep, bool(getattr(model, "supports_payload", False)) and single)
     return rep
 
 
