@@ -63,7 +63,9 @@ def _chain_format(doc: str, json: bool) -> None:
         typer.echo(f"      {line}")
     typer.echo(f"    segment models: {', '.join(KINDS)} (their parameters as listed here)")
     typer.echo("    --chain FILE also in: workspace, track, export c (the MPC step; the EKF stays in Python), "
-               "calibrate plan; design studies: model = \"chain\" (identical foldable modules)")
+               "calibrate plan, fit and run; design studies: model = \"chain\" (identical foldable modules)")
+    typer.echo("    parameter names (--param, calibrate --fit), segment k from 1 at the base: gravity, "
+               "s<k>.<parameter> (e.g. s2.stiffness), s<k>.mass, s<k>.rigid.mass")
 
 
 def pose_cmd(
