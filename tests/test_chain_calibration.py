@@ -116,6 +116,25 @@ def test_area_and_stiffness_of_a_segment_are_separated_by_the_tools_weight_at_a_
     assert got["s2.stiffness"]["std_error"] > 5 * alone
 
 
+def test_known_weight_hangs_on_the_tool_and_separates_area_and_stiffness(tmp_path):
+    """A plan's known 0.3 kg on the chain's 0.5 kg tool: the rig carries 0.8 kg in the loaded part
+    (--loaded-opt payload=0.8, checked against the rig's own report), the log's known payloads are
+    0.5 and 0.8 kg, and segment 2's A and k both land within their errors of the rig's truth."""
+    truth = _truth(tmp_path / "truth.toml")
+    proc = softctl("calibrate", "run", "chain", "--chain", str(TWO), "--controller", "sim",
+                   "--opt", f"params={truth}", "--opt", "offset_scale=0", "--opt", "rest_length_offset=0",
+                   "--sensor", "sim-length", "--sensor", "sim-imu", "--sensor", "sim-tip", "--fit", "s2.A,s2.k",
+                   "--duration", "8", "--known-payload", "0.3", "--loaded-opt", "payload=0.8",
+                   "--log", str(tmp_path / "ld.csv"), "--json")
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(proc.stdout)
+    assert res["excitation"]["payloads_kg"] == [0.5, pytest.approx(0.8)]
+    assert [p["known"] for p in res["validation"]["payload"]] == [0.5, pytest.approx(0.8)]
+    got = {p["name"]: p for p in res["params"]}
+    assert abs(got["s2.stiffness"]["estimate"] - K_TRUE) <= 4 * got["s2.stiffness"]["std_error"]
+    assert abs(got["s2.area"]["estimate"] - 0.0028) <= 4 * got["s2.area"]["std_error"]
+
+
 def test_foldable_chain_segment_stiffness_from_imus_and_tip(tmp_path):
     """A chain of three foldable modules (no length encoders): segment 2's bending stiffness hidden
     12 % low on the rig (its own offset, read from the rig itself) is recovered from the IMUs and the tip."""
