@@ -127,16 +127,24 @@ def test_chain_options_that_conflict_or_files_that_are_malformed_give_one_line(c
     assert not (tmp_path / "out").exists() and not (tmp_path / "out.csv").exists()
 
 
-def _readme_chain_commands():
+def _readme_chain_blocks():
+    """The README's chain commands, per fenced block (a block's commands may use what the ones
+    before them wrote: they run in order in one folder)."""
     text = (ROOT / "README.md").read_text()
-    blocks = text.split("```sh\n")[1:]
-    lines = []
-    for b in blocks:
+    out = []
+    for b in text.split("```sh\n")[1:]:
+        lines = []
         for line in b.split("```", 1)[0].splitlines():
             line = line.split("  #", 1)[0].strip()
             if line.startswith("softctl ") and " chain --chain " in line:
                 lines.append(line)
-    return lines
+        if lines:
+            out.append(lines)
+    return out
+
+
+def _readme_chain_commands():
+    return [line for block in _readme_chain_blocks() for line in block]
 
 
 def test_readme_names_the_chain_commands():
@@ -145,13 +153,14 @@ def test_readme_names_the_chain_commands():
         assert any(f"softctl {sub} --chain" in c for c in cmds), sub
 
 
-@pytest.mark.parametrize("line", _readme_chain_commands())
-def test_readme_chain_commands_run_as_printed(capsys, tmp_path, monkeypatch, line):
+@pytest.mark.parametrize("block", _readme_chain_blocks(), ids=lambda b: b[0][:60])
+def test_readme_chain_commands_run_as_printed(capsys, tmp_path, monkeypatch, block):
     import shlex
 
     (tmp_path / "examples").symlink_to(ROOT / "examples")
     monkeypatch.chdir(tmp_path)
-    code, out, err = run(capsys, *shlex.split(line)[1:])
-    assert code == 0, (line, err)
-    assert out.strip()
-    assert "Traceback" not in err
+    for line in block:
+        code, out, err = run(capsys, *shlex.split(line)[1:])
+        assert code == 0, (line, err)
+        assert out.strip()
+        assert "Traceback" not in err
