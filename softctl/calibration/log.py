@@ -74,6 +74,12 @@ _COLUMNS = {
 MEASURED = ("length", "alpha", "beta", "tip_x", "tip_y", "tip_z")
 #: quantities of a segment-qualified sensor key (``s2.alpha``: segment 2's IMU)
 SEGMENT_QUANTITIES = ("length", "alpha", "beta")
+#: formats read by this module's CSV reader (line and column in errors); others go to softctl.loop.read_log
+CSV_SUFFIXES = (".csv", ".txt", "")
+#: a pressure beyond this many times the model's largest limit is not a measurement
+PRESSURE_SANITY = 10.0
+#: lengths, tip coordinates (m) and angles (rad) beyond this are not measurements
+OUTPUT_SANITY = 1e3
 
 
 def segment_keys(model) -> list[str]:
@@ -93,12 +99,6 @@ def _columns(model) -> dict:
         return dict(_COLUMNS)
     return {**{q: c for q, c in _COLUMNS.items() if q not in SEGMENT_QUANTITIES},
             **{k: (k, f"sens_{k}") for k in seg}}
-#: formats read by this module's CSV reader (line and column in errors); others go to softctl.loop.read_log
-CSV_SUFFIXES = (".csv", ".txt", "")
-#: a pressure beyond this many times the model's largest limit is not a measurement
-PRESSURE_SANITY = 10.0
-#: lengths, tip coordinates (m) and angles (rad) beyond this are not measurements
-OUTPUT_SANITY = 1e3
 
 
 @dataclass

@@ -108,7 +108,8 @@ def plant_from_cli(controller: str, opt: list[str] | None, sensor: list[str] | N
     health = SensorHealth.from_options(parse_kv(sensor_health, "--sensor-health"))
     if sensor_health and not sensor:
         no_effect("--sensor-health", "no --sensor is given")
-    return build_plant(controller, parse_kv(opt) if options is None else options, sensor_options(no_duplicates("--sensor", sensor), sensor_opt),
+    controller_options = parse_kv(opt) if options is None else options
+    return build_plant(controller, controller_options, sensor_options(no_duplicates("--sensor", sensor), sensor_opt),
                        rate=rate, realtime=realtime, safety=cfg, channel_map=channel_map, n_inputs=n_inputs,
                        health=health)
 
