@@ -1,4 +1,5 @@
-"""The chain on the command line: track, export c, calibrate plan (and the refusals).
+"""The chain on the command line: track, export c, calibrate plan (and the refusals; calibrate fit and
+run of a chain: tests/test_chain_calibration.py).
 
 Checked against what the CLI does not compute itself: the Python API run with the chain's
 simulated rig, the chain file read here with tomllib, the chain's own per-segment pose
@@ -101,9 +102,12 @@ BAD_CHAIN = "[[segment]]\nmodel = \"extensa\"\n[segment.params]\nbogus_key = 1.0
     (["export", "c", "chain", "--chain", TWO, "--out", "OUT", "--ekf"], "C EKF"),
     (["export", "c", "chain", "--chain", "BAD", "--out", "OUT"], "bogus_key"),
     (["export", "c", "foldable", "--chain", TWO, "--out", "OUT"], "--chain is for the model name"),
-    (["calibrate", "chain", "LOG", "--chain", TWO], "not available for chains"),
+    (["calibrate", "chain", "LOG", "--chain", TWO], "calibrate chain needs --fit"),
+    (["calibrate", "chain", "LOG", "--chain", TWO, "--fit", "s2.k", "--correction"], "a chain has none"),
     (["calibrate", "fit", "extensa", "LOG", "--chain", TWO], "--chain is for the model name"),
-    (["calibrate", "run", "chain", "--controller", "sim", "--chain", TWO], "not available for chains"),
+    (["calibrate", "run", "chain", "--controller", "sim", "--chain", TWO], "calibrate chain needs --fit"),
+    (["calibrate", "run", "chain", "--controller", "sim", "--chain", TWO, "--fit", "s2.k", "--correction"],
+     "a chain has none"),
     (["calibrate", "plan", "chain", "--chain", "BAD", "--out", "OUT.csv"], "bogus_key"),
     (["calibrate", "plan", "extensa", "--chain", TWO, "--out", "OUT.csv"], "--chain is for the model name"),
 ])
@@ -123,16 +127,24 @@ def test_chain_options_that_conflict_or_files_that_are_malformed_give_one_line(c
     assert not (tmp_path / "out").exists() and not (tmp_path / "out.csv").exists()
 
 
-def _readme_chain_commands():
+def _readme_chain_blocks():
+    """The README's chain commands, per fenced block (a block's commands may use what the ones
+    before them wrote: they run in order in one folder)."""
     text = (ROOT / "README.md").read_text()
-    blocks = text.split("```sh\n")[1:]
-    lines = []
-    for b in blocks:
+    out = []
+    for b in text.split("```sh\n")[1:]:
+        lines = []
         for line in b.split("```", 1)[0].splitlines():
             line = line.split("  #", 1)[0].strip()
             if line.startswith("softctl ") and " chain --chain " in line:
                 lines.append(line)
-    return lines
+        if lines:
+            out.append(lines)
+    return out
+
+
+def _readme_chain_commands():
+    return [line for block in _readme_chain_blocks() for line in block]
 
 
 def test_readme_names_the_chain_commands():
@@ -141,13 +153,14 @@ def test_readme_names_the_chain_commands():
         assert any(f"softctl {sub} --chain" in c for c in cmds), sub
 
 
-@pytest.mark.parametrize("line", _readme_chain_commands())
-def test_readme_chain_commands_run_as_printed(capsys, tmp_path, monkeypatch, line):
+@pytest.mark.parametrize("block", _readme_chain_blocks(), ids=lambda b: b[0][:60])
+def test_readme_chain_commands_run_as_printed(capsys, tmp_path, monkeypatch, block):
     import shlex
 
     (tmp_path / "examples").symlink_to(ROOT / "examples")
     monkeypatch.chdir(tmp_path)
-    code, out, err = run(capsys, *shlex.split(line)[1:])
-    assert code == 0, (line, err)
-    assert out.strip()
-    assert "Traceback" not in err
+    for line in block:
+        code, out, err = run(capsys, *shlex.split(line)[1:])
+        assert code == 0, (line, err)
+        assert out.strip()
+        assert "Traceback" not in err
