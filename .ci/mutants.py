@@ -137,7 +137,7 @@ MUTANTS = (
       ("if a > p.alpha_max:", "if a > 2 * p.alpha_max:")),
     m("E13", EXT, "full force balance: payload pull without cos(alpha)",
       "tests/test_extensa.py::test_exact_matches_full_force_balance", T_EXT,
-      ("ext = np.stack([mg * kin.cos_sq(ops, y), ", "ext = np.stack([mg + 0 * y, ")),
+      ("ext = (mg * kin.cos_sq(ops, y), ", "ext = (mg + 0 * y, ")),
     # --- constant-curvature kinematics ----------------------------------------------------------
     m("K1", KIN, "series of (1 - cos x)/x^2: wrong x^4 coefficient",
       "tests/test_kinematics.py::test_series_match_closed_forms", T_KIN,
