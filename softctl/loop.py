@@ -103,6 +103,7 @@ from __future__ import annotations
 
 import csv
 import errno
+import gc
 import io
 import json
 import math
@@ -585,6 +586,20 @@ def _info(obj) -> dict:
             if v is None or isinstance(v, (str, bool, int, float, np.floating, np.integer, np.bool_))}
 
 
+def _freeze_heap() -> bool:
+    """Before a wall-clock loop: collect once, then move every object alive now (modules,
+    models, compiled functions, the controller's matrices) out of the cyclic collector's
+    reach (:func:`gc.freeze`), so a collection during the run scans only what the loop
+    allocates instead of the whole heap, which showed up as steps late by a millisecond at
+    1 kHz. Not done when the program froze its own heap or turned the collector off (it has
+    its own policy); returns whether it froze (the run then unfreezes at its end)."""
+    if not gc.isenabled() or gc.get_freeze_count():
+        return False
+    gc.collect()
+    gc.freeze()
+    return True
+
+
 class _Run:
     """State of one run; :func:`run_loop` is the public entry point."""
 
@@ -621,11 +636,13 @@ class _Run:
         for the end of the step in progress, :func:`softctl.stopping.deferred`)."""
         plant = self.plant
         plant.open()
+        frozen = False
         try:
             self.blank = self._blank_row()
             if self.before_start is not None:
                 self.before_start(plant)
             self._check_stop("before the first step")
+            frozen = plant.realtime and _freeze_heap()
             y = plant.measure()
             progress = self.progress
             for k in range(self.steps):
@@ -635,6 +652,9 @@ class _Run:
         except BaseException:
             plant.close(failing=True)
             raise
+        finally:
+            if frozen:
+                gc.unfreeze()
         plant.close()
         self._check_stop(f"while closing, after the last step ({self.steps - 1})")
 

@@ -770,3 +770,36 @@ def test_recorded_columns_are_the_logged_values(tmp_path):
     np.testing.assert_allclose(res.recorded["sent_1"], d["sent_1"], rtol=1e-7)
     np.testing.assert_allclose(res.recorded["ctrl_solve_time"], d["ctrl_solve_time"], rtol=1e-6)
     assert np.all(np.isnan(res.recorded["nonexistent"]))
+
+
+def test_a_wall_clock_run_freezes_the_heap_it_started_with_and_only_that_run():
+    """loop._freeze_heap: during a wall-clock run the objects alive at its start are frozen
+    (collections scan only what the loop allocates); afterwards nothing stays frozen; a
+    simulated-time run, or a program that froze its own heap, is left alone."""
+    import gc
+
+    class Probe(Const):
+        seen: list = []
+
+        def make_step(self, x):
+            Probe.seen.append(gc.get_freeze_count())
+            return super().make_step(x)
+
+    assert gc.get_freeze_count() == 0
+    Probe.seen = []
+    run_loop(build_plant("sim", {}, rate=100, realtime=True), Probe(np.zeros(6)), steps=3)
+    assert len(Probe.seen) == 3 and min(Probe.seen) > 0
+    assert gc.get_freeze_count() == 0
+
+    Probe.seen = []
+    run_loop(build_plant("sim", {}, rate=100), Probe(np.zeros(6)), steps=3)
+    assert Probe.seen == [0, 0, 0]
+
+    gc.freeze()                            # the program's own policy
+    try:
+        Probe.seen = []
+        run_loop(build_plant("sim", {}, rate=100, realtime=True), Probe(np.zeros(6)), steps=3)
+        # still frozen at the end: the run did not unfreeze what it had not frozen
+        assert min(Probe.seen) > 0 and gc.get_freeze_count() > 0
+    finally:
+        gc.unfreeze()
