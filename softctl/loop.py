@@ -587,8 +587,8 @@ def _info(obj) -> dict:
 
 
 def _freeze_heap() -> bool:
-    """Before a wall-clock loop: collect once, then move every object alive now (modules,
-    models, compiled functions, the controller's matrices) out of the cyclic collector's
+    """Before a wall-clock loop opens its plant: collect once, then move every object alive
+    now (modules, models, compiled functions, the controller's matrices) out of the cyclic collector's
     reach (:func:`gc.freeze`), so a collection during the run scans only what the loop
     allocates instead of the whole heap, which showed up as steps late by a millisecond at
     1 kHz. Not done when the program froze its own heap or turned the collector off (it has
@@ -635,14 +635,20 @@ class _Run:
         """All steps; the plant is vented and closed however this ends (a stop request waits
         for the end of the step in progress, :func:`softctl.stopping.deferred`)."""
         plant = self.plant
-        plant.open()
-        frozen = False
+        # before open: a full collection takes a while, and once the device is open its own
+        # watchdog counts the time to the first command
+        frozen = plant.realtime and _freeze_heap()
+        try:
+            plant.open()
+        except BaseException:
+            if frozen:
+                gc.unfreeze()
+            raise
         try:
             self.blank = self._blank_row()
             if self.before_start is not None:
                 self.before_start(plant)
             self._check_stop("before the first step")
-            frozen = plant.realtime and _freeze_heap()
             y = plant.measure()
             progress = self.progress
             for k in range(self.steps):
