@@ -114,9 +114,9 @@ def test_deadline_misses_counted_in_simulated_time():
 
 def test_realtime_sim_follows_the_wall_clock():
     plant = build_plant("sim", {}, rate=100, realtime=True)
-    t0 = time.monotonic()
-    res = run_loop(plant, Const(np.zeros(6)), steps=20)
-    wall = time.monotonic() - t0
+    opened = []                            # the wall clock once the rig is open (its time starts there)
+    res = run_loop(plant, Const(np.zeros(6)), steps=20, before_start=lambda p: opened.append(time.monotonic()))
+    wall = time.monotonic() - opened[0]
     assert res.realtime
     assert wall >= 0.19                    # 20 ticks of 10 ms cannot take less
     # the rig's simulated time advanced with the wall clock, not by a fixed dt
