@@ -114,7 +114,8 @@ def _replies(n_channels):
 
 def _every_frame_when_its_last_byte_arrives(dec, frames, noise, chunk):
     """Feed noise + frame ... in chunks; after the chunk holding a frame's last byte, that
-    frame (and all before it) must be out: no false start holds a good frame back."""
+    frame (and all before it) must be out: no false start holds a good frame back. Returns
+    every frame decoded, in order."""
     stream, ends = b"", []
     for f, junk in zip(frames, noise):
         stream += junk + sp.encode_frame(*f)
@@ -125,20 +126,22 @@ def _every_frame_when_its_last_byte_arrives(dec, frames, noise, chunk):
         got += [x for x in dec.feed(stream[i:i + chunk]) if isinstance(x, sp.Frame)]
         done = sum(e <= i + chunk for e in ends)
         assert got[:done] == [sp.Frame(*f) for f in frames[:done]], (i, got)
-    assert got == [sp.Frame(*f) for f in frames]
+    return got
 
 
 @settings(derandomize=True, max_examples=300)
 @given(_replies(3), st.lists(_noise, min_size=7, max_size=7), st.integers(1, 24))
 def test_host_decoder_with_false_starts_never_waits(frames, noise, chunk):
     dec = sp.FrameDecoder(accept=sp.reply_lengths(3))
-    _every_frame_when_its_last_byte_arrives(dec, frames, noise, chunk)
+    got = _every_frame_when_its_last_byte_arrives(dec, frames, noise, chunk)
+    assert got == [sp.Frame(*f) for f in frames]
 
 
 @settings(derandomize=True, max_examples=300)
 @given(_frames, st.lists(_noise, min_size=9, max_size=9), st.integers(1, 64))
 def test_any_decoder_with_false_starts_never_waits(frames, noise, chunk):
-    _every_frame_when_its_last_byte_arrives(sp.FrameDecoder(), frames, noise, chunk)
+    got = _every_frame_when_its_last_byte_arrives(sp.FrameDecoder(), frames, noise, chunk)
+    assert got == [sp.Frame(*f) for f in frames]
 
 
 def test_a_flood_of_false_starts_costs_no_crc_and_no_buffer():
