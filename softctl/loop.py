@@ -110,9 +110,10 @@ import math
 import numbers
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -435,6 +436,8 @@ class RunResult:
     rows : rows written to the log (steps + the failed one, if any)
     rate : loop rate, Hz
     realtime : True if run against the wall clock
+    wait : how its steps waited for their ticks against the wall clock, ``"sleep"`` or ``"spin"``
+        (:class:`~softctl.hardware.plant.HardwarePlant`; None in simulated time)
     deadline_misses : steps that missed their deadline (see the module docstring)
     compute_time, ctrl_time, est_time, plant_time, lateness : per-row timings, s, shape (rows,)
     solve_time : the controller's ``info["solve_time"]`` per row (s; nan where absent)
@@ -479,6 +482,7 @@ class RunResult:
     log_rows: int | None = None
     fault_row_lost: bool = False
     recorded: dict = field(default_factory=dict)
+    wait: str | None = None
 
     @property
     def miss_rate(self) -> float:
@@ -488,7 +492,7 @@ class RunResult:
         """JSON-ready summary (timings in ms)."""
         ms = lambda x: {k: v * 1e3 for k, v in _stats(x).items()}  # noqa: E731
         return {"steps": self.steps, "rows": self.rows, "rate_hz": self.rate, "realtime": self.realtime,
-                "deadline_misses": self.deadline_misses, "miss_rate": self.miss_rate,
+                "wait": self.wait, "deadline_misses": self.deadline_misses, "miss_rate": self.miss_rate,
                 "compute_ms": ms(self.compute_time), "solve_ms": ms(self.solve_time),
                 "lateness_ms": ms(self.lateness), "fallbacks": self.fallbacks,
                 "clamps": self.clamps, "slew_limited": self.slew_limited,
@@ -578,12 +582,15 @@ class RunResult:
 
 # -- the loop --------------------------------------------------------------------------
 
+#: value types of an ``info`` entry that go into the log (others, such as arrays, are left out)
+_INFO_TYPES = (str, bool, int, float, np.floating, np.integer, np.bool_)
+
+
 def _info(obj) -> dict:
     info = getattr(obj, "info", None)
     if not isinstance(info, Mapping):
         return {}
-    return {str(k): v for k, v in info.items()
-            if v is None or isinstance(v, (str, bool, int, float, np.floating, np.integer, np.bool_))}
+    return {str(k): v for k, v in info.items() if v is None or isinstance(v, _INFO_TYPES)}
 
 
 def _freeze_heap() -> bool:
@@ -796,6 +803,7 @@ class _Run:
         rej = {f"{name}.{key}": c for name, per in plant.rejects.items() for key, c in per.items()}
         return RunResult(
             steps=self.done, rows=r, rate=plant.rate, realtime=plant.realtime,
+            wait=getattr(plant, "wait", None) if plant.realtime else None,
             deadline_misses=self.misses, compute_time=tm["compute"][:k], ctrl_time=tm["ctrl"][:k],
             est_time=tm["est"][:k], plant_time=tm["plant"][:k], lateness=tm["lateness"][:k],
             solve_time=tm["solve"][:k], fallbacks=self.fallbacks, clamps=int(safe.clamp_counts.sum()),

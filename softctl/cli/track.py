@@ -13,10 +13,12 @@ from .hw import SAFETY_HELP, SENSOR_HEALTH_HELP
 
 #: models ``track`` drives (every model with a tip; a chain with --chain)
 TRACK_MODELS = ("extensa", "foldable", "manipulator", "module", "chain")
-#: ``softctl.control.mpc.CONTROLLERS`` and ``BACKENDS`` (not imported here: the CLI starts light;
-#: tests/test_cli_track.py checks they agree)
+#: ``softctl.control.mpc.CONTROLLERS``, ``softctl.control.mpc.rti.BACKENDS`` and
+#: ``softctl.hardware.plant.WAITS`` (not imported here: the CLI starts light;
+#: tests/test_realtime_wait.py checks they agree)
 SOLVERS = ("rti", "ipopt")
 BACKENDS = ("python", "c")
+WAITS = ("auto", "sleep", "spin")
 #: extensions of ``--log`` (``softctl.loop.LOG_SUFFIXES``)
 LOG_SUFFIXES = (".csv", ".parquet", ".pq", ".mcap")
 #: samples of the trajectory the workspace check solves at most (a coarser grid on long runs)
@@ -53,6 +55,9 @@ def track_cmd(
     force: bool = typer.Option(False, "--force", help="replace existing --log / --plot files"),
     sensor_health: Optional[List[str]] = typer.Option(None, "--sensor-health", help=SENSOR_HEALTH_HELP),
     realtime: bool = typer.Option(False, "--realtime", help="run the simulated rig at wall-clock time"),
+    wait: Optional[choice(WAITS)] = typer.Option(
+        None, "--wait", help="how a wall-clock step waits for its tick: auto (spin at 500 Hz and up, else "
+                             "sleep), sleep, or spin (a busy core, the tick on time)"),
     param: Optional[List[str]] = typer.Option(None, "--param", help="model parameter NAME=VALUE (SI)"),
     params: Optional[str] = typer.Option(None, "--params", help="model parameter file (TOML); its [wiring] "
                                          "table is the channel map"),
@@ -114,6 +119,8 @@ def track_cmd(
         raise InputError(f"--estimate-payload needs a model with a payload (extensa, chain), not {model}")
     if realtime and controller != "sim":
         no_effect("--realtime", f"controller {controller!r} runs against the wall clock anyway")
+    if wait is not None and controller == "sim" and not realtime:
+        no_effect("--wait", "the simulated rig runs in simulated time without --realtime")
     if sensor_health and not sensor:
         no_effect("--sensor-health", "no --sensor is given")
     dt = 1.0 / rate
@@ -145,7 +152,8 @@ def track_cmd(
                                payload=payload, log=outputs["--log"], realtime=True if realtime else None,
                                check_workspace=False, label=f"{model} {solver} {trajectory}",
                                estimator=estimator, channel_map=wiring_from_cli(params), notify=warn,
-                               health=health, overwrite=force, safety=safety_cfg, progress=bar)
+                               health=health, overwrite=force, safety=safety_cfg, progress=bar,
+                               wait=wait or "auto")
     except BaseException as e:
         partial = getattr(e, "tracking_result", None)
         if partial is not None:             # the run started: report what ran, then stop
@@ -228,7 +236,7 @@ def _report(res, report, outputs, estimate_payload, json, model, trajectory, rat
         typer.echo(f"  {note}")
     if realtime:
         r = s["realtime"]
-        typer.echo(f"  real time at {rate:g} Hz ({backend} backend): deadline misses {r['deadline_misses']} "
+        typer.echo(f"  real time at {rate:g} Hz ({backend} backend, waits: {r['wait']}): deadline misses {r['deadline_misses']} "
                    f"({100 * r['miss_rate']:.2f} %), period p50 {r['period_ms']['p50']:.3f} ms, "
                    f"p99 {r['period_ms']['p99']:.3f} ms, max {r['period_ms']['max']:.3f} ms")
     if estimate_payload and math.isfinite(s["payload_estimate_kg"]):
@@ -252,7 +260,8 @@ def _realtime_summary(res, dt: float) -> dict:
     pct = (lambda q: float(np.percentile(per, q))) if per.size else (lambda q: math.nan)
     misses = int(res.run.deadline_misses) if res.run is not None else 0
     rows = int(res.run.rows) if res.run is not None else 0
-    return {"deadline_misses": misses, "miss_rate": misses / rows if rows else 0.0, "dt_ms": dt * 1e3,
+    wait = res.run.wait if res.run is not None else None
+    return {"deadline_misses": misses, "miss_rate": misses / rows if rows else 0.0, "dt_ms": dt * 1e3, "wait": wait,
             "period_ms": {"p50": pct(50), "p99": pct(99), "max": float(per.max()) if per.size else math.nan}}
 
 

@@ -277,7 +277,8 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
                  rate: float = 50.0, duration: float | None = None, payload: float = 0.0,
                  estimator=None, log=None, realtime: bool | None = None, safety=None,
                  check_workspace: bool = True, mpc=None, label: str = "", channel_map=None,
-                 notify=None, health=None, overwrite: bool = True, progress=None) -> TrackingResult:
+                 notify=None, health=None, overwrite: bool = True, progress=None,
+                 wait: str = "auto") -> TrackingResult:
     """Track ``trajectory`` with the MPC on a plant through the run loop.
 
     Parameters
@@ -307,6 +308,8 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
     overwrite : replace an existing ``log`` file (False: refuse it)
     progress : ``progress(steps done, steps)`` after every step (e.g. a
         :class:`softctl.progress.Progress`)
+    wait : how a wall-clock step waits for its tick: ``"auto"``, ``"sleep"`` or ``"spin"``
+        (:class:`~softctl.hardware.plant.HardwarePlant`)
 
     Raises
     ------
@@ -335,7 +338,8 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
     if controller == "sim":
         opts.setdefault("model", model.name)
     plant = build_plant(controller, opts, list(sensors), rate=rate, realtime=realtime,
-                        safety=safety, channel_map=channel_map, n_inputs=model.n_inputs, health=health)
+                        safety=safety, channel_map=channel_map, n_inputs=model.n_inputs, health=health,
+                        wait=wait)
     if plant.n_channels != model.n_inputs:
         raise InputError(f"controller {controller!r} has {plant.n_channels} channels; model "
                          f"{model.name} has {model.n_inputs}")

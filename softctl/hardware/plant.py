@@ -7,11 +7,26 @@ any number of pose sensors, and owns the time base:
 
 * simulated time: for a driver with an ``advance(dt)`` method (the simulated
   rig), each step advances the rig by ``dt = 1/rate`` and returns at once;
-* wall clock (``realtime=True``, and always for real hardware): each step sleeps
+* wall clock (``realtime=True``, and always for real hardware): each step waits
   until the next tick of a fixed grid ``t0 + k dt``; a step that ends after its
   tick is late, its lateness is recorded, and ticks already missed are skipped so
   the grid keeps its phase. A simulated rig in real-time mode advances by the
   wall time that passed.
+
+How a step waits for its tick (``wait``, :data:`WAITS`): ``"sleep"`` sleeps in the
+operating system; ``"spin"`` polls the clock until the tick, yielding the processor
+(``sched_yield``, which also lets other Python threads such as the safety watchdog
+take the interpreter lock) on every turn, so it costs a busy core. ``"auto"`` (the
+default) spins when the period is at most :data:`SPIN_PERIOD` (2 ms, 500 Hz and up)
+on the real clock, and sleeps otherwise. The reason is measured, not assumed: on a
+shared 2-core virtual machine a 500 us sleep overshot by 115 us median and 400 us
+p99, and the step after a sleep ran about 3x slower than after a spin (cold caches,
+a descheduled virtual CPU): at 1 kHz with the C controller, sleeping missed 9-24 %
+of the ticks and spinning 0.07-0.13 % in alternating runs (in the host's busiest
+minutes a spinning loop too missed several percent). At 100 Hz the overshoot is a
+few percent of the period, and a sleeping loop leaves the core to others. A spin
+and a real-time scheduling policy do not mix: the kernel's real-time throttling
+stops a busy real-time task for 50 ms of every second.
 
 ``make_step(u)`` writes ``u`` (through the safety layer), waits for the tick,
 then reads pressures and sensors and returns a
@@ -59,8 +74,9 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
@@ -77,6 +93,40 @@ RATE_RANGE = (50.0, 1000.0)
 #: attempts to vent when the plant closes, and the pause before each (s): a vent that fails
 #: (a dropped connection, a plug-in whose vent raises) is tried again before it is reported
 VENT_PAUSES = (0.0, 0.05, 0.2)
+
+
+#: how a wall-clock step waits for its tick (module docstring)
+WAITS = ("auto", "sleep", "spin")
+#: ``wait="auto"`` spins when the period is at most this, s
+SPIN_PERIOD = 0.002
+
+
+def _sched_yield() -> Callable[[], Any] | None:
+    """libc's ``sched_yield`` through ctypes (which releases the interpreter lock for the call),
+    or None where there is none (then a spin polls the clock only)."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        name = ctypes.util.find_library("c")
+        f = ctypes.CDLL(name).sched_yield if name else None
+    except (OSError, AttributeError):
+        return None
+    if f is not None:
+        f.restype = ctypes.c_int
+        f.argtypes = []
+    return f
+
+
+def spin_until(deadline: float, clock: Callable[[], float] = time.monotonic,
+               yield_: Callable[[], Any] | None = None) -> None:
+    """Poll ``clock`` until it reads ``deadline`` (s), calling ``yield_`` on each turn."""
+    if yield_ is None:
+        while clock() < deadline:
+            pass
+        return
+    while clock() < deadline:
+        yield_()
 
 
 class VentFailed(VentError):
@@ -175,6 +225,10 @@ class HardwarePlant:
     stuck_steps : override of the sensors' ``stuck_after`` (0 switches that check off)
     health : :class:`SensorHealth` (default: its defaults)
     wall_clock, sleep : injectable for tests
+    wait : how a wall-clock step waits for its tick, one of :data:`WAITS` (module docstring):
+        ``"auto"`` spins at periods up to :data:`SPIN_PERIOD` when ``wall_clock`` and ``sleep``
+        are the defaults, and sleeps otherwise (an injected clock is never spun on unless
+        ``wait="spin"`` asks for it)
     channel_map : :class:`~softctl.hardware.wiring.ChannelMap` (default: one to one). With a
         bare driver the safety layer is built with the unused channels' limits narrowed to
         0 Pa; an already wrapped ``controller`` must have them so (else :class:`InputError`).
@@ -186,6 +240,7 @@ class HardwarePlant:
     dt : step, s
     simulated : True when time is simulated
     lateness : lateness of the last tick, s (0 when on time or simulated)
+    wait : ``"sleep"`` or ``"spin"``, how a wall-clock step waits (``"auto"`` resolved)
     sensor_rejects : count of non-finite sensor values left out
     rejects : ``{sensor name: {key: count}}`` of those values
     vent_failure : message of the last shutdown whose vents all failed (None if it vented)
@@ -197,7 +252,10 @@ class HardwarePlant:
                  stuck_steps: int | None = None,
                  wall_clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep,
-                 channel_map: ChannelMap | None = None, health: SensorHealth | None = None):
+                 channel_map: ChannelMap | None = None, health: SensorHealth | None = None,
+                 wait: str = "auto"):
+        if wait not in WAITS:
+            raise InputError(f"wait = {wait!r}; allowed: {', '.join(WAITS)}")
         if isinstance(controller, SafeController):
             self.safe = controller
             if channel_map is not None:
@@ -233,6 +291,11 @@ class HardwarePlant:
         self.stuck_steps = stuck_steps
         self._wall = wall_clock
         self._sleep = sleep
+        if wait == "auto":
+            real = wall_clock is time.monotonic and sleep is time.sleep
+            wait = "spin" if real and self.dt <= SPIN_PERIOD else "sleep"
+        self.wait = wait
+        self._yield = _sched_yield() if wait == "spin" else None
         self._t0 = 0.0
         self._deadline = 0.0
         self._last_advance_wall = 0.0
@@ -409,7 +472,10 @@ class HardwarePlant:
         now = self._wall()
         late = now - self._deadline
         if late <= 0:
-            self._sleep(-late)
+            if self.wait == "spin":
+                spin_until(self._deadline, self._wall, self._yield)
+            else:
+                self._sleep(-late)
             self.lateness = 0.0
         else:
             self.lateness = late
@@ -539,7 +605,7 @@ def build_plant(controller: str | Any = "sim", options: Mapping[str, Any] | None
                 sensors: Iterable = (), rate: float = 100.0, realtime: bool | None = None,
                 safety: SafetyConfig | None = None, stuck_steps: int | None = None,
                 channel_map=None, n_inputs: int | None = None,
-                health: SensorHealth | None = None) -> HardwarePlant:
+                health: SensorHealth | None = None, wait: str = "auto") -> HardwarePlant:
     """A :class:`HardwarePlant` from plug-in names.
 
     Parameters
@@ -549,7 +615,7 @@ def build_plant(controller: str | Any = "sim", options: Mapping[str, Any] | None
         ``channel_map`` (1-based driver channel of each bellows, ``"3,4,1,2,6,5"``) is taken out
         here and never reaches the driver
     sensors : sensor plug-in names, or ``(name, options)`` pairs, or Sensor objects
-    rate, realtime, safety, stuck_steps, health : see :class:`HardwarePlant`
+    rate, realtime, safety, stuck_steps, health, wait : see :class:`HardwarePlant`
     channel_map : a parameter file's :class:`~softctl.hardware.wiring.WiringTable` (``[wiring]``),
         a :class:`~softctl.hardware.wiring.ChannelMap`, or None
     n_inputs : the model's input count, when a model will drive the plant: without a map, a
@@ -583,7 +649,7 @@ def build_plant(controller: str | Any = "sim", options: Mapping[str, Any] | None
         else:
             objs.append(s)
     return HardwarePlant(safe, objs, rate=rate, realtime=realtime, stuck_steps=stuck_steps, channel_map=cmap,
-                         health=health)
+                         health=health, wait=wait)
 
 
 def _driver_limits(drv):

@@ -318,23 +318,24 @@ class SimRig:
         """
         self._require_open("write")
         p = np.asarray(pressures, dtype=float)
-        if p.shape != (self.n_channels,) or not np.all(np.isfinite(p)):
+        # a finite sum means every entry is finite; only a non-finite sum needs the full check
+        if p.shape != (self.n_channels,) or (not math.isfinite(p.sum()) and not np.all(np.isfinite(p))):
             raise HardwareError(f"sim rig: invalid set-point {pressures!r}")
         lo, hi = self.limits
-        outside = (p < lo) | (p > hi)
-        self.out_of_limits += int(outside.sum())
-        p = np.minimum(np.maximum(p, lo), hi)       # np.clip's dispatch costs more than both
+        q = np.minimum(np.maximum(p, lo), hi)       # np.clip's dispatch costs more than both
+        self.out_of_limits += int(np.count_nonzero(q != p))
         self.writes += 1
-        for i in range(self.n_channels):
-            q = self._pending[i]
-            ts = self._t + self.dead_time[i]
+        t = self._t
+        for i, (v, dead) in enumerate(zip(q.tolist(), self.dead_time.tolist())):
+            pend = self._pending[i]
+            ts = t + dead
             # a later command with the same arrival time replaces an earlier one
-            while q and q[-1][0] >= ts:
-                q.pop()
-            if ts <= self._t:
-                self._target[i] = p[i]
+            while pend and pend[-1][0] >= ts:
+                pend.pop()
+            if ts <= t:
+                self._target[i] = v
             else:
-                q.append((ts, float(p[i])))
+                pend.append((ts, v))
 
     def read(self) -> np.ndarray:
         """Measured pressures, Pa, (n,) per driver channel: gain x true pressure + noise, quantised."""
@@ -395,9 +396,10 @@ class SimRig:
         st = self.state()
         out = {k: float(st[k]) for k in ("length", "alpha", "beta") if k in st}
         out.update({keys[0]: float(st["outputs"][o]) for keys, o in self._groups["length"]})
-        out.update(x=float(st["tip"][0]), y=float(st["tip"][1]), z=float(st["tip"][2]),
-                   payload=float(st["payload"]))
-        out.update({f"p_{i + 1}": float(v) for i, v in enumerate(st["pressures"])})
+        x, y, z = np.asarray(st["tip"], float).tolist()
+        out.update(x=x, y=y, z=z, payload=float(st["payload"]))
+        p = np.asarray(st["pressures"], float).tolist()
+        out.update(zip([f"p_{i + 1}" for i in range(len(p))], p))
         return out
 
     def describe(self) -> dict:
@@ -637,10 +639,10 @@ class _ExtensaPhysics:
         ins[0][...] = P
         ins[1][...] = payload * self.params.gravity
         self.fun()
-        o = self._out
-        if math.isfinite(o[8]) and o[8] < self.TOL * max(1.0, o[9]) and math.isfinite(o[:8].sum()):
-            return {"length": float(o[0]), "alpha": float(o[3]), "beta": float(o[4]),
-                    "bend": o[1:3].copy(), "tip": o[5:8].copy()}
+        o = self._out[:10].tolist()       # floats: cheaper to test one by one than numpy scalars
+        if math.isfinite(o[8]) and o[8] < self.TOL * max(1.0, o[9]) and all(map(math.isfinite, o[:8])):
+            return {"length": o[0], "alpha": o[3], "beta": o[4],
+                    "bend": np.array(o[1:3]), "tip": np.array(o[5:8])}
         self.fallbacks += 1
         r = _extensa_equilibrium(self.params, P, payload, self.area, self.stiffness, self.rest_length)
         return {"length": float(r["length"]), "alpha": float(r["alpha"]), "beta": float(r["beta"]),

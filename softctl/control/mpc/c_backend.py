@@ -123,27 +123,32 @@ class CStep:
             if tip is not None:
                 s.has_tip = 1
                 s.tip[:] = tip.tolist()
+            given = False
             if ctl._tip_ok:
-                for key in ("length", "alpha", "beta"):
-                    if key in sens:
-                        setattr(s, "has_" + key, 1)
-                        setattr(s, key, float(sens[key]))
-            if s.has_length or s.has_alpha or s.has_beta or s.has_tip:
+                if "length" in sens:
+                    s.has_length, s.length, given = 1, float(sens["length"]), True
+                if "alpha" in sens:
+                    s.has_alpha, s.alpha, given = 1, float(sens["alpha"]), True
+                if "beta" in sens:
+                    s.has_beta, s.beta, given = 1, float(sens["beta"]), True
+            if given or tip is not None:
                 sp = self._sens_p
         a = self._args
         rc = self._step(a[0], a[1], payload, a[3], sp, a[5], a[6])
         if rc != 0:
             raise InputError(f"the C step refused its input (code {rc})")
-        u = self._u.astype(float)
+        u = np.array(self._u, float)
         info = self._info
         ctl.u_last = u.copy()
         ctl.steps += 1
-        ctl.disturbance = np.array(info.disturbance[:], float)
-        ctl.soft_used = bool(info.soft_qp)
+        d = np.array(info.disturbance, float)
+        ctl.disturbance = d
+        soft = bool(info.soft_qp)
+        ctl.soft_used = soft
+        flag = info.qp_exitflag
         spent = time.perf_counter() - t0
-        ctl.info = {"status": "solved" if info.qp_exitflag in (1, 4) else f"daqp exit flag {info.qp_exitflag}",
+        ctl.info = {"status": "solved" if flag in (1, 4) else f"daqp exit flag {flag}",
                     "solve_time_s": spent, "solve_time": spent, "fallback": bool(info.fallback),
                     "qp_iterations": int(info.qp_iterations), "solver": ctl.name,
-                    "disturbance": ctl.disturbance.copy(), "soft_qp": bool(info.soft_qp),
-                    "qp_solver": "daqp", "backend": "c"}
+                    "disturbance": d.copy(), "soft_qp": soft, "qp_solver": "daqp", "backend": "c"}
         return u
