@@ -20,7 +20,14 @@
    before), alternating in the same run: the rig's state() per call; the whole step in
    simulated time (loop period as fast as the host runs it: median / p99); and at wall-clock
    time, the deadline-miss rate and the step period p50 / p99. Only the physics differs between
-   the two rows of a pair; the loop's other savings are in both.
+   the two rows of a pair; the loop's other savings are in both. The wall-clock runs wait for
+   their ticks as ``wait="auto"`` does at 1 kHz: they spin;
+7. how a wall-clock step waits (``HardwarePlant(wait=...)``, ``track --wait``): the same 1 kHz
+   tracking run with the C step, ``wait="spin"`` (the default at 1 kHz) against the peer
+   ``wait="sleep"`` (the operating system's sleep, what every step did before), alternating
+   in the same run: deadline misses and the step period p50 / p99. A third row sleeps under
+   the round-robin real-time policy when the process may set it (root), since that is the
+   usual remedy for a sleeping loop (``chrt``).
 
     .venv/bin/python benchmarks/bench_hw_loop.py [--soak-steps N] [--track-steps N] [--rt-seconds S]
         [--quick] [--only-realtime]
@@ -304,13 +311,72 @@ def bench_realtime_tracking(seconds=3.0, backends=("c", "python"), rounds=2):
     print("  (figures from a loaded machine are indicative only: the misses there are mostly preemption)")
 
 
+def _set_rr(on: bool) -> bool:
+    """Round-robin real-time policy (priority 50) for this process, or back to normal; False if refused."""
+    try:
+        if on:
+            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(50))
+        else:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, PermissionError, OSError):
+        return False
+    return True
+
+
+def bench_wait(seconds=3.0, rounds=3):
+    """Section 7: spin against sleep (and sleep under a real-time policy), alternating."""
+    from softctl.control.mpc import MPCSettings, make_controller
+    from softctl.control.tracking import run_tracking
+    from softctl.control.trajectory import builtin
+    from softctl.models import get_model
+
+    rate = 1000.0
+    dt = 1.0 / rate
+    arm = get_model("extensa")
+    settings = MPCSettings(dt=dt, horizon=20, tau=0.1, dead_time=0.01, rate_max=1e6 * dt)
+    traj = builtin("figure8", arm, duration=seconds, dt=dt)
+    try:
+        make_controller(arm, "rti", settings, backend="c")
+    except Exception as e:  # noqa: BLE001 - no compiler: the line says so
+        print(f"wait policy at 1 kHz: the C backend is not available ({e})")
+        return
+    modes = [("spin", False), ("sleep", False)]
+    if _set_rr(True) and _set_rr(False):
+        modes.append(("sleep", True))
+    acc = {m: [] for m in modes}
+    print(f"wait policy at 1 kHz (track extensa --realtime --rate 1000 --backend c, {seconds:g} s runs, "
+          f"{rounds} rounds alternating), load average {os.getloadavg()[0]:.2f} at start:")
+    for _ in range(rounds):
+        for wait, rr in modes:
+            mpc = make_controller(arm, "rti", settings, backend="c")
+            if rr:
+                _set_rr(True)
+            try:
+                res = run_tracking(arm, traj, settings=settings, mpc=mpc, rate=rate, controller=_rig("compiled"),
+                                   realtime=True, check_workspace=False, wait=wait)
+            finally:
+                if rr:
+                    _set_rr(False)
+            acc[(wait, rr)].append(res)
+    for (wait, rr), runs in acc.items():
+        per = np.concatenate([np.diff(r.wall) for r in runs]) * 1e3
+        each = [100.0 * r.run.deadline_misses / max(r.run.rows, 1) for r in runs]
+        rows = sum(r.run.rows for r in runs)
+        misses = sum(r.run.deadline_misses for r in runs)
+        name = {("spin", False): "spin (softctl default)", ("sleep", False): "sleep (peer)",
+                ("sleep", True): "sleep, SCHED_RR 50 (peer)"}[(wait, rr)]
+        print(f"  {name:<26}: deadline misses {100.0 * misses / max(rows, 1):5.2f} % of {rows} "
+              f"(per run {', '.join(f'{x:.2f}' for x in each)} %), period p50 {np.median(per):.3f} ms, "
+              f"p99 {_pct(per, 99):.3f} ms")
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--soak-steps", type=int, default=100_000)
     ap.add_argument("--track-steps", type=int, default=100_000)
     ap.add_argument("--rt-seconds", type=float, default=3.0, help="length of each 1 kHz tracking run (s)")
     ap.add_argument("--quick", action="store_true", help="small runs (a smoke test of the script)")
-    ap.add_argument("--only-realtime", action="store_true", help="only the rig physics and section 6")
+    ap.add_argument("--only-realtime", action="store_true", help="only the rig physics and sections 6 and 7")
     a = ap.parse_args()
     if a.quick:
         a.soak_steps, a.track_steps, a.rt_seconds = 2000, 2000, 0.5
@@ -318,6 +384,7 @@ if __name__ == "__main__":
     if a.only_realtime:
         bench_state_call()
         bench_realtime_tracking(a.rt_seconds)
+        bench_wait(a.rt_seconds)
         sys.exit(0)
     bench_safety()
     bench_sim_loop()
@@ -328,3 +395,4 @@ if __name__ == "__main__":
     bench_tracking_memory(a.track_steps)
     bench_state_call()
     bench_realtime_tracking(a.rt_seconds)
+    bench_wait(a.rt_seconds)
