@@ -48,6 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._codegen import FastFunction
 from ..errors import InputError, UnreachableError, UnknownNameError
 from ..models.base import check_payload
 
@@ -160,8 +161,12 @@ class StaticInverse:
         self.lim_lo = np.array([lo for _, lo, _ in rows], float)
         self.lim_hi = np.array([hi for _, _, hi in rows], float)
         g = res["limits"] if rows else ca.SX(0, 1)
-        self._f = {k: ca.Function(f"inv_{k}", [P, m], [e, ca.jacobian(e, P), tip, g, ca.jacobian(g, P)])
-                   for k, e in funs.items()}
+        # called on preallocated buffers (FastFunction, the SX function as it is: nothing to
+        # compile): a solve evaluates it a few times per Newton or SQP iteration, and CasADi's
+        # conversion of arguments and results cost more than the evaluation
+        self._f = {k: FastFunction(ca.Function(f"inv_{k}", [P, m], [
+            ca.densify(x) for x in (e, ca.jacobian(e, P), tip, g, ca.jacobian(g, P))]), compile=False)
+            for k, e in funs.items()}
         self.Phi = None
         if "phi" in names:
             Jphi = ca.Function("jphi", [P, m], [ca.jacobian(res["phi"], P)])
@@ -185,9 +190,13 @@ class StaticInverse:
 
     # -- evaluation ---------------------------------------------------------------------
     def _eval(self, kind, p):
-        y, J, tip, g, Jg = self._f[kind](p, self._payload)
-        return (np.asarray(y).ravel(), np.asarray(J), np.asarray(tip).ravel(),
-                np.asarray(g).ravel(), np.asarray(Jg))
+        f = self._f[kind]
+        ins = f.inputs
+        ins[0][...] = np.asarray(p, float).reshape(ins[0].shape)
+        ins[1][...] = self._payload
+        y, J, tip, g, Jg = f()
+        # buffers are column-major (columns, rows): a (3, n) Jacobian sits there as (n, 3)
+        return y.ravel().copy(), J.T.copy(), tip.ravel().copy(), g.ravel().copy(), Jg.T.copy()
 
     def _weights(self, kind, y):
         if kind == "tip":
@@ -233,7 +242,7 @@ class StaticInverse:
             raise InputError(f"target must be 3 finite numbers; got {target!r}")
         res = None
         if self.Phi is not None:
-            res = self._solve_feature(kind, y_star)
+            res = self._solve_feature(kind, y_star, p0)
         if res is None or not res.reachable:
             start = res.pressures if res is not None else p0
             res2 = self._solve_general(kind, y_star, start, min_norm)
@@ -264,9 +273,22 @@ class StaticInverse:
                         warm_starting=True, eps_prim_inf=1e-9)
         self._fl, self._fu = l, u
 
-    def _solve_feature(self, kind, y_star):
-        """Newton on phi -> y, then the min-norm QP; None when Newton does not converge."""
-        phi = self.Phi @ np.clip(np.zeros(self.n), self.lo, self.hi)
+    def _solve_feature(self, kind, y_star, p0=None):
+        """Newton on phi -> y, then the min-norm QP; None when Newton does not converge.
+
+        Newton starts from the features of ``p0`` when given (:meth:`solve_many` passes the
+        previous row's solution: neighbouring targets of a trajectory need a few iterations
+        less), and from the middle start when it does not converge from there."""
+        if p0 is not None:
+            start = np.clip(np.asarray(p0, float).reshape(self.n), self.lo, self.hi)
+            if np.all(np.isfinite(start)):
+                res = self._feature_from(kind, y_star, start)
+                if res is not None:
+                    return res
+        return self._feature_from(kind, y_star, np.clip(np.zeros(self.n), self.lo, self.hi))
+
+    def _feature_from(self, kind, y_star, p_start):
+        phi = self.Phi @ p_start
         W = self._weights(kind, y_star)
         it = 0
         ok = False
