@@ -235,7 +235,7 @@ MUTANTS = (
       ("out = np.minimum(np.maximum(out, lo), hi)", "out = out")),
     m("S6", SAFE, "NaN/inf commands not refused",
       "tests/test_hw_safety.py::test_nan_inf_rejected_and_last_command_held", T_SAFE,
-      ("        finite = np.isfinite(cmd)\n", "        finite = np.isfinite(cmd) | True\n")),
+      ("        if not all(map(math.isfinite, cmd.tolist())):\n", "        if False:\n")),
     m("S7", SAFE, "watchdog period doubled",
       "tests/test_hw_safety.py::test_watchdog_vents_and_latches_fake_clock", T_SAFE,
       ("        if self._wall() - self._last_cmd_wall > self._trip_after:",

@@ -27,7 +27,9 @@
    ``wait="sleep"`` (the operating system's sleep, what every step did before), alternating
    in the same run: deadline misses and the step period p50 / p99. A third row sleeps under
    the round-robin real-time policy when the process may set it (root), since that is the
-   usual remedy for a sleeping loop (``chrt``).
+   usual remedy for a sleeping loop (``chrt``). The floor of this machine is the last row: the
+   generated C tree's own 1 kHz ``loop_example`` (``softctl export c``; no Python, the step in C,
+   ``clock_nanosleep`` to each tick), run in turn with the others.
 
     .venv/bin/python benchmarks/bench_hw_loop.py [--soak-steps N] [--track-steps N] [--rt-seconds S]
         [--quick] [--only-realtime]
@@ -344,6 +346,9 @@ def bench_wait(seconds=3.0, rounds=3):
     if _set_rr(True) and _set_rr(False):
         modes.append(("sleep", True))
     acc = {m: [] for m in modes}
+    tmp = tempfile.TemporaryDirectory(prefix="softctl-bench-c-")
+    example = _c_loop_example(arm, Path(tmp.name))
+    c_runs = []
     print(f"wait policy at 1 kHz (track extensa --realtime --rate 1000 --backend c, {seconds:g} s runs, "
           f"{rounds} rounds alternating), load average {os.getloadavg()[0]:.2f} at start:")
     for _ in range(rounds):
@@ -358,6 +363,8 @@ def bench_wait(seconds=3.0, rounds=3):
                 if rr:
                     _set_rr(False)
             acc[(wait, rr)].append(res)
+        if example is not None:
+            c_runs.append(_run_c_loop(example, seconds))
     for (wait, rr), runs in acc.items():
         per = np.concatenate([np.diff(r.wall) for r in runs]) * 1e3
         each = [100.0 * r.run.deadline_misses / max(r.run.rows, 1) for r in runs]
@@ -368,6 +375,47 @@ def bench_wait(seconds=3.0, rounds=3):
         print(f"  {name:<26}: deadline misses {100.0 * misses / max(rows, 1):5.2f} % of {rows} "
               f"(per run {', '.join(f'{x:.2f}' for x in each)} %), period p50 {np.median(per):.3f} ms, "
               f"p99 {_pct(per, 99):.3f} ms")
+    if example is None:
+        print("  C loop_example (the machine's floor): not built (no C compiler or make)")
+    else:
+        misses = sum(m for m, _ in c_runs)
+        rows = sum(r for _, r in c_runs)
+        print(f"  {'C loop_example (floor)':<26}: deadline misses {100.0 * misses / max(rows, 1):5.2f} % of {rows} "
+              f"(per run {', '.join(f'{100.0 * m / max(r, 1):.2f}' for m, r in c_runs)} %)")
+    tmp.cleanup()
+
+
+def _c_loop_example(arm, out: Path):
+    """The exported C tree's 1 kHz loop example (horizon 20, default knots), built with make; None
+    when it cannot be built."""
+    import shutil
+    import subprocess
+
+    from softctl.export import export_c
+
+    if shutil.which("make") is None:
+        return None
+    try:
+        tree = export_c(arm, out / "tree", dt=1e-3, horizon=20)
+        r = subprocess.run(["make", "-s", "loop_example"], cwd=tree.path, capture_output=True, text=True,
+                           timeout=600)
+    except Exception:  # noqa: BLE001 - no compiler: the row says so
+        return None
+    exe = Path(tree.path) / "loop_example"
+    return exe if r.returncode == 0 and exe.exists() else None
+
+
+def _run_c_loop(exe: Path, seconds: float) -> tuple[int, int]:
+    """(deadline misses, steps) of one run of the C loop example."""
+    import re
+    import subprocess
+
+    r = subprocess.run([str(exe), f"{seconds:g}", "--rate", "1000"], capture_output=True, text=True,
+                       timeout=seconds + 60)
+    m = re.search(r"steps (\d+) at [\d.]+ Hz: deadline misses (\d+)", r.stdout)
+    if m is None:
+        raise RuntimeError(f"loop_example printed {r.stdout!r}")
+    return int(m.group(2)), int(m.group(1))
 
 
 if __name__ == "__main__":

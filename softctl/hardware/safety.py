@@ -622,10 +622,9 @@ class SafeController:
             raise ShapeError(f"command refused: shape {cmd.shape} but the controller has "
                              f"{self._n} channels, shape ({self._n},); "
                              "holding the last safe command")
-        finite = np.isfinite(cmd)
-        if not finite.all():
+        if not all(map(math.isfinite, cmd.tolist())):
             self.rejected += 1
-            c = int(np.flatnonzero(~finite)[0])
+            c = int(np.flatnonzero(~np.isfinite(cmd))[0])
             raise SafetyError(f"command refused: channel {c + 1} = {cmd[c]} is not finite; "
                               "holding the last safe command")
         return cmd

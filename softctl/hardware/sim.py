@@ -661,7 +661,7 @@ def _rig_view(controller):
 
 def _quantise(x, q):
     if q > 0:
-        return np.round(np.asarray(x, float) / q) * q
+        return np.rint(np.asarray(x, float) / q) * q      # np.round's rounding, without its wrapper
     return np.asarray(x, float)
 
 
