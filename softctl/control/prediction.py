@@ -241,6 +241,7 @@ class PredictionModel:
         self._pose_funs = {}
         self._pose_opts = opts
         self.compiled = self.stage.compiled
+        self._stage_views = {}          # id(stage function) -> its outputs' (N, ...) views
 
     def _build_stage(self, opts):
         import casadi as ca
@@ -320,12 +321,22 @@ class PredictionModel:
         """
         fun = self.stage_zero if payload == 0 else self.stage
         ins = fun.inputs
-        ins[0][...] = X
+        if X is not ins[0]:
+            ins[0][...] = X
         ins[1][...] = payload
-        tip, jt, cons, jct = fun()
-        N, n = self.N, self.n
-        return (tip, jt.reshape(N, n, 3), cons,
-                jct.reshape(N, n, self.n_soft) if self.n_soft else jct.reshape(N, n, 0))
+        fun()
+        views = self._stage_views
+        out = views.get(id(fun))
+        if out is None:             # the function writes into fixed buffers: reshape them once
+            tip, jt, cons, jct = fun.outputs
+            N, n = self.N, self.n
+            out = views[id(fun)] = (tip, jt.reshape(N, n, 3), cons, jct.reshape(N, n, self.n_soft))
+        return out
+
+    def stage_input(self, payload: float) -> np.ndarray:
+        """The (N, n) pressure buffer (Pa) that :meth:`evaluate_stages` feeds the stage
+        function for ``payload``: pressures written into it need no copy."""
+        return (self.stage_zero if payload == 0 else self.stage).inputs[0]
 
     def pose_at(self, x: np.ndarray, payload: float) -> dict:
         """Tip (3,), and bend (2,) / length for models with a pose, at pressures x (Pa)."""

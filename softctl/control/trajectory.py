@@ -128,13 +128,24 @@ class Trajectory:
             uniform = tt.size > 2 and np.allclose(np.diff(tt), h, rtol=1e-9, atol=0)
             dtip = np.vstack([np.diff(self.tip, axis=0), np.zeros((1, 3))])
             steps = dt * np.arange(1, n + 1)
-            c = ((dt, n), uniform, steps / h if uniform else steps, h, dtip)
+            # the preview's step a whole number of samples: a preview starting on a sample
+            # is every stride-th sample (a read-only view), no interpolation
+            ratio = dt / h if uniform else 0.0
+            stride = round(ratio) if uniform and abs(ratio - round(ratio)) <= 1e-9 * ratio else 0
+            tip = np.asarray(self.tip, float).view()
+            tip.flags.writeable = False
+            c = ((dt, n), uniform, steps / h if uniform else steps, h, dtip, stride, tip)
             object.__setattr__(self, "_preview_cache", c)
-        _, uniform, steps, h, dtip = c
+        _, uniform, steps, h, dtip, stride, tip = c
         if not uniform:
             return self.at(t + steps)
         last = self.t.size - 1
-        s = np.minimum(np.maximum((t - self.t[0]) / h + steps, 0.0), last)
+        s0 = (t - self.t[0]) / h
+        if stride:
+            i0 = round(s0)
+            if abs(s0 - i0) <= 1e-9 and 0 <= i0 and i0 + stride * n <= last:
+                return tip[i0 + stride: i0 + stride * n + 1: stride]
+        s = np.minimum(np.maximum(s0 + steps, 0.0), last)
         i = s.astype(np.intp)
         return self.tip[i] + (s - i)[:, None] * dtip[i]
 

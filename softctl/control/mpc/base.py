@@ -170,11 +170,7 @@ class MPCBase:
                              f"got shape {ref.shape}")
         self._x0 = x0
         self._update_disturbance(x0, payload, x.sensors)
-        if self.n_hist == 1:                                              # (N, n) free response
-            F = self.apow * x0 + self.Gh[:, 0, :] * self.hist[0]
-        else:
-            F = self.apow * x0 + (self.Gh * self.hist).sum(axis=1)
-        ok, U, status, iters = self._solve(F, ref, payload)
+        ok, U, status, iters = self._solve(x0, ref, payload)
         elapsed = time.perf_counter() - t0
         deadline = self.settings.deadline_s
         late = deadline is not None and elapsed > deadline
@@ -293,7 +289,16 @@ class MPCBase:
         self.disturbance = self.disturbance + g * (tip_meas - pose["tip"] - self.disturbance)
 
     # -- subclass hooks ----------------------------------------------------------------------
-    def _solve(self, F, ref, payload):  # pragma: no cover - overridden
+    def free_response(self, x0) -> np.ndarray:
+        """(N, n) predicted pressures, Pa, with the plan's knots all zero: the lag from the
+        estimate ``x0`` (n,) Pa and the commands already sent (:attr:`hist`)."""
+        if self.n_hist == 1:
+            return self.apow * x0 + self.Gh[:, 0, :] * self.hist[0]
+        return self.apow * x0 + (self.Gh * self.hist).sum(axis=1)
+
+    def _solve(self, x0, ref, payload):  # pragma: no cover - overridden
+        """One solve from the estimate ``x0`` (n,) Pa, the preview ``ref`` (N, 3) m and the
+        payload (kg): returns ``(ok, U (K n,) Pa, status, iterations)``."""
         raise TypeError("_solve not defined")
 
     def _accept(self, U) -> None:

@@ -71,17 +71,17 @@ class DenseQP:
         self.A = A
         self.m_rate = m_rate
         self.rate_bound = np.asarray(rate_bound, float)
-        self.knot_lo = np.tile(lo, K)
-        self.knot_hi = np.tile(hi, K)
-        self.bu = np.concatenate([self.knot_hi, np.full(ns, _INF), self.rate_bound[n:],
+        self.bu = np.concatenate([np.tile(hi, K), np.full(ns, _INF), self.rate_bound[n:],
                                   np.full(n_soft, _INF)])
-        self.bl = np.concatenate([self.knot_lo, np.zeros(ns), -self.rate_bound[n:],
+        self.bl = np.concatenate([np.tile(lo, K), np.zeros(ns), -self.rate_bound[n:],
                                   np.full(n_soft, -_INF)])
+        self.set_knot_bounds(self.bl[:nu], self.bu[:nu])
         self.P_slack_val = float(P_slack_val)
         self.q_slack = float(q_slack)
         self.H = np.zeros((nz, nz))
         self.H[:nu, :nu] = H0
-        self.H[np.arange(nu, nz), np.arange(nu, nz)] = max(self.P_slack_val, self.SLACK_FLOOR)
+        self._slack_diag = (np.arange(nu, nz), np.arange(nu, nz))
+        self.H[self._slack_diag] = max(self.P_slack_val, self.SLACK_FLOOR)
         self.f = np.zeros(nz)
         self._daqp = daqp
         self._opts = {"primal_tol": float(settings.qp_tol), "iter_limit": int(settings.max_iter),
@@ -93,8 +93,15 @@ class DenseQP:
 
     def set_knot_bounds(self, lb, ub) -> None:
         """Scaled bounds of the knot values (nu,) (pinned channels: equal bounds)."""
-        self.knot_lo = np.asarray(lb, float)
-        self.knot_hi = np.asarray(ub, float)
+        self.knot_lo = np.array(lb, float)
+        self.knot_hi = np.array(ub, float)
+        # knots 1.. keep these bounds until the next call; knot 0 is intersected with the
+        # rate bound around the last command at every solve
+        n = self.n
+        self.bu[n: self.nu] = self.knot_hi[n:]
+        self.bl[n: self.nu] = self.knot_lo[n:]
+        self._knot_hi0, self._knot_lo0 = self.knot_hi[:n], self.knot_lo[:n]
+        self._bu0, self._bl0 = self.bu[:n], self.bl[:n]
 
     def solve(self, H, g, up, rate0, cs, soft=None):
         """Update in place and solve; returns (ok, z, status, iterations).
@@ -115,12 +122,10 @@ class DenseQP:
         else:                   # the limit-free QP is the knot block itself
             Hf, f = H, g
         bu, bl = self.bu, self.bl
-        bu[:nu] = self.knot_hi
-        bl[:nu] = self.knot_lo
-        np.minimum(bu[:n], up + rate0, out=bu[:n])
-        np.maximum(bl[:n], up - rate0, out=bl[:n])
+        np.minimum(self._knot_hi0, up + rate0, out=self._bu0)
+        np.maximum(self._knot_lo0, up - rate0, out=self._bl0)
         if ns:
-            Hf[np.arange(nu, nu + ns), np.arange(nu, nu + ns)] = max(self.P_slack_val / cs, self.SLACK_FLOOR)
+            Hf[self._slack_diag] = max(self.P_slack_val / cs, self.SLACK_FLOOR)
             f[nu:] = self.q_slack / cs
         if soft is not None:
             Ac, lo, hi = soft

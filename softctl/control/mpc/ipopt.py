@@ -155,7 +155,7 @@ class IpoptController(MPCBase):
         self._nu, self._nx = nu, nx
         return solver
 
-    def _solve(self, F, ref, payload):
+    def _solve(self, x0, ref, payload):
         p = np.concatenate([self._x0, self.hist.reshape(-1), ref.reshape(-1), self.disturbance, [payload],
                             self.u_last])
         lbx, ubx = self.lbx, self.ubx

@@ -151,37 +151,91 @@ class RTIController(MPCBase):
         if ns:
             self.qp_soft = QP(nu, n, K, lo, hi, self.rate_bound, self.soft_stages.size, ns,
                               self.side_sign, s, self.P_slack, self.q_slack, H0)
-        self.Ubar = np.tile(self.u_last / self.pscale, (K, 1))        # scaled knots (K, n)
+        # the predicted pressures X.ravel() = Afree @ [x0, hist.ravel(), U.ravel()]: the
+        # free response (lag from the estimate and the commands sent) and the knots'
+        # response in one matmul; w holds that vector, its tail the scaled knots Ubar
+        nh = self.n_hist
+        eye = np.eye(n)
+        A_x0 = np.einsum("kc,cd->kcd", self.apow, eye).reshape(N * n, n)
+        A_hist = np.einsum("kmc,cd->kcmd", self.Gh, eye).reshape(N * n, nh * n)
+        self._Afree = np.hstack([A_x0, A_hist, self.Tm])
+        self._w = np.zeros((1 + nh) * n + nu)
+        self._w_x0 = self._w[:n]
+        self._w_hist = self._w[n: (1 + nh) * n].reshape(nh, n)
+        self._ub = self._w[(1 + nh) * n:]
+        self.Ubar = self._ub.reshape(K, n)                           # scaled knots (K, n), a view of w
+        self.Ubar[...] = self.u_last / self.pscale
+        self._stage_in = {}                          # payload == 0 -> the stage input (N, n) and flat
+        self._zk = None                                             # scaled knots of the last solve
+        self._rate0 = self.rate_bound[:n].copy()
+        self._g_rate = self.r_rate / self.pscale                   # u_0 - u_{-1} term per Pa of u_{-1}
+        # per-step buffers: numpy's fixed cost per call (~1 us) dominates arrays this small,
+        # so the step writes into these with out= and keeps the views it needs
         self._H = np.zeros((nu, nu))
         self._Hdiag = self._H.reshape(-1)[:: nu + 1]               # a writable view of the diagonal
-        self._L4 = np.zeros((N, 3, K, n))
+        # the tip rows per stage: L_k (3, nu) = Jt_k' (3, n) @ Tw_k (n, nu), one batched
+        # matmul (Tw_k is the weighted response of stage k, block diagonal per channel)
+        self._Tw = np.ascontiguousarray((self.Tm * self.wsq).reshape(N, n, nu))
+        self._L3 = np.zeros((N, 3, nu))
+        self._L = self._L3.reshape(3 * N, nu)
+        self._C0 = np.zeros((N, 3))
+        self._c0 = self._C0.reshape(3 * N)
+        self._Lub = np.zeros(3 * N)
+        self._g = np.zeros(nu)
+        self._g0 = self._g[:n]
+        self._gtmp = np.zeros(nu)
+        self._gtmp0 = self._gtmp[:n]
+        if ns:
+            # the soft-limit check at the solution reads the soft stages' outputs and
+            # Jacobians straight from the stage function's buffers: flat indices of
+            # cons[k, lim] in (N, n_soft) and of jct[k, c, lim] in (N, n, n_soft)
+            S, nsoft = self.soft_stages.size, len(lims)
+            ks, lim = self.soft_stages[:, None], self.side_lim[None, :]
+            self._cons_idx = (ks * nsoft + lim)[:, None, :]                      # (S, 1, ns)
+            self._jct_idx = (ks[:, :, None] * n + np.arange(n)[None, :, None]) * nsoft \
+                + self.side_lim[None, None, :]                                  # (S, n, ns)
+            # sign * g > sign * bound + tol: the lower side of a limit (sign -1) or its upper
+            self._side_tol = (np.where(self.side_sign < 0, self.side_lo, self.side_hi)
+                              * self.side_sign + 1e-12)
+            self._dz = np.zeros(nu)
+            self._dXs = np.zeros(S * n)
+            self._dXs3 = self._dXs.reshape(S, 1, n)
+            self._gl = np.zeros((S, 1, ns))
         self._pinned_last = False
         self._used = self.qp_free
         self.soft_used = False
 
-    def condense(self, F, ref, payload):
+    def condense(self, x0, ref, payload):
         """The step's QP data around the shifted plan.
 
         Parameters
         ----------
-        F : (N, n) free pressure response, Pa; ref : (N, 3) reference, m; payload : kg
+        x0 : (n,) estimated pressures, Pa; ref : (N, 3) reference, m; payload : kg
+        (the commands already sent are :attr:`hist`, the shifted plan :attr:`Ubar`)
 
         Returns
         -------
         H (nu, nu), g (nu,): the normalised QP cost ``0.5 U' H U + g' U`` over the scaled
         knots; cs: the normalisation; (cons (N, n_soft), jct (N, n, n_soft)): the soft
-        outputs and their Jacobians at the linearisation point (views, copy to keep).
+        outputs and their Jacobians at the linearisation point. All are views of buffers
+        the next step overwrites: copy to keep.
         """
-        N, nu = self.N, self.K * self.n
-        Ubar = self.Ubar
-        Xbar = F + (self.Tm @ Ubar.reshape(nu)).reshape(N, self.n)        # (N, n) Pa
+        nu, n = self.K * self.n, self.n
+        ub = self._ub
+        self._w_x0[...] = x0
+        self._w_hist[...] = self.hist
+        key = payload == 0
+        if key not in self._stage_in:
+            X = self.pred.stage_input(payload)
+            self._stage_in[key] = (X, X.reshape(-1))
+        Xbar, xbar = self._stage_in[key]                                 # (N, n) Pa
+        np.matmul(self._Afree, self._w, out=xbar)
         tip, jt, cons, jct = self.pred.evaluate_stages(Xbar, payload)
-        L4 = np.multiply(jt.transpose(0, 2, 1)[:, :, None, :], self.Tsw, out=self._L4)
-        L = L4.reshape(3 * N, nu)
-        ub = Ubar.reshape(nu)
-        c0 = tip + self.disturbance
-        c0 -= ref
-        c0 = c0.reshape(3 * N)
+        L = self._L
+        np.matmul(jt.transpose(0, 2, 1), self._Tw, out=self._L3)
+        c0 = self._c0
+        np.add(tip, self.disturbance, out=self._C0)
+        self._C0 -= ref
         c0 *= self.wsq
         H = np.dot(L.T, L, out=self._H)
         H += self.R
@@ -191,19 +245,30 @@ class RTIController(MPCBase):
         mc = self.mu * cs
         self._Hdiag += mc
         # the QP is in absolute knots U: residual c0 + L (U - Ubar); proximal mu |U - Ubar|^2
-        c0 -= L @ ub
-        g = L.T @ c0
-        g -= mc * ub
-        g[: self.n] -= self.r_rate / self.pscale * self.u_last      # u_0 - u_{-1}: knot 0 is step 0
+        c0 -= np.dot(L, ub, out=self._Lub)
+        g = np.dot(L.T, c0, out=self._g)
+        g -= np.multiply(ub, mc, out=self._gtmp)
+        self._g0 -= np.multiply(self.u_last, self._g_rate, out=self._gtmp0)  # u_0 - u_{-1}: knot 0 is step 0
         f = 2.0 / cs
         H *= f
         g *= f
         return H, g, cs, (cons, jct)
 
-    def _solve(self, F, ref, payload):
+    def _soft_violated(self, z, ub, cons, jct) -> bool:
+        """Whether the limit-free solution ``z`` breaks a linearised soft limit at a soft
+        stage: ``cons + Jc' Ts (U - Ubar)`` outside ``[lo, hi]`` by more than 1e-12."""
+        np.subtract(z[: ub.size], ub, out=self._dz)
+        np.matmul(self.Tm_soft, self._dz, out=self._dXs)                  # (S n,) Pa
+        # ndarray.take rather than np.take: the function form's dispatch costs more than the gather
+        gl = np.matmul(self._dXs3, jct.take(self._jct_idx), out=self._gl)   # (S, 1, ns)
+        gl += cons.take(self._cons_idx)
+        gl *= self.side_sign
+        return bool((gl > self._side_tol).any())
+
+    def _solve(self, x0, ref, payload):
         nu = self.K * self.n
-        H, g, cs, (cons, jct) = self.condense(F, ref, payload)
-        ub = self.Ubar.reshape(nu)
+        H, g, cs, (cons, jct) = self.condense(x0, ref, payload)
+        ub = self._ub
         up = self.u_last / self.pscale
         self._cs = cs
         mu_used = self.mu
@@ -217,33 +282,31 @@ class RTIController(MPCBase):
                 q.set_knot_bounds(np.where(m, pb, base_l), np.where(m, pb, base_u))
             self._pinned_last = bool(self.pins)
         qf = self.qp_free
-        qf.x_warm[:nu] = ub
-        ok, z, status, iters = qf.solve(H, g, up, self.rate_bound[: self.n], cs)
+        if self.qp_solver == "osqp":         # ADMM starts from the shifted plan; DAQP from its active set
+            qf.x_warm[:nu] = ub
+        ok, z, status, iters = qf.solve(H, g, up, self._rate0, cs)
         self._used = qf
         self.soft_used = False
-        if self.qp_soft is not None and ok:
+        if self.qp_soft is not None and ok and self._soft_violated(z, ub, cons, jct):
             ks = self.soft_stages
             Ts = self.Ts
-            # linearised soft outputs at the solution: cons + Jc Ts (U - Ubar), soft stages
-            dX = (self.Tm_soft @ (z[:nu] - ub)).reshape(ks.size, 1, self.n)
-            glin = (cons[ks] + (dX @ jct[ks])[:, 0, :])[:, self.side_lim]
-            if np.maximum(self.side_lo - glin, glin - self.side_hi).max() > 1e-12:
-                Ac = jct[ks].transpose(0, 2, 1)[:, self.side_lim, None, :] * Ts[ks][:, None, :, :]
-                Ac = Ac.reshape(ks.size, self.side_lim.size, nu) / self.side_scale[None, :, None]
-                gbar = cons[ks][:, self.side_lim] / self.side_scale - Ac @ ub       # (S, ns)
-                sl, sh = self.side_lo / self.side_scale, self.side_hi / self.side_scale
-                lo = np.where(self.side_sign < 0, sl - gbar, -np.inf).ravel()
-                hi = np.where(self.side_sign > 0, sh - gbar, np.inf).ravel()
-                qs = self.qp_soft
+            Ac = jct[ks].transpose(0, 2, 1)[:, self.side_lim, None, :] * Ts[ks][:, None, :, :]
+            Ac = Ac.reshape(ks.size, self.side_lim.size, nu) / self.side_scale[None, :, None]
+            gbar = cons[ks][:, self.side_lim] / self.side_scale - Ac @ ub       # (S, ns)
+            sl, sh = self.side_lo / self.side_scale, self.side_hi / self.side_scale
+            lo = np.where(self.side_sign < 0, sl - gbar, -np.inf).ravel()
+            hi = np.where(self.side_sign > 0, sh - gbar, np.inf).ravel()
+            qs = self.qp_soft
+            if self.qp_solver == "osqp":
                 qs.x_warm[:nu] = ub
-                it0 = iters
-                ok, z, status, iters = qs.solve(H, g, up, self.rate_bound[: self.n], cs,
-                                                (Ac.reshape(-1, nu), lo, hi))
-                iters += it0
-                self._used = qs
-                self.soft_used = True
+            it0 = iters
+            ok, z, status, iters = qs.solve(H, g, up, self._rate0, cs, (Ac.reshape(-1, nu), lo, hi))
+            iters += it0
+            self._used = qs
+            self.soft_used = True
         self.mu = qf.next_mu(mu_used, ok, iters, self.settings.w_prox, self.mu_max)
-        return ok, z[:nu] * self.pscale, status, iters
+        self._zk = z[:nu]
+        return ok, self._zk * self.pscale, status, iters
 
     def make_step(self, x):
         if self._c is not None:
@@ -259,7 +322,8 @@ class RTIController(MPCBase):
             self._c.set_pins(self.pins)
 
     def _accept(self, U):
-        self.Ubar = self.B_shift @ (U.reshape(self.K, self.n) / self.pscale)
+        # the solver's scaled knots (U / pscale up to rounding): one division fewer a step
+        np.matmul(self.B_shift, self._zk.reshape(self.K, self.n), out=self.Ubar)
         self._used.accept()
 
     def _reject(self):
@@ -267,7 +331,7 @@ class RTIController(MPCBase):
         if self.plan is not None:
             rem = self.plan[min(self.plan_index, self.N - 1):]
             full = np.vstack([rem, np.repeat(rem[-1:], self.N - rem.shape[0], axis=0)])
-            self.Ubar = full[self.knots] / self.pscale
+            self.Ubar[...] = full[self.knots] / self.pscale
         for q in (self.qp_free, self.qp_soft):
             if q is not None:
                 q.reset()
