@@ -159,3 +159,43 @@ def test_lifted_nmpc_with_dead_time_tracks_like_rti(arm):
             err.append(np.linalg.norm(arm.raw(x)["tip"][0] - traj.at((k + 1) * DT)[0]))
         out[cls.name] = math.sqrt(np.mean(np.square(err[20:])))
     assert out["ipopt"] < 3e-5 and out["rti"] < 3e-5
+
+
+@pytest.mark.parametrize("dead_time", [0.0, 0.04])
+def test_fused_prediction_is_free_response_plus_knot_response(arm, dead_time):
+    # the step predicts the pressures with one matmul over [x0, sent commands, knots]; it
+    # must equal the free response of MPCBase (apow, Gh) plus the knots' response T
+    rng = np.random.default_rng(3)
+    ctl = RTIController(arm, MPCSettings(horizon=12, dead_time=dead_time, qp_solver="daqp", **FAST))
+    assert ctl.n_hist == 1 + round(dead_time / DT)
+    lo, hi = ctl.lo, ctl.hi
+    ctl.hist[...] = lo + (hi - lo) * rng.random(ctl.hist.shape)
+    ctl.Ubar[...] = (lo + (hi - lo) * rng.random((ctl.K, ctl.n))) / ctl.pscale
+    x0 = lo + (hi - lo) * rng.random(ctl.n)
+    ctl.condense(x0, np.zeros((ctl.N, 3)), 0.0)
+    U = ctl.Ubar * ctl.pscale
+    want = ctl.free_response(x0) + np.einsum("kjc,jc->kc", ctl.T, U)
+    assert np.allclose(ctl.pred.stage_input(0.0), want, rtol=1e-12, atol=1e-6)
+
+
+def test_soft_limit_check_matches_the_linearised_limits_stage_by_stage(arm):
+    # _soft_violated against the linearised soft outputs written out per soft stage and side
+    rng = np.random.default_rng(5)
+    ctl = RTIController(arm, MPCSettings(horizon=12, qp_solver="daqp", **FAST))
+    lims = ctl.pred.soft_limits
+    x0 = ctl.lo + (ctl.hi - ctl.lo) * rng.random(ctl.n)
+    _, _, _, (cons, jct) = ctl.condense(x0, np.zeros((ctl.N, 3)), 0.0)
+    ub = ctl.Ubar.reshape(-1).copy()
+    outcomes = set()
+    for scale in (1e-4, 0.3, 1.0, 3.0):
+        for _ in range(20):
+            z = ub + scale * rng.standard_normal(ub.size)
+            dX = np.einsum("kjc,jc->kc", ctl.T * ctl.pscale, (z - ub).reshape(ctl.K, ctl.n))
+            bad = False
+            for k in ctl.soft_stages:
+                for j, lim in enumerate(lims):
+                    g = cons[k, j] + jct[k, :, j] @ dX[k]
+                    bad |= bool(g < lim.lo - 1e-12 or g > lim.hi + 1e-12)
+            assert ctl._soft_violated(z, ub, cons, jct) == bad
+            outcomes.add(bad)
+    assert outcomes == {False, True}          # both answers were exercised
