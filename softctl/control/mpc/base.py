@@ -175,7 +175,7 @@ class MPCBase:
         deadline = self.settings.deadline_s
         late = deadline is not None and elapsed > deadline
         if ok and not late and math.isfinite(U.sum()):
-            plan = self.B @ U.reshape(self.K, self.n)
+            plan = self._plan(U)
             self.plan, self.plan_index = plan, 0
             self._accept(U)
             u = plan[0]
@@ -300,6 +300,10 @@ class MPCBase:
         """One solve from the estimate ``x0`` (n,) Pa, the preview ``ref`` (N, 3) m and the
         payload (kg): returns ``(ok, U (K n,) Pa, status, iterations)``."""
         raise TypeError("_solve not defined")
+
+    def _plan(self, U) -> np.ndarray:
+        """The (N, n) per-step plan, Pa, of the solved knots ``U`` (K n,) Pa."""
+        return self.B @ U.reshape(self.K, self.n)
 
     def _accept(self, U) -> None:
         pass

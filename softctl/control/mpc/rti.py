@@ -161,10 +161,14 @@ class RTIController(MPCBase):
         self._Afree = np.hstack([A_x0, A_hist, self.Tm])
         self._w = np.zeros((1 + nh) * n + nu)
         self._w_x0 = self._w[:n]
-        self._w_hist = self._w[n: (1 + nh) * n].reshape(nh, n)
+        self._w[n: (1 + nh) * n] = self.hist.reshape(-1)
+        self.hist = self._w[n: (1 + nh) * n].reshape(nh, n)      # updated in place by make_step
         self._ub = self._w[(1 + nh) * n:]
         self.Ubar = self._ub.reshape(K, n)                           # scaled knots (K, n), a view of w
         self.Ubar[...] = self.u_last / self.pscale
+        # the plan (Pa) and the next step's shifted knots from the scaled solution, one matmul
+        self._B_plan_shift = np.vstack([self.B * self.pscale, self.B_shift])
+        self._Ubar_next = None
         self._stage_in = {}                          # payload == 0 -> the stage input (N, n) and flat
         self._zk = None                                             # scaled knots of the last solve
         self._rate0 = self.rate_bound[:n].copy()
@@ -223,7 +227,6 @@ class RTIController(MPCBase):
         nu, n = self.K * self.n, self.n
         ub = self._ub
         self._w_x0[...] = x0
-        self._w_hist[...] = self.hist
         key = payload == 0
         if key not in self._stage_in:
             X = self.pred.stage_input(payload)
@@ -321,9 +324,14 @@ class RTIController(MPCBase):
         if self._c is not None:
             self._c.set_pins(self.pins)
 
+    def _plan(self, U):
+        # from the solver's scaled knots (U / pscale up to rounding), which _solve kept
+        W = np.matmul(self._B_plan_shift, self._zk.reshape(self.K, self.n))
+        self._Ubar_next = W[self.N:]
+        return W[: self.N]
+
     def _accept(self, U):
-        # the solver's scaled knots (U / pscale up to rounding): one division fewer a step
-        np.matmul(self.B_shift, self._zk.reshape(self.K, self.n), out=self.Ubar)
+        self.Ubar[...] = self._Ubar_next
         self._used.accept()
 
     def _reject(self):
