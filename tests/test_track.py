@@ -47,6 +47,12 @@ def test_interpolation_and_preview():
     for t0 in (-0.5, 0.0, 0.013, 1.0, 1.99, 3.0):
         steps = 0.02 * np.arange(1, 21)
         assert np.allclose(u.preview(t0, 0.02, 20), u.at(t0 + steps), rtol=0, atol=1e-15)
+    # a preview step of two samples from a sample time is every second sample (a read-only
+    # view); from between samples, or running past the end, it interpolates and holds
+    for t0 in (0.0, 0.48, 0.5, 0.51, 1.7):
+        p = u.preview(t0, 0.04, 10)
+        assert np.allclose(p, u.at(t0 + 0.04 * np.arange(1, 11)), rtol=0, atol=1e-15)
+    assert not u.preview(0.48, 0.04, 10).flags.writeable
 
 
 

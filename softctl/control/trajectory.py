@@ -119,7 +119,10 @@ class Trajectory:
         """Reference at ``t + dt, ..., t + n dt`` (n, 3), m: the MPC's horizon preview.
 
         Same values as :meth:`at`; on a uniformly sampled trajectory the segment index is
-        computed directly (the controller calls this every step).
+        computed directly (the controller calls this every step), and when ``dt`` is a whole
+        number of sample steps and ``t`` a sample time (to 1e-9 of a step) the preview is
+        those samples themselves, a read-only view (interpolation would add at most 1e-9
+        of a sample's difference).
         """
         c = self.__dict__.get("_preview_cache")
         if c is None or c[0] != (dt, n):
@@ -131,7 +134,7 @@ class Trajectory:
             # the preview's step a whole number of samples: a preview starting on a sample
             # is every stride-th sample (a read-only view), no interpolation
             ratio = dt / h if uniform else 0.0
-            stride = round(ratio) if uniform and abs(ratio - round(ratio)) <= 1e-9 * ratio else 0
+            stride = round(ratio) if uniform and abs(ratio - round(ratio)) <= 1e-12 * ratio else 0
             tip = np.asarray(self.tip, float).view()
             tip.flags.writeable = False
             c = ((dt, n), uniform, steps / h if uniform else steps, h, dtip, stride, tip)
