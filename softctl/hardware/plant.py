@@ -23,7 +23,8 @@ shared 2-core virtual machine a 500 us sleep overshot by 115 us median and 400 u
 p99, and the step after a sleep ran about 3x slower than after a spin (cold caches,
 a descheduled virtual CPU): at 1 kHz with the C controller, sleeping missed 9-24 %
 of the ticks and spinning 0.07-0.13 % in alternating runs (in the host's busiest
-minutes a spinning loop too missed several percent). At 100 Hz the overshoot is a
+minutes a spinning loop too missed several percent, and so did the exported C tree's
+own loop example, with no Python in it). At 100 Hz the overshoot is a
 few percent of the period, and a sleeping loop leaves the core to others. A spin
 and a real-time scheduling policy do not mix: the kernel's real-time throttling
 stops a busy real-time task for 50 ms of every second.
