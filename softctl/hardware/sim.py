@@ -318,8 +318,7 @@ class SimRig:
         """
         self._require_open("write")
         p = np.asarray(pressures, dtype=float)
-        # a finite sum means every entry is finite; only a non-finite sum needs the full check
-        if p.shape != (self.n_channels,) or (not math.isfinite(p.sum()) and not np.all(np.isfinite(p))):
+        if p.shape != (self.n_channels,) or not all(map(math.isfinite, p.tolist())):
             raise HardwareError(f"sim rig: invalid set-point {pressures!r}")
         lo, hi = self.limits
         q = np.minimum(np.maximum(p, lo), hi)       # np.clip's dispatch costs more than both
