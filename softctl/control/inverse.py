@@ -228,7 +228,9 @@ class StaticInverse:
               min_norm: bool = True) -> InverseResult:
         """Pressures for ``target`` of ``kind`` "tip" (x, y, z) m or "pose" (bx, by, l).
 
-        ``p0``: start for the general path (n,) Pa (default: middle of the bounds).
+        ``p0``: start (n,) Pa of the general path and of the linear-feature path's Newton
+        iteration, which falls back to its own start when it does not converge from there
+        (default: middle of the bounds).
         ``exact=True``: raise :class:`UnreachableError` instead of returning the nearest.
         ``min_norm=False``: on the general path, stop at the first exact solution found
         (reachability and distance only, e.g. for a workspace check).
