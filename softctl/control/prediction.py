@@ -241,7 +241,14 @@ class PredictionModel:
         self._pose_funs = {}
         self._pose_opts = opts
         self.compiled = self.stage.compiled
-        self._stage_views = {}          # id(stage function) -> its outputs' (N, ...) views
+        # the stage functions write into fixed buffers: their (N, ...) views, made once,
+        # per ``payload == 0``
+        self._stage_views = {True: self._views(self.stage_zero), False: self._views(self.stage)}
+
+    def _views(self, fun):
+        tip, jt, cons, jct = fun.outputs
+        N, n = self.N, self.n
+        return tip, jt.reshape(N, n, 3), cons, jct.reshape(N, n, self.n_soft)
 
     def _build_stage(self, opts):
         import casadi as ca
@@ -325,13 +332,7 @@ class PredictionModel:
             ins[0][...] = X
         ins[1][...] = payload
         fun()
-        views = self._stage_views
-        out = views.get(id(fun))
-        if out is None:             # the function writes into fixed buffers: reshape them once
-            tip, jt, cons, jct = fun.outputs
-            N, n = self.N, self.n
-            out = views[id(fun)] = (tip, jt.reshape(N, n, 3), cons, jct.reshape(N, n, self.n_soft))
-        return out
+        return self._stage_views[payload == 0]
 
     def stage_input(self, payload: float) -> np.ndarray:
         """The (N, n) pressure buffer (Pa) that :meth:`evaluate_stages` feeds the stage

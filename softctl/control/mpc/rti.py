@@ -166,11 +166,10 @@ class RTIController(MPCBase):
         self._ub = self._w[(1 + nh) * n:]
         self.Ubar = self._ub.reshape(K, n)                           # scaled knots (K, n), a view of w
         self.Ubar[...] = self.u_last / self.pscale
-        # the plan (Pa) and the next step's shifted knots from the scaled solution, one matmul
-        self._B_plan_shift = np.vstack([self.B * self.pscale, self.B_shift])
+        # the plan (Pa) and the next step's shifted knots (scaled) from the knots U (Pa), one matmul
+        self._B_plan_shift = np.vstack([self.B, self.B_shift / self.pscale])
         self._Ubar_next = None
         self._stage_in = {}                          # payload == 0 -> the stage input (N, n) and flat
-        self._zk = None                                             # scaled knots of the last solve
         self._rate0 = self.rate_bound[:n].copy()
         self._g_rate = self.r_rate / self.pscale                   # u_0 - u_{-1} term per Pa of u_{-1}
         # per-step buffers: numpy's fixed cost per call (~1 us) dominates arrays this small,
@@ -308,8 +307,7 @@ class RTIController(MPCBase):
             self._used = qs
             self.soft_used = True
         self.mu = qf.next_mu(mu_used, ok, iters, self.settings.w_prox, self.mu_max)
-        self._zk = z[:nu]
-        return ok, self._zk * self.pscale, status, iters
+        return ok, z[:nu] * self.pscale, status, iters
 
     def make_step(self, x):
         if self._c is not None:
@@ -325,8 +323,7 @@ class RTIController(MPCBase):
             self._c.set_pins(self.pins)
 
     def _plan(self, U):
-        # from the solver's scaled knots (U / pscale up to rounding), which _solve kept
-        W = np.matmul(self._B_plan_shift, self._zk.reshape(self.K, self.n))
+        W = np.matmul(self._B_plan_shift, U.reshape(self.K, self.n))
         self._Ubar_next = W[self.N:]
         return W[: self.N]
 
