@@ -381,7 +381,9 @@ def bench_wait(seconds=3.0, rounds=3):
         misses = sum(m for m, _ in c_runs)
         rows = sum(r for _, r in c_runs)
         print(f"  {'C loop_example (floor)':<26}: deadline misses {100.0 * misses / max(rows, 1):5.2f} % of {rows} "
-              f"(per run {', '.join(f'{100.0 * m / max(r, 1):.2f}' for m, r in c_runs)} %)")
+              f"(per run {', '.join(f'{100.0 * m / max(r, 1):.2f}' for m, r in c_runs)} %) -- NOT the same "
+              "problem: the same C step on the example's own pressure lag, no rig, no Python loop, "
+              "clock_nanosleep to each tick")
     tmp.cleanup()
 
 

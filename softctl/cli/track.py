@@ -236,8 +236,8 @@ def _report(res, report, outputs, estimate_payload, json, model, trajectory, rat
         typer.echo(f"  {note}")
     if realtime:
         r = s["realtime"]
-        typer.echo(f"  real time at {rate:g} Hz ({backend} backend, waits: {r['wait']}): deadline misses {r['deadline_misses']} "
-                   f"({100 * r['miss_rate']:.2f} %), period p50 {r['period_ms']['p50']:.3f} ms, "
+        typer.echo(f"  real time at {rate:g} Hz ({backend} backend, waits: {r['wait']}): deadline misses "
+                   f"{r['deadline_misses']} ({100 * r['miss_rate']:.2f} %), period p50 {r['period_ms']['p50']:.3f} ms, "
                    f"p99 {r['period_ms']['p99']:.3f} ms, max {r['period_ms']['max']:.3f} ms")
     if estimate_payload and math.isfinite(s["payload_estimate_kg"]):
         typer.echo(f"  payload estimate at the end: {s['payload_estimate_kg']:.3f} kg "
@@ -261,7 +261,8 @@ def _realtime_summary(res, dt: float) -> dict:
     misses = int(res.run.deadline_misses) if res.run is not None else 0
     rows = int(res.run.rows) if res.run is not None else 0
     wait = res.run.wait if res.run is not None else None
-    return {"deadline_misses": misses, "miss_rate": misses / rows if rows else 0.0, "dt_ms": dt * 1e3, "wait": wait,
+    return {"deadline_misses": misses, "miss_rate": misses / rows if rows else 0.0, "dt_ms": dt * 1e3,
+            "wait": wait,
             "period_ms": {"p50": pct(50), "p99": pct(99), "max": float(per.max()) if per.size else math.nan}}
 
 

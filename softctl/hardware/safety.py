@@ -604,7 +604,8 @@ class SafeController:
             np.add(self.slew_counts, nslew, out=self.slew_counts)
             # one update of the instance dict: the bookkeeping skips the per-attribute seal check
             vars(self).update(_ref=out, _last_command=out, _ref_t=now, _ref_wall=wall, _last_cmd_wall=wall,
-                              last_clamped=int(np.count_nonzero(nclamp)), last_slewed=int(np.count_nonzero(nslew)),
+                              last_clamped=int(np.count_nonzero(nclamp)),
+                              last_slewed=int(np.count_nonzero(nslew)),
                               commands=self.commands + 1)
             if arming:                     # the thread sleeps while disarmed: give it the deadline
                 self._wake.set()
