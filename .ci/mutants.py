@@ -2,8 +2,9 @@
 """Mutation check: every wrong change below must make the test suite fail.
 
 Each mutant is a small, plausible mistake in the physics (softctl/models, softctl/kinematics),
-the estimator (softctl/estimation) or the safety layer (softctl/hardware/safety.py): a flipped
-sign, a wrong factor or exponent, a missing term, a removed clamp, slew limit or check. For
+the estimator (softctl/estimation), the safety layer (softctl/hardware/safety.py) or the
+generated C step (softctl/export/templates): a flipped sign, a wrong factor or exponent, a
+missing term, a removed clamp, slew limit or check. For
 each one the script copies the tree to a temporary directory (the working tree is never
 touched), applies the change there, and runs ``pytest -x`` on the test files that should
 catch it. A mutant that passes them "survives": the tests would let that wrong model through,
@@ -60,6 +61,7 @@ EKF = "softctl/estimation/ekf.py"
 FUN = "softctl/estimation/functional.py"
 OBS = "softctl/estimation/observability.py"
 SAFE = "softctl/hardware/safety.py"
+CMPC = "softctl/export/templates/softctl_mpc.c"
 
 T_EXT = ("tests/test_extensa.py",)
 T_KIN = ("tests/test_kinematics.py", "tests/test_extensa.py")
@@ -68,6 +70,7 @@ T_MDOF = ("tests/test_multidof.py",)
 T_EKF = ("tests/test_estimation.py",)
 T_OBS = ("tests/test_estimation_observability.py",)
 T_SAFE = ("tests/test_hw_safety.py", "tests/test_safety_vent_ramp.py")
+T_CMPC = ("tests/test_mpc_c.py",)
 
 
 @dataclass(frozen=True)
@@ -247,6 +250,16 @@ MUTANTS = (
     m("S9", SAFE, "user limits replace the driver's (can widen them)",
       "tests/test_hw_safety.py::test_user_limits_only_narrow", T_SAFE,
       ("lo, hi = np.maximum(lo, ulo), np.minimum(hi, uhi)", "lo, hi = ulo, uhi")),
+    # --- generated C step (softctl/export/templates) -----------------------------------------
+    m("C1", CMPC, "the C step's unconstrained minimiser is taken although it breaks a rate row",
+      "tests/test_mpc_c.py::test_c_unconstrained_shortcut_and_daqp_agree_with_python_across_active_rows",
+      T_CMPC,
+      ("        if (bu[NU + i] - s < -tol || bl[NU + i] - s > tol) return 0;", "        if (0) return 0;")),
+    m("C2", CMPC, "the C step's unconstrained minimiser is taken although it breaks a bound",
+      "tests/test_mpc_c.py::test_c_unconstrained_shortcut_and_daqp_agree_with_python_across_active_rows",
+      T_CMPC,
+      ("        if (!isfinite(z[i]) || bu[i] - z[i] < -tol || bl[i] - z[i] > tol) return 0;",
+       "        if (!isfinite(z[i])) return 0;")),
 )
 
 

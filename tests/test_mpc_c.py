@@ -154,6 +154,37 @@ def test_c_step_matches_python_on_the_simulated_rig(arm):
     assert b.fallbacks == a.fallbacks == 0 and b.constraint_violations == 0
 
 
+def test_c_unconstrained_shortcut_and_daqp_agree_with_python_across_active_rows(arm):
+    # From rest to a far target under a tight rate bound: the first steps saturate the
+    # rate rows and knot 0's bound (the C step's own unconstrained minimiser is rejected
+    # and DAQP solves with active rows), then the arm settles and no row is active (the
+    # minimiser is accepted without DAQP). Both branches must give Python's commands.
+    target = np.array([0.06, -0.03, 0.34])
+    s = MPCSettings(**dict(REF, horizon=12, rate_max=4e3, knots=(0, 1, 3, 6, 11)))
+    py = RTIController(arm, s)
+    cc = RTIController(arm, s, backend="c")
+    for c in (py, cc):
+        c.set_target(target)
+    x = np.zeros(6)
+    a = math.exp(-DT / 0.1)
+    du, iters, active = [], [], []
+    for k in range(150):
+        e = Estimate(t=k * DT, pressures=x, payload=0.0)
+        u1, u2 = py.make_step(e), cc.make_step(e)
+        du.append(np.max(np.abs(u1 - u2)))
+        iters.append((py.info["qp_iterations"], cc.info["qp_iterations"]))
+        active.append(bool(np.any(py.qp_free.lam != 0)))
+        x = a * x + (1 - a) * u1
+    du = np.array(du)
+    assert du.max() <= s.qp_tol * cc.pscale, f"largest difference {du.max():.3g} Pa at step {int(du.argmax())}"
+    # both branches ran: steps with active rows (DAQP iterates) and steps without (one iteration)
+    assert sum(active) >= 5 and len(active) - sum(active) >= 20, (sum(active), len(active))
+    # with active rows both ran DAQP from the same warm start; without, the C step took the
+    # minimiser (one iteration) where Python's warm-started DAQP may first drop rows
+    for (ip, ic), act in zip(iters, active):
+        assert ic == (ip if act else 1)
+
+
 def test_single_precision_c_step_tracks_like_double(arm, figure8):
     s = MPCSettings(**REF)
     py = RTIController(arm, s, reference=figure8)

@@ -212,6 +212,80 @@ static void update_disturbance(softctl_mpc *m, const softctl_real *x0, softctl_r
 #endif
 }
 
+/* The limit-free QP's unconstrained minimiser, z = -H^-1 f, and whether it keeps every
+   bound and rate row: DAQP's own first test (daqp_check_unconstrained: the same rows,
+   the same primal tolerance, the same pivot and condition limits under which DAQP takes
+   that route), done here without the rest of DAQP's set-up. The usual step, far from
+   every bound, then costs one Cholesky factorisation H = R'R (right-looking, rows of R
+   contiguous so the updates vectorise) and two triangular solves. Returns 1 with z in
+   m->qx[0]; 0 when DAQP must solve: a row would be violated, a pair of bounds is an
+   equality (a pinned channel: DAQP holds it as one and skips the test), or a pivot or
+   the condition estimate is where DAQP regularises the Hessian. */
+static int unconstrained_minimiser(softctl_mpc *m) {
+    softctl_real *Rf = m->chol, *z = m->qx[0], *y = m->zwork;
+    const softctl_real *H = m->qH[0], *f = m->qf[0], *bu = m->qbu[0], *bl = m->qbl[0];
+    const softctl_real tol = m->qsettings.primal_tol, zero_tol = m->qsettings.zero_tol;
+    const softctl_real eps_mach = sizeof(softctl_real) == sizeof(float) ? 1.1920929e-07 : 2.220446049250313e-16;
+    softctl_real pmin = BIG, pmax = 0;
+    int i, j, k;
+    for (i = 0; i < NU; i++)
+        if (bu[i] - bl[i] < zero_tol) return 0;
+    for (i = 0; i < NU - NX; i++)
+        if (bu[NU + i] - bl[NU + i] < zero_tol) return 0;
+    for (i = 0; i < NU; i++)   /* upper triangle of the symmetrised H, as DAQP packs it */
+        for (j = i; j < NU; j++) Rf[i * NU + j] = (softctl_real)0.5 * (H[i * NU + j] + H[j * NU + i]);
+    /* two pivots per sweep: the trailing rows are read and written once per pair */
+    for (j = 0; j < NU; j += 2) {
+        softctl_real *restrict r0 = &Rf[j * NU];
+        softctl_real *restrict r1 = &Rf[(j + 1 < NU ? j + 1 : j) * NU];
+        const int two = j + 1 < NU;
+        softctl_real p = r0[j], d;
+        if (!(p > zero_tol)) return 0;
+        if (p < pmin) pmin = p;
+        if (p > pmax) pmax = p;
+        d = (softctl_real)sqrt(p);
+        r0[j] = d;
+        for (k = j + 1; k < NU; k++) r0[k] /= d;
+        if (two) {
+            const softctl_real c = r0[j + 1];
+            for (k = j + 1; k < NU; k++) r1[k] -= c * r0[k];
+            p = r1[j + 1];
+            if (!(p > zero_tol)) return 0;
+            if (p < pmin) pmin = p;
+            if (p > pmax) pmax = p;
+            d = (softctl_real)sqrt(p);
+            r1[j + 1] = d;
+            for (k = j + 2; k < NU; k++) r1[k] /= d;
+        }
+        for (i = j + 1 + two; i < NU; i++) {   /* trailing rows: A_i -= R_ji R_j (+ R_j+1,i R_j+1) */
+            softctl_real *restrict ri = &Rf[i * NU];
+            const softctl_real c0 = r0[i], c1 = two ? r1[i] : 0;
+            for (k = i; k < NU; k++) ri[k] -= c0 * r0[k] + c1 * r1[k];
+        }
+    }
+    if (!(pmin > zero_tol * pmax) ||
+        !(NU * eps_mach * DAQP_COND_DEFER_MARGIN * pmax / pmin <= DAQP_HESSIAN_COND_EPS)) return 0;
+    for (i = 0; i < NU; i++) y[i] = f[i];
+    for (i = 0; i < NU; i++) {   /* R' y = f, by columns of R' (rows of R) */
+        const softctl_real *ri = &Rf[i * NU];
+        const softctl_real yi = (y[i] /= ri[i]);
+        for (k = i + 1; k < NU; k++) y[k] -= ri[k] * yi;
+    }
+    for (i = NU - 1; i >= 0; i--) {   /* R z = -y */
+        const softctl_real *ri = &Rf[i * NU];
+        softctl_real s = -y[i];
+        for (k = i + 1; k < NU; k++) s -= ri[k] * z[k];
+        z[i] = s / ri[i];
+    }
+    for (i = 0; i < NU; i++)
+        if (!isfinite(z[i]) || bu[i] - z[i] < -tol || bl[i] - z[i] > tol) return 0;
+    for (i = 0; i < NU - NX; i++) {   /* rate rows: U_{j} - U_{j-1} */
+        softctl_real s = z[NX + i] - z[i];
+        if (bu[NU + i] - s < -tol || bl[NU + i] - s > tol) return 0;
+    }
+    return 1;
+}
+
 /* one DAQP solve of problem q with the data in m->qH/qf/qbu/qbl (and qA for q = 1) */
 static int qp_solve(softctl_mpc *m, int q, int *exitflag, int *iters) {
     DAQPResult res;
@@ -238,7 +312,7 @@ static int qp_solve(softctl_mpc *m, int q, int *exitflag, int *iters) {
 static int solve(softctl_mpc *m, softctl_real payload, const softctl_real *ref,
                  softctl_real *U, int *exitflag, int *iters, int *soft_used) {
     int k, j, c, i, v, w, r;
-    softctl_real cs, f, up[NX], ok;
+    softctl_real cs, f, up[NX], ok = 0;
     softctl_real *H = m->Hk, *g = m->g;
     const softctl_real *ub = m->Ubar;
     softctl_real mu_used = m->mu;
@@ -290,20 +364,24 @@ static int solve(softctl_mpc *m, softctl_real payload, const softctl_real *ref,
     }
     cs = 0;
     for (v = 0; v < NU; v++) {
-        int jv = v / NX, cv = v % NX;
+        int jv = v / NX, cv = v % NX, jw, cw;
         const softctl_real *restrict tv = &softctl_TswT[v * NH];
         softctl_real s = 0;
         for (k = softctl_kstart[jv]; k < NH; k++) s += tv[k] * m->q[cv * NH + k];
         g[v] = s;
-        for (w = v; w < NU; w++) {
-            int jw = w / NX, cw = w % NX;
-            int k0 = softctl_kstart[jv > jw ? jv : jw];
-            const softctl_real *restrict tw = &softctl_TswT[w * NH];
-            const softctl_real *restrict Mk = &m->M[((cv < cw ? cv : cw) * NX + (cv < cw ? cw : cv)) * NH];
-            softctl_real h = softctl_R[v * NU + w];
-            for (k = k0; k < NH; k++) h += tv[k] * tw[k] * Mk[k];
-            H[v * NU + w] = h;
-            H[w * NU + v] = h;
+        /* w = jw NX + cw >= v, by knot and channel (no division per entry); kstart is
+           nondecreasing, so the stages both knots reach start at kstart[jw] */
+        for (jw = jv; jw < KK; jw++) {
+            const int k0 = softctl_kstart[jw];
+            for (cw = jw == jv ? cv : 0; cw < NX; cw++) {
+                w = jw * NX + cw;
+                const softctl_real *restrict tw = &softctl_TswT[w * NH];
+                const softctl_real *restrict Mk = &m->M[((cv < cw ? cv : cw) * NX + (cv < cw ? cw : cv)) * NH];
+                softctl_real h = softctl_R[v * NU + w];
+                for (k = k0; k < NH; k++) h += tv[k] * tw[k] * Mk[k];
+                H[v * NU + w] = h;
+                H[w * NU + v] = h;
+            }
         }
         cs += H[v * NU + v];
     }
@@ -395,7 +473,15 @@ static int solve(softctl_mpc *m, softctl_real payload, const softctl_real *ref,
             if (hi < m->qbu[q][c]) m->qbu[q][c] = hi;
             if (lo > m->qbl[q][c]) m->qbl[q][c] = lo;
         }
-        ok = qp_solve(m, q, exitflag, &it);
+        if (q == 0 && unconstrained_minimiser(m)) {
+            /* DAQP's result for this case: optimal, one iteration, no active constraint */
+            for (v = 0; v < m->qp[0].m; v++) m->qlam[0][v] = 0;
+            *exitflag = DAQP_EXIT_OPTIMAL;
+            it = 1;
+            ok = 1;
+        } else {
+            ok = qp_solve(m, q, exitflag, &it);
+        }
         *iters += it;
         m->used_qp = q;
         if (!ok) break;

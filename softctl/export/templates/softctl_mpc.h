@@ -93,6 +93,8 @@ typedef struct {
     softctl_real Hk[SOFTCTL_NU * SOFTCTL_NU];
     softctl_real g[SOFTCTL_NU];
     softctl_real klo[SOFTCTL_NU], khi[SOFTCTL_NU];
+    softctl_real chol[SOFTCTL_NU * SOFTCTL_NU];  /* Cholesky factor of the limit-free QP's H */
+    softctl_real zwork[SOFTCTL_NU];
     /* the two QPs: 0 without soft limits, 1 with them */
     softctl_real qH[2][SOFTCTL_NZS * SOFTCTL_NZS];
     softctl_real qf[2][SOFTCTL_NZS];
