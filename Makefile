@@ -21,7 +21,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest
 
-# wrong changes to the physics, the estimator and the safety layer, each on a temporary copy
+# wrong changes to the physics, the estimator, the safety layer and the C step, each on a temporary copy
 # of the tree: fails if the tests let one through (.ci/mutants.py --list shows them)
 mutants: $(STAMP)
 	$(PY) .ci/mutants.py

@@ -18,7 +18,9 @@ A. RTI, headline settings (7 knots = 42 QP variables, quadratic + L1 soft-limit
    variables), and the hand-written LTV-OSQP peer (all steps, states and inputs as
    variables, one sparse QP per step, same costs, bounds and soft limits). The knots'
    effect on tracking is its own line. The C step is also timed inside C
-   (``bench_step`` of the exported tree, same figure-eight), and the C and Python EKF steps.
+   (``bench_step`` of the exported tree, same figure-eight), and the C and Python EKF steps;
+   beside it, how often the host interrupts a busy C loop (gaps > 20 and > 40 us in 1 s), which
+   is what sets the p99 of a step of a few microseconds on a shared virtual machine.
 B. NMPC on one formulation that softctl, a plain nlpsol and do-mpc can all express:
    every step free, soft limits with one slack per limit side over the horizon and an
    L1 penalty only (softctl ``w_slack = 0``; do-mpc ``nl_cons_single_slack=True``, its
@@ -408,6 +410,45 @@ def c_inside(arm, traj, steps):
         return out.stdout.strip()
 
 
+_GAPS_C = r"""
+#include <stdio.h>
+#include <time.h>
+static double now(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); return t.tv_sec + 1e-9 * t.tv_nsec; }
+int main(void) {
+    double t0 = now(), prev = t0, lost = 0, t;
+    long g20 = 0, g40 = 0;
+    while ((t = now()) < t0 + 1.0) {
+        double g = t - prev;
+        if (g > 20e-6) { g20++; lost += g; }
+        if (g > 40e-6) g40++;
+        prev = t;
+    }
+    printf("%ld %ld %.6f\n", g20, g40, lost);
+    return 0;
+}
+"""
+
+
+def host_gaps():
+    """The host's interruptions of a running thread: a C loop reads the clock for 1 s and
+    counts the gaps longer than 20 and 40 us (a vCPU descheduled, an interrupt). A step of
+    constant work that takes ``t`` us contains a 40 us gap with probability ~ rate * t:
+    above 1 % that sets the step's p99, whatever the code does. None without a compiler."""
+    from softctl._codegen import find_compiler
+
+    cc = find_compiler()
+    if cc is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        src, exe = Path(tmp) / "gaps.c", Path(tmp) / "gaps"
+        src.write_text(_GAPS_C)
+        r = subprocess.run([cc, "-O2", str(src), "-o", str(exe)], capture_output=True, text=True)
+        if r.returncode != 0:
+            return None
+        g20, g40, lost = subprocess.run([str(exe)], capture_output=True, text=True).stdout.split()
+    return int(g20), int(g40), float(lost)
+
+
 def ekf_rows(arm, steps):
     """EKF step time: Python (compiled measurement model) and the generated C (ctypes and in C)."""
     from softctl.estimation.ekf import EKFConfig, PayloadEKF
@@ -492,6 +533,13 @@ def main(argv=None):
     if not args.skip_c:
         inside = c_inside(arm, traj, steps)
         print(f"   C step timed inside C (bench_step, same figure-eight): {inside}")
+        gaps = host_gaps()
+        if gaps is not None:
+            g20, g40, lost = gaps
+            med = float(inside.split("median ")[1].split(" us")[0]) if inside and "median " in inside else None
+            hit = f"; a {med:.1f} us step holds one with probability ~{g40 * med * 1e-4:.2f} %" if med else ""
+            print(f"   host interruptions of a busy C loop (1 s): {g20} gaps > 20 us, {g40} > 40 us, "
+                  f"{lost * 1e3:.1f} ms lost{hit} (above 1 %: the p99 is the host's, not the step's)")
         ekf_rows(arm, steps)
 
     print(f"\nB. NMPC, all steps free, one slack per limit side with an L1 penalty only, IPOPT tol {IPOPT_TOL:g}")
