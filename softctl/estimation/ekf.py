@@ -327,6 +327,8 @@ class PayloadEKF(ExtendedKalmanFilter):
             p0[self.i_rest] = cfg.rest_length_init_std ** 2
         p0[list(self.i_params)] = np.square(init_std)
         self.P = np.diag(p0)
+        # the start state and variances, kept for the C export (softctl.export.c_tree)
+        self._x0, self._p0 = self.x.copy(), p0.copy()
         self._initialised = False
         self._command = None
         self._queue: deque = deque()

@@ -59,11 +59,5 @@ def export_c(model, out, settings=None, ekf=True, ekf_config=None, description: 
         cfg = ekf_config if ekf_config is not None else EKFConfig(dt=s.dt, tau=float(s.tau),
                                                                   dead_time=s.dead_time)
         est = PayloadEKF(model, cfg, compile=False)
-        if est.pose_layout != "single":
-            keys = ", ".join(est.measurement_keys)
-            raise ParameterError(
-                f"the C EKF step implements one length encoder and one IMU (keys length, alpha, beta) "
-                f"on a state of pressures, payload and rest-length drift; model {model.name!r} measures "
-                f"{keys}: export with ekf=False (the MPC step is exported) and run PayloadEKF in Python")
     ctl = RTIController(model, replace(s, qp_solver="daqp", compile=False))
     return write_tree(ctl, Path(out), ekf=est, description=description)

@@ -75,6 +75,15 @@ def _array(name: str, values, ctype: str = "softctl_real") -> tuple[str, str]:
             f"const {ctype} {name}[{n}] = {{\n    {body}\n}};")
 
 
+def _strings(name: str, values) -> tuple[str, str]:
+    """``(declaration, definition)`` of a const array of C strings (padded to one entry if empty)."""
+    import json
+
+    items = [json.dumps(str(v), ensure_ascii=True) for v in values] or ['""']
+    return (f"extern const char *const {name}[{len(items)}];",
+            f"const char *const {name}[{len(items)}] = {{\n    " + ",\n    ".join(items) + "\n};")
+
+
 def _scalar(name: str, value, ctype: str = "softctl_real") -> tuple[str, str]:
     lit = str(int(value)) if ctype == "int" else _literal(value)
     return f"extern const {ctype} {name};", f"const {ctype} {name} = {lit};"
@@ -128,6 +137,8 @@ def model_functions(ctl, ekf=None) -> list:
     if ekf is not None:
         funs.append(_renamed(ekf.h_function, "softctl_ekf_h"))
         funs.append(_renamed(ekf.h_length_function, "softctl_ekf_hl"))
+        if ekf.h_tip_function is not None:
+            funs.append(_renamed(ekf.h_tip_function, "softctl_ekf_ht"))
     return funs
 
 
@@ -196,33 +207,95 @@ def _mpc_tables(ctl):
     return defines, items
 
 
+def ekf_layout(ekf) -> dict:
+    """The exported EKF's measurement layout, from the Python EKF's own sensor keys.
+
+    Returns
+    -------
+    dict with ``general`` (bool: not :attr:`PayloadEKF.pose_layout` ``"single"``),
+    ``lengths`` (keys of the length rows, in the order of the rows of ``h``), ``imus``
+    ((alpha key, beta key) of every IMU pair, rows after the lengths), ``tip`` (the tip
+    tracker's keys, or ``()`` without one), ``params`` (names of the parameter states)
+    """
+    return {"general": ekf.pose_layout != "single",
+            "lengths": tuple(k for k, _ in ekf._length_rows),
+            "imus": tuple(tuple(pair) for pair, _ in ekf._imu_rows),
+            "tip": tuple(ekf._tip_keys or ()),
+            "params": tuple(ekf.param_names)}
+
+
+def _c_name(key: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in key).upper()
+
+
+def _sensor_index(ekf) -> tuple[str, dict]:
+    """The header's comment naming which index of the measurement arrays is which sensor
+    key, and the matching ``SOFTCTL_EKF_SENSOR_<KEY>`` / ``SOFTCTL_EKF_PARAM_<NAME>`` defines."""
+    lay = ekf_layout(ekf)
+    if not lay["general"]:
+        return (" * This tree: the single layout (length, alpha, beta).", {})
+    lines = [" * This tree (the general layout):"]
+    defines = {}
+    for i, k in enumerate(lay["lengths"]):
+        lines.append(f" *   length[{i}], has_length[{i}]: {k} (m)")
+        defines[f"SOFTCTL_EKF_SENSOR_{_c_name(k)}"] = i
+    for i, (ka, kb) in enumerate(lay["imus"]):
+        lines.append(f" *   alpha[{i}], beta[{i}], has_imu[{i}]: {ka}, {kb} (rad)")
+        defines[f"SOFTCTL_EKF_SENSOR_{_c_name(ka)}"] = defines[f"SOFTCTL_EKF_SENSOR_{_c_name(kb)}"] = i
+    if lay["tip"]:
+        lines.append(f" *   tip[0..2], has_tip: {', '.join(lay['tip'])} (m)")
+        for i, k in enumerate(lay["tip"]):
+            defines[f"SOFTCTL_EKF_SENSOR_{_c_name(k)}"] = i
+    else:
+        lines.append(" *   no tip tracker (has_tip and tip are ignored)")
+    for i, name in enumerate(lay["params"]):
+        lines.append(f" *   params[{i}], params_std[{i}]: {name} (SI), state index {ekf.i_params[i]}")
+        defines[f"SOFTCTL_EKF_PARAM_{_c_name(name)}"] = i
+    if not lay["params"]:
+        lines.append(" *   no parameter states")
+    return "\n".join(lines), defines
+
+
 def _ekf_tables(ekf):
+    """Config #defines and constant tables of the EKF step, read off the Python EKF (its
+    start state, variances, process noise and discretisation are its own arrays)."""
     from ..errors import ParameterError
 
-    if ekf.pose_layout != "single":
-        raise ParameterError("the C EKF step implements the single-module layout (length, alpha, beta); "
-                             f"this EKF measures {', '.join(ekf.measurement_keys)}")
+    if getattr(ekf, "compiled", False):
+        raise ParameterError("the C export needs the EKF's CasADi functions: build the PayloadEKF "
+                             "with compile=False")
+    if ekf.backend != "lean":
+        raise ParameterError(f"the C EKF step is the lean path; this EKF has backend={ekf.backend!r}")
     cfg = ekf.config
     N = ekf.n_pressures
     chans = list(ekf.pressure_channels)
-    p0 = np.empty(ekf.dim_x)
-    p0[:N] = cfg.pressure_init_std ** 2
-    p0[N] = cfg.payload_init_std ** 2
-    if ekf.i_rest is not None:
-        p0[ekf.i_rest] = cfg.rest_length_init_std ** 2
-    defines = {"SOFTCTL_EKF_NP": N, "SOFTCTL_EKF_REST": int(ekf.i_rest is not None),
+    lay = ekf_layout(ekf)
+    nl, ni, npar = len(lay["lengths"]), len(lay["imus"]), len(lay["params"])
+    tip = int(bool(lay["tip"]))
+    defines = {"SOFTCTL_EKF_GENERAL": int(lay["general"]), "SOFTCTL_EKF_NP": N,
+               "SOFTCTL_EKF_REST": int(ekf.i_rest is not None), "SOFTCTL_EKF_NPAR": npar,
+               "SOFTCTL_EKF_NPAR_1": max(npar, 1), "SOFTCTL_EKF_NL": nl, "SOFTCTL_EKF_NL_1": max(nl, 1),
+               "SOFTCTL_EKF_NI": ni, "SOFTCTL_EKF_NI_1": max(ni, 1), "SOFTCTL_EKF_TIP": tip,
                "SOFTCTL_EKF_DEAD": cfg.dead_steps, "SOFTCTL_EKF_NCH": len(chans),
                "SOFTCTL_EKF_USE_LENGTH": int(ekf._use_length), "SOFTCTL_EKF_USE_IMU": int(ekf._use_imu)}
+    nxs = ekf.dim_x
+    # read by the ctypes binding (softctl.export.ekf_binding): the layout and its keys
+    dims = [int(lay["general"]), N, nl, ni, tip, npar, nxs, int(ekf.i_rest is not None),
+            int(ekf._use_length), int(ekf._use_imu)]
+    keys = list(lay["lengths"]) + [k for pair in lay["imus"] for k in pair] + list(lay["tip"]) \
+        + list(lay["params"])
     items = [
         _scalar("softctl_ekf_a", ekf.a), _scalar("softctl_ekf_w_old", ekf._w_old),
         _array("softctl_ekf_f", ekf._f_driven), _array("softctl_ekf_q", ekf._qdiag),
-        _array("softctl_ekf_p0", p0), _scalar("softctl_ekf_payload_init", cfg.payload_init),
+        _array("softctl_ekf_x0", ekf._x0), _array("softctl_ekf_p0", ekf._p0),
         _array("softctl_ekf_channels", chans, "int"),
         _scalar("softctl_ekf_pressure_var", cfg.pressure_noise ** 2),
         _scalar("softctl_ekf_length_var", cfg.length_variance),
         _scalar("softctl_ekf_alpha_noise", cfg.alpha_noise), _scalar("softctl_ekf_beta_noise", cfg.beta_noise),
+        _scalar("softctl_ekf_tip_var", cfg.tip_noise ** 2),
         _scalar("softctl_ekf_p_lo", cfg.pressure_range[0]), _scalar("softctl_ekf_p_hi", cfg.pressure_range[1]),
         _scalar("softctl_ekf_l_lo", cfg.length_range[0]), _scalar("softctl_ekf_l_hi", cfg.length_range[1]),
+        _array("softctl_ekf_dims", dims, "int"), _strings("softctl_ekf_keys", keys),
     ]
     return defines, items
 
@@ -250,6 +323,8 @@ def write_tree(ctl, out, ekf=None, demo_reference=None, description: str = "") -
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     defines, items = _mpc_tables(ctl)
+    if ekf is not None:                # refuses what the C EKF cannot do before anything is written
+        edef, eitems = _ekf_tables(ekf)
     funs = model_functions(ctl, ekf)
     sz = _write_model(out, funs)
     defines.update({f"SOFTCTL_CASADI_{k}": v for k, v in sz.items()})
@@ -261,13 +336,15 @@ def write_tree(ctl, out, ekf=None, demo_reference=None, description: str = "") -
                  "Makefile"):
         shutil.copyfile(TEMPLATES / name, out / name)
     if ekf is not None:
-        edef, eitems = _ekf_tables(ekf)
         edef.update({f"SOFTCTL_CASADI_{k}": v for k, v in sz.items()})
+        _write_data(out, "softctl_ekf_data", eitems, '#include "softctl_real.h"')
+        index, idx_defines = _sensor_index(ekf)
+        edef.update(idx_defines)
         _config_header(out / "softctl_ekf_config.h", "SOFTCTL_EKF_CONFIG_H", edef,
                        f"payload EKF of model {ekf.model.name}")
-        _write_data(out, "softctl_ekf_data", eitems, '#include "softctl_real.h"')
-        for name in ("softctl_ekf.h", "softctl_ekf.c"):
-            shutil.copyfile(TEMPLATES / name, out / name)
+        header = (TEMPLATES / "softctl_ekf.h").read_text()
+        (out / "softctl_ekf.h").write_text(header.replace("@SENSOR_INDEX@", index))
+        shutil.copyfile(TEMPLATES / "softctl_ekf.c", out / "softctl_ekf.c")
         sources += ["softctl_ekf.c", "softctl_ekf_data.c"]
     (out / "softctl_features.h").write_text(
         "/* generated by softctl */\n#ifndef SOFTCTL_FEATURES_H\n#define SOFTCTL_FEATURES_H\n"

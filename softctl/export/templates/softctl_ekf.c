@@ -13,13 +13,43 @@
 
 #define NP SOFTCTL_EKF_NP
 #define NXS SOFTCTL_EKF_NXS
+#define NL SOFTCTL_EKF_NL
+#define NI SOFTCTL_EKF_NI
+#define NH SOFTCTL_EKF_NH
 #define IM SOFTCTL_EKF_NP   /* index of the payload */
+#define IPAR (SOFTCTL_EKF_NP + 1 + SOFTCTL_EKF_REST)   /* index of the first parameter state */
+
+/* the measurement's fields: arrays in the general layout, scalars in the single one */
+#if SOFTCTL_EKF_GENERAL
+#define HAS_L(y, i) ((y)->has_length[i])
+#define LEN(y, i) ((y)->length[i])
+#define HAS_B(y, i) ((y)->has_imu[i])
+#define ALPHA(y, i) ((y)->alpha[i])
+#define BETA(y, i) ((y)->beta[i])
+#else
+#define HAS_L(y, i) ((y)->has_length)
+#define LEN(y, i) ((y)->length)
+#define HAS_B(y, i) ((y)->has_imu)
+#define ALPHA(y, i) ((y)->alpha)
+#define BETA(y, i) ((y)->beta)
+#endif
 
 void softctl_ekf_init(softctl_ekf *e) {
     int i;
     memset(e, 0, sizeof(*e));
-    e->x[IM] = softctl_ekf_payload_init;
-    for (i = 0; i < NXS; i++) e->P[i * NXS + i] = softctl_ekf_p0[i];
+    for (i = 0; i < NXS; i++) {
+        e->x[i] = softctl_ekf_x0[i];
+        e->P[i * NXS + i] = softctl_ekf_p0[i];
+    }
+}
+
+void softctl_ekf_counters(const softctl_ekf *e, long *c) {
+    c[0] = e->steps;
+    c[1] = e->updates;
+    c[2] = e->rejected_pressure;
+    c[3] = e->rejected_length;
+    c[4] = e->rejected_imu;
+    c[5] = e->rejected_tip;
 }
 
 int softctl_ekf_sizeof(void) { return (int)sizeof(softctl_ekf); }
@@ -76,17 +106,29 @@ static int invert(const softctl_real *S, softctl_real *Si, softctl_real *tmp, in
     return 0;
 }
 
+/* the pose rows h (every length, then every IMU's bend vector; the lengths alone when
+   full == 0) and their Jacobian, column-major (rows x NXS), from the CasADi code */
 static void model(softctl_ekf *e, int full) {
     e->c_arg[0] = e->x;
-    e->c_res[0] = e->h3;
-    e->c_res[1] = e->J3;
+    e->c_res[0] = e->hm;
+    e->c_res[1] = e->Jm;
     if (full) softctl_ekf_h(e->c_arg, e->c_res, e->c_iw, e->c_w, 0);
     else softctl_ekf_hl(e->c_arg, e->c_res, e->c_iw, e->c_w, 0);
 }
 
+#if SOFTCTL_EKF_TIP
+static void model_tip(softctl_ekf *e) {
+    e->c_arg[0] = e->x;
+    e->c_res[0] = e->ht;
+    e->c_res[1] = e->Jt;
+    softctl_ekf_ht(e->c_arg, e->c_res, e->c_iw, e->c_w, 0);
+}
+#endif
+
 int softctl_ekf_step(softctl_ekf *e, const softctl_ekf_meas *y, softctl_ekf_estimate *out) {
-    int i, j, k, c, d = 0, has_l = 0, has_b = 0;
-    softctl_real zl = 0, za = 0, zb = 0, nis = NAN;
+    int i, j, k, c, d = 0, nl_ok = 0, ni_ok = 0, has_t = 0;
+    int lrow[NL + 1], brow[NI + 1];
+    softctl_real lval[NL + 1], ba[NI + 1], bb[NI + 1], nis = NAN;
     softctl_real *P = e->P, *x = e->x;
     e->steps += 1;
     if (!e->initialised) {
@@ -106,7 +148,8 @@ int softctl_ekf_step(softctl_ekf *e, const softctl_ekf_meas *y, softctl_ekf_esti
         }
         for (i = 0; i < NXS; i++) P[i * NXS + i] += softctl_ekf_q[i];
     }
-    /* collect: pressures of the sensed channels, then length, then the IMU bend vector */
+    /* collect, in the Python order: pressures of the sensed channels, then the lengths,
+       then the IMU bend vectors, then the tip; each flagged value checked on its own */
     memset(e->H, 0, sizeof(e->H));
     if (y->pressures != NULL)
         for (i = 0; i < SOFTCTL_EKF_NCH; i++) {
@@ -119,55 +162,90 @@ int softctl_ekf_step(softctl_ekf *e, const softctl_ekf_meas *y, softctl_ekf_esti
             e->z[d] = v;
             e->hx[d] = x[ch];
             e->H[d * NXS + ch] = 1;
+            e->rdiag[d] = softctl_ekf_pressure_var;
+            e->roff[d] = 0;
             d++;
         }
-    if (SOFTCTL_EKF_USE_LENGTH && y->has_length) {
-        if (!(y->length >= softctl_ekf_l_lo && y->length <= softctl_ekf_l_hi)) e->rejected_length += 1;
-        else { has_l = 1; zl = y->length; }
-    }
-    if (SOFTCTL_EKF_USE_IMU && y->has_imu) {
-        if (!(isfinite(y->alpha) && isfinite(y->beta)) || !(y->alpha >= 0 && y->alpha <= (softctl_real)M_PI))
-            e->rejected_imu += 1;
-        else { has_b = 1; za = y->alpha; zb = y->beta; }
-    }
-    {
-        int np_used = d;
-        if (has_l || has_b) {
-            model(e, has_b);
-            if (has_l) {
-                e->z[d] = zl;
-                e->hx[d] = e->h3[0];
-                for (j = 0; j < NXS; j++) e->H[d * NXS + j] = e->J3[j * (has_b ? 3 : 1)];
-                d++;
-            }
-            if (has_b) {
-                softctl_real cb = (softctl_real)cos(zb), sb = (softctl_real)sin(zb);
-                e->z[d] = za * cb;
-                e->z[d + 1] = za * sb;
-                e->hx[d] = e->h3[1];
-                e->hx[d + 1] = e->h3[2];
-                for (j = 0; j < NXS; j++) {
-                    e->H[d * NXS + j] = e->J3[j * 3 + 1];
-                    e->H[(d + 1) * NXS + j] = e->J3[j * 3 + 2];
-                }
-                d += 2;
-            }
+    if (SOFTCTL_EKF_USE_LENGTH)
+        for (i = 0; i < NL; i++) {
+            softctl_real v;
+            if (!HAS_L(y, i)) continue;
+            v = LEN(y, i);
+            if (!(v >= softctl_ekf_l_lo && v <= softctl_ekf_l_hi)) e->rejected_length += 1;   /* NaN too */
+            else { lrow[nl_ok] = i; lval[nl_ok] = v; nl_ok++; }
         }
-        memset(e->R, 0, sizeof(e->R));
-        for (i = 0; i < np_used; i++) e->R[i * d + i] = softctl_ekf_pressure_var;
-        if (has_l) e->R[np_used * d + np_used] = softctl_ekf_length_var;
-        if (has_b) {
-            softctl_real cb = (softctl_real)cos(zb), sb = (softctl_real)sin(zb);
+    if (SOFTCTL_EKF_USE_IMU)
+        for (i = 0; i < NI; i++) {
+            softctl_real a, b;
+            if (!HAS_B(y, i)) continue;
+            a = ALPHA(y, i);
+            b = BETA(y, i);
+            if (!(isfinite(a) && isfinite(b)) || !(a >= 0 && a <= (softctl_real)M_PI)) e->rejected_imu += 1;
+            else { brow[ni_ok] = NL + 2 * i; ba[ni_ok] = a; bb[ni_ok] = b; ni_ok++; }
+        }
+#if SOFTCTL_EKF_TIP
+    if (y->has_tip) {
+        if (!(isfinite(y->tip[0]) && isfinite(y->tip[1]) && isfinite(y->tip[2]))) e->rejected_tip += 1;
+        else has_t = 1;
+    }
+#endif
+    if (nl_ok || ni_ok) {
+        int rows = ni_ok ? NH : NL;   /* rows of the function evaluated */
+        model(e, ni_ok > 0);
+        for (k = 0; k < nl_ok; k++) {
+            int r = lrow[k];
+            e->z[d] = lval[k];
+            e->hx[d] = e->hm[r];
+            for (j = 0; j < NXS; j++) e->H[d * NXS + j] = e->Jm[j * rows + r];
+            e->rdiag[d] = softctl_ekf_length_var;
+            e->roff[d] = 0;
+            d++;
+        }
+        for (k = 0; k < ni_ok; k++) {
+            /* the bend vector alpha (cos beta, sin beta): beta is undefined when straight;
+               sigma_alpha radially, max(alpha sigma_beta, sigma_alpha) tangentially */
+            int r = brow[k];
+            softctl_real za = ba[k], cb = (softctl_real)cos(bb[k]), sb = (softctl_real)sin(bb[k]);
             softctl_real sr2 = softctl_ekf_alpha_noise * softctl_ekf_alpha_noise;
             softctl_real st = za * softctl_ekf_beta_noise > softctl_ekf_alpha_noise ? za * softctl_ekf_beta_noise
                                                                                     : softctl_ekf_alpha_noise;
             softctl_real st2 = st * st;
-            int b0 = d - 2;
-            e->R[b0 * d + b0] = sr2 * cb * cb + st2 * sb * sb;
-            e->R[b0 * d + b0 + 1] = e->R[(b0 + 1) * d + b0] = (sr2 - st2) * cb * sb;
-            e->R[(b0 + 1) * d + b0 + 1] = sr2 * sb * sb + st2 * cb * cb;
+            e->z[d] = za * cb;
+            e->z[d + 1] = za * sb;
+            e->hx[d] = e->hm[r];
+            e->hx[d + 1] = e->hm[r + 1];
+            for (j = 0; j < NXS; j++) {
+                e->H[d * NXS + j] = e->Jm[j * rows + r];
+                e->H[(d + 1) * NXS + j] = e->Jm[j * rows + r + 1];
+            }
+            e->rdiag[d] = sr2 * cb * cb + st2 * sb * sb;
+            e->rdiag[d + 1] = sr2 * sb * sb + st2 * cb * cb;
+            e->roff[d] = (sr2 - st2) * cb * sb;
+            e->roff[d + 1] = 0;
+            d += 2;
         }
     }
+#if SOFTCTL_EKF_TIP
+    if (has_t) {
+        model_tip(e);
+        for (k = 0; k < 3; k++) {
+            e->z[d] = y->tip[k];
+            e->hx[d] = e->ht[k];
+            for (j = 0; j < NXS; j++) e->H[d * NXS + j] = e->Jt[j * 3 + k];
+            e->rdiag[d] = softctl_ekf_tip_var;
+            e->roff[d] = 0;
+            d++;
+        }
+    }
+#endif
+    (void)has_t;
+    /* R: diagonal but for the 2 x 2 block of each IMU pair */
+    for (i = 0; i < d; i++) {
+        for (k = 0; k < d; k++) e->R[i * d + k] = 0;
+        e->R[i * d + i] = e->rdiag[i];
+    }
+    for (i = 0; i + 1 < d; i++)
+        if (e->roff[i] != 0) e->R[i * d + i + 1] = e->R[(i + 1) * d + i] = e->roff[i];
     if (d > 0) {
         softctl_real yv[SOFTCTL_EKF_NZ];
         /* PHt = P H' (NXS x d); S = H PHt + R; K = PHt S^-1 */
@@ -225,6 +303,13 @@ int softctl_ekf_step(softctl_ekf *e, const softctl_ekf_meas *y, softctl_ekf_esti
         out->rest_length_offset = SOFTCTL_EKF_REST ? x[NXS - 1] : 0;
         out->nis = nis;
         out->dim_z = d;
+#if SOFTCTL_EKF_GENERAL
+        for (k = 0; k < SOFTCTL_EKF_NPAR; k++) {
+            softctl_real v = P[(IPAR + k) * NXS + IPAR + k];
+            out->params[k] = x[IPAR + k];
+            out->params_std[k] = (softctl_real)sqrt(v > 0 ? v : 0);
+        }
+#endif
     }
     return 0;
 }
