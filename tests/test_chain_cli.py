@@ -99,7 +99,6 @@ BAD_CHAIN = "[[segment]]\nmodel = \"extensa\"\n[segment.params]\nbogus_key = 1.0
     (["track", "extensa", "--chain", TWO], "--chain is for the model name 'chain'"),
     (["track", "chain"], "needs --chain"),
     (["track", "chain", "--chain", TWO, "--params", TWO], "--params is for single models"),
-    (["export", "c", "chain", "--chain", TWO, "--out", "OUT", "--ekf"], "C EKF"),
     (["export", "c", "chain", "--chain", "BAD", "--out", "OUT"], "bogus_key"),
     (["export", "c", "foldable", "--chain", TWO, "--out", "OUT"], "--chain is for the model name"),
     (["calibrate", "chain", "LOG", "--chain", TWO], "calibrate chain needs --fit"),

@@ -219,12 +219,11 @@ def test_measured_tip_composes_the_segment_readings_as_the_chain_does(two):
     assert fold.measured_tip_keys() == () and get_model("extensa").measured_tip({"length": 0.3}) is None
 
 
-def test_c_export_of_a_chain_refuses_the_single_module_ekf(two, tmp_path):
-    from softctl.errors import ParameterError
+def test_c_export_of_a_chain_with_and_without_the_ekf(two, tmp_path):
     from softctl.export import export_c
 
-    with pytest.raises(ParameterError, match="ekf=False"):
-        export_c(two, tmp_path / "c", horizon=6)
+    # the C EKF's general layout (tests/test_ekf_c_general.py checks it against PayloadEKF)
+    assert export_c(two, tmp_path / "e", horizon=6).has_ekf
     tree = export_c(two, tmp_path / "c", horizon=6, ekf=False)     # the MPC step alone
     assert not tree.has_ekf
     cfg = (tree.path / "softctl_mpc_config.h").read_text()

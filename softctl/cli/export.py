@@ -49,8 +49,8 @@ def export_c_cmd(
     tau: float = typer.Option(0.1, "--tau", help="pressure time constant of the prediction, s"),
     dead_time: float = typer.Option(0.01, "--dead-time", help="valve dead time of the prediction, s"),
     ekf: Optional[bool] = typer.Option(None, "--ekf/--no-ekf", help="include the payload EKF step (default: "
-                                       "yes for extensa; the other models have no payload, and a chain's "
-                                       "EKF runs in Python only)"),
+                                       "yes for extensa, for a chain only with --ekf: every segment's length "
+                                       "encoder; the other models have no payload)"),
     param: Optional[List[str]] = typer.Option(None, "--param", help="model parameter NAME=VALUE (SI)"),
     params: Optional[str] = typer.Option(None, "--params", help="model parameter file (TOML)"),
     chain: Optional[str] = typer.Option(None, "--chain", help="chain file (TOML) for the model 'chain'"),
@@ -58,14 +58,16 @@ def export_c_cmd(
 ):
     """Write the C library of the RTI MPC step (DAQP vendored) with a Makefile and a 1 kHz loop example.
 
-    A chain (--chain FILE) exports the MPC step over all its pressures; the C EKF step is the
-    single-module one (one length encoder, one IMU), so a chain's payload EKF stays in
-    Python (--ekf with a chain is an error).
+    A chain (--chain FILE) exports the MPC step over all its pressures and, with --ekf, the
+    payload EKF step over every segment's length encoder (the C EKF's general layout:
+    per-segment arrays in softctl_ekf_meas, the index of each sensor key, e.g. s2.length,
+    written in softctl_ekf.h). The exported EKF measures what PayloadEKF's default
+    EKFConfig does (pressures and lengths); IMUs, a tip tracker and parameter states are
+    exported from Python (softctl.export.export_c with ekf_config).
     """
     import math
 
     from ..budget import check_horizon, check_mpc
-    from ..errors import ParameterError
     from ..control.mpc import MPCSettings
     from ..control.prediction import default_knots, knot_matrix
     from ..export import export_c
@@ -80,19 +82,16 @@ def export_c_cmd(
     if isinstance(kn, list):
         knot_matrix(horizon, kn)            # names the problem before any work
     m = load_arm(model, param, params, chain)
-    if model == "chain" and ekf:
-        raise ParameterError("--ekf: the C EKF step measures one length encoder and one IMU, not a chain's "
-                             "per-segment sensors; export the chain's MPC step alone (--no-ekf or leave "
-                             "--ekf out) and run PayloadEKF.for_plant in Python")
     n_knots = horizon if kn is None else len(default_knots(horizon) if kn == "default" else set(kn))
     check_mpc(m.n_inputs, horizon, n_knots, int(math.ceil(dead_time * rate)) + 1, what="the C controller")
-    with_ekf = getattr(m, "supports_payload", False) and model != "chain"
+    with_ekf = getattr(m, "supports_payload", False)
     if ekf and not with_ekf:
         no_effect("--ekf", f"{model} has no payload, so there is no payload EKF to export")
     dt = 1.0 / rate
     s = MPCSettings(dt=dt, horizon=horizon, tau=tau, dead_time=dead_time, rate_max=rate_limit * 1e3 * dt,
                     knots=kn)
-    tree = export_c(m, out_dir, s, ekf=with_ekf and ekf is not False,
+    # a chain's EKF on request: its measurement model (every segment's equilibrium) is a larger compile
+    tree = export_c(m, out_dir, s, ekf=with_ekf and (bool(ekf) if model == "chain" else ekf is not False),
                     description=f"`softctl export c {model}{f' --chain {chain}' if chain else ''} --horizon {horizon} "
                                 f"--knots {knots} --rate {rate:g}`")
     cfg = (tree.path / "softctl_mpc_config.h").read_text()

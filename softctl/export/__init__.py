@@ -2,7 +2,7 @@
 
 :func:`export_c` writes, for one model, horizon and knot list, a C tree with the whole
 RTI step of :class:`~softctl.control.mpc.RTIController` (dense QP path: DAQP, vendored)
-and, for models with a payload, the payload EKF step of
+and, for models with a payload (a single ExtenSA arm, a chain), the payload EKF step of
 :class:`~softctl.estimation.ekf.PayloadEKF`, plus a Makefile, a 1 kHz loop example and a
 step benchmark (:mod:`.c_tree`). :mod:`.build` compiles a tree into a shared library in
 softctl's compiled-code cache and loads it with ctypes;
@@ -28,12 +28,17 @@ def export_c(model, out, settings=None, ekf=True, ekf_config=None, description: 
     out : output directory (created)
     settings : :class:`~softctl.control.mpc.MPCSettings` (default: the defaults), with
         ``overrides`` applied (e.g. ``horizon=20, knots=[0, 1, 2, 4, 7, 12, 19], dt=0.001``)
-    ekf : include the payload EKF step (models with a payload only; ignored otherwise). The C
-        EKF has the single-module layout (:attr:`PayloadEKF.pose_layout` ``"single"``: one
-        length encoder, one IMU); for another (a chain's per-segment sensors) it raises
-        :class:`ParameterError`: export with ``ekf=False``
+    ekf : include the payload EKF step (models with a payload only; ignored otherwise): the
+        lean path of the :class:`~softctl.estimation.ekf.PayloadEKF` built with ``ekf_config``,
+        its measurement model the Python EKF's own CasADi functions. The single module
+        (:attr:`PayloadEKF.pose_layout` ``"single"``: one length encoder, one IMU) keeps the
+        scalar ``softctl_ekf_meas``; every other layout (a chain's per-segment encoders and
+        IMUs, a tip tracker, ``param_states``) gets the general one, arrays indexed as the
+        generated ``softctl_ekf.h`` lists by sensor key (e.g. ``s2.length``), parameter
+        states in ``softctl_ekf_estimate.params``
     ekf_config : :class:`~softctl.estimation.ekf.EKFConfig` (default: ``dt``, ``tau`` and
-        ``dead_time`` of the MPC settings)
+        ``dead_time`` of the MPC settings; the sensors the EKF measures, e.g.
+        ``sensors=("pressures", "length", "imu", "tip")``, ``param_states=("s2.mass",)``)
     description : one line for the tree's README
 
     Returns

@@ -236,11 +236,13 @@ def _sensor_index(ekf) -> tuple[str, dict]:
         return (" * This tree: the single layout (length, alpha, beta).", {})
     lines = [" * This tree (the general layout):"]
     defines = {}
+    unused = {kind: "" if used else f" (ignored: '{kind}' is not in the EKF's sensors)"
+              for kind, used in (("length", ekf._use_length), ("imu", ekf._use_imu))}
     for i, k in enumerate(lay["lengths"]):
-        lines.append(f" *   length[{i}], has_length[{i}]: {k} (m)")
+        lines.append(f" *   length[{i}], has_length[{i}]: {k} (m){unused['length']}")
         defines[f"SOFTCTL_EKF_SENSOR_{_c_name(k)}"] = i
     for i, (ka, kb) in enumerate(lay["imus"]):
-        lines.append(f" *   alpha[{i}], beta[{i}], has_imu[{i}]: {ka}, {kb} (rad)")
+        lines.append(f" *   alpha[{i}], beta[{i}], has_imu[{i}]: {ka}, {kb} (rad){unused['imu']}")
         defines[f"SOFTCTL_EKF_SENSOR_{_c_name(ka)}"] = defines[f"SOFTCTL_EKF_SENSOR_{_c_name(kb)}"] = i
     if lay["tip"]:
         lines.append(f" *   tip[0..2], has_tip: {', '.join(lay['tip'])} (m)")
@@ -382,7 +384,7 @@ bellows 1 in the paper's numbering), horizon {ctl.N} steps of {s.dt:g} s, knots
 rate bound {s.rate_max / 1e3:g} kPa per step. {'With' if ekf is not None else 'Without'} the payload EKF.
 
 - `softctl_mpc.h`: `softctl_mpc_init`, `softctl_mpc_step` (pressures in Pa, SI throughout), pins.
-{'- `softctl_ekf.h`: `softctl_ekf_init`, `softctl_ekf_set_command`, `softctl_ekf_step`.' if ekf is not None else ''}
+{_readme_ekf(ekf) if ekf is not None else ''}
 - `make` builds `libsoftctl.a`, `libsoftctl.so`, `loop_example` and `bench_step` with the host compiler;
   `make PRECISION=single` builds everything in float.
 - `./loop_example [seconds] [--rt]`: a plain-C loop at 1 kHz (`clock_nanosleep` on absolute
@@ -392,3 +394,16 @@ rate bound {s.rate_max / 1e3:g} kPa per step. {'With' if ekf is not None else 'W
 - `./bench_step [steps]`: time per MPC step (and EKF step) on this machine.
 - `daqp/`: DAQP 0.11 by Daniel Arnstrom, MIT licence (`daqp/LICENSE`), unmodified.
 """
+
+
+def _readme_ekf(ekf) -> str:
+    lay = ekf_layout(ekf)
+    line = ("- `softctl_ekf.h`: `softctl_ekf_init`, `softctl_ekf_set_command`, `softctl_ekf_step`, "
+            "`softctl_ekf_counters`")
+    if not lay["general"]:
+        return line + "; the single layout (`length`, `alpha`, `beta` in `softctl_ekf_meas`)."
+    keys = list(ekf.measurement_keys)
+    return (line + "; the general layout (arrays in `softctl_ekf_meas`, the index of each sensor key listed in "
+            f"the header): sensors {', '.join(['pressures'] + keys)}"
+            + (f"; parameter states {', '.join(lay['params'])} (`softctl_ekf_estimate.params`)" if lay["params"]
+               else "") + ".")
