@@ -189,6 +189,41 @@ def test_single_precision_c_ekf_tracks_python(two, tree):
     assert nan_nis == 1 and cc.counters["updates"] == py.stats.updates
 
 
+def test_c_ekf_of_a_chain_without_length_encoders(tmp_path):
+    """The foldable three-module arm: IMUs only (no encoder rows, an empty length function)."""
+    from softctl.control.mpc import MPCSettings
+    from softctl.export import export_c
+    from softctl.export.build import build_library, load_library
+    from softctl.export.ekf_binding import CPayloadEKF
+
+    fold = Chain.from_file("examples/chains/foldable_three.toml")
+    cfg = EKFConfig(dt=DT, tau=0.1, sensors=("pressures", "length", "imu"))
+    tree = export_c(fold, tmp_path / "c", MPCSettings(dt=DT, horizon=4, tau=0.1), ekf_config=cfg)
+    assert "#define SOFTCTL_EKF_NL 0" in (tree.path / "softctl_ekf_config.h").read_text()
+    n = fold.n_inputs
+    cc, py = CPayloadEKF(load_library(build_library(tree)), n), PayloadEKF(fold, cfg)
+    assert cc.length_keys == () and len(cc.imu_keys) == 3
+    lo, hi = fold.pressure_limits()
+    rng = np.random.default_rng(2)
+    script = []
+    for k in range(60):
+        u = lo + (hi - lo) * (0.5 + 0.3 * np.sin(0.1 * k + np.arange(n)))
+        r = fold.raw(u, payload=0.05)
+        s = {}
+        for i in (1, 2, 3):
+            s[f"s{i}.alpha"], s[f"s{i}.beta"] = _bend(r, i)
+        if k % 5 == 3:
+            del s["s2.alpha"]
+        script.append((Measurement(t=k * DT, pressures=u + rng.normal(0, 500, n), sensors=s), u))
+    script.append((Measurement(t=60 * DT, pressures=None, sensors={}), None))
+    for y, u in script:
+        e1, e2 = py.make_step(y, u), cc.make_step(y, u)
+        np.testing.assert_allclose(e2.pressures, e1.pressures, rtol=0, atol=1e-9 * 1e5)
+        assert abs(e2.payload - e1.payload) < 1e-9 and abs(e2.payload_std - e1.payload_std) < 1e-9
+        assert e2.extra["nis"] == pytest.approx(e1.extra["nis"], rel=1e-9, nan_ok=True)
+    assert cc.counters["updates"] == py.stats.updates == 60 and py.stats.used["imu"] == 60
+
+
 def test_single_layout_tree_keeps_the_scalar_api(tmp_path):
     from softctl.control.mpc import MPCSettings
     from softctl.export import export_c
