@@ -263,7 +263,7 @@ def _ekf_tables(ekf):
     start state, variances, process noise and discretisation are its own arrays)."""
     from ..errors import ParameterError
 
-    if getattr(ekf, "compiled", False):
+    if ekf.compiled:
         raise ParameterError("the C export needs the EKF's CasADi functions: build the PayloadEKF "
                              "with compile=False")
     if ekf.backend != "lean":
