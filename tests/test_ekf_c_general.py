@@ -15,6 +15,8 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from _c_alloc import ALLOC_COUNTER
+
 from softctl._codegen import find_compiler
 from softctl.estimation.ekf import EKFConfig, PayloadEKF
 from softctl.interfaces import Measurement
@@ -240,13 +242,7 @@ C_USER = r'''
 #include <stddef.h>
 #include <string.h>
 #include "softctl_ekf.h"
-extern void *__libc_malloc(size_t); extern void *__libc_calloc(size_t, size_t);
-extern void *__libc_realloc(void *, size_t);
-static long count = 0;
-void *malloc(size_t n) { count++; return __libc_malloc(n); }
-void *calloc(size_t a, size_t b) { count++; return __libc_calloc(a, b); }
-void *realloc(void *p, size_t n) { count++; return __libc_realloc(p, n); }
-static softctl_ekf e;
+''' + ALLOC_COUNTER + r'''static softctl_ekf e;
 int main(void) {
     softctl_real p[SOFTCTL_EKF_NP] = {0}, u[SOFTCTL_EKF_NP];
     softctl_ekf_meas y;

@@ -14,6 +14,8 @@ import sys
 import numpy as np
 import pytest
 
+from _c_alloc import ALLOC_COUNTER
+
 from softctl._codegen import find_compiler
 from softctl.control.mpc import MPCSettings, RTIController
 from softctl.control.trajectory import builtin
@@ -291,13 +293,7 @@ def test_makefile_loop_example_and_no_heap_in_the_step(exported, tmp_path):
 #include <stddef.h>
 #include "softctl_mpc.h"
 #include "softctl_ekf.h"
-extern void *__libc_malloc(size_t); extern void *__libc_calloc(size_t, size_t);
-extern void *__libc_realloc(void *, size_t);
-static long count = 0;
-void *malloc(size_t n) { count++; return __libc_malloc(n); }
-void *calloc(size_t a, size_t b) { count++; return __libc_calloc(a, b); }
-void *realloc(void *p, size_t n) { count++; return __libc_realloc(p, n); }
-static softctl_mpc m; static softctl_ekf e;
+''' + ALLOC_COUNTER + r'''static softctl_mpc m; static softctl_ekf e;
 int main(void) {
     softctl_real x[SOFTCTL_NX] = {0}, ref[SOFTCTL_N * 3], u[SOFTCTL_NX];
     long before, k; int i;
