@@ -1,7 +1,10 @@
 /* softctl generated MPC step: see softctl_mpc.h. The data tables (softctl_mpc_data.c)
    and the model (softctl_model.c) are generated for one model; this file is the same
    for every model. It mirrors softctl.control.mpc.RTIController (qp_solver="daqp")
-   operation for operation, so that the two give the same commands. */
+   operation for operation, so that the two give the same commands, with one shortcut:
+   the limit-free QP's unconstrained minimiser is tested here before DAQP is called
+   (unconstrained_minimiser), where Python's DAQP, warm-started, may first drop rows to
+   reach the same solution (so qp_iterations can be 1 here where Python's is more). */
 #include <math.h>
 #include <string.h>
 
