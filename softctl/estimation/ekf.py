@@ -707,13 +707,7 @@ class PayloadEKF(ExtendedKalmanFilter):
         self._initialised = True
 
     def _fresh(self, y: Measurement, key: str) -> bool:
-        stamp = _as_float(y.sensors[f"{key}_t"])
-        age_bad = self.config.max_age is not None and y.t - stamp > self.config.max_age
-        if age_bad or self._last_stamp.get(key) == stamp:
-            self.stats.stale[key] += 1
-            return False
-        self._last_stamp[key] = stamp
-        return True
+        return stamp_fresh(y, key, self._last_stamp, self.stats.stale, self.config.max_age)
 
     def _fast_layout(self, pz, ph, zl):
         """The common step (every configured pressure valid + every length, no IMU or tip) in
@@ -837,6 +831,19 @@ class PayloadEKF(ExtendedKalmanFilter):
         if len(zs) == 1:
             return zs[0], hs[0], Hs[0], Rs[0], groups
         return (np.concatenate(zs), np.concatenate(hs), np.vstack(Hs), _block_diag(Rs), groups)
+
+
+def stamp_fresh(y: Measurement, key: str, last: dict, stale: Counter, max_age: float | None) -> bool:
+    """The staleness rule of the EKF's sensors (module docstring) for ``key``, whose stamp
+    ``y.sensors["<key>_t"]`` (s) must be there: stale when it repeats ``last[key]`` or is
+    older than ``max_age`` (then counted in ``stale[key]``); otherwise ``last`` records it.
+    Shared with the C EKF's binding (:class:`softctl.export.ekf_binding.CPayloadEKF`)."""
+    stamp = _as_float(y.sensors[f"{key}_t"])
+    if (max_age is not None and y.t - stamp > max_age) or last.get(key) == stamp:
+        stale[key] += 1
+        return False
+    last[key] = stamp
+    return True
 
 
 def _block_diag(blocks) -> np.ndarray:

@@ -18,7 +18,7 @@ from collections import Counter
 import numpy as np
 
 from ..errors import InputError, ShapeError
-from ..estimation.ekf import _as_float, _pressures_of
+from ..estimation.ekf import _as_float, _pressures_of, stamp_fresh
 from ..interfaces import Estimate, Measurement
 
 #: the C step's rejection counters (``softctl_ekf_counters``), after steps and updates
@@ -116,14 +116,7 @@ class CPayloadEKF:
         if not all(k in s for k in keys):
             return False
         key = keys[0]
-        if f"{key}_t" not in s:
-            return True
-        stamp = _as_float(s[f"{key}_t"])
-        if (self.max_age is not None and y.t - stamp > self.max_age) or self._last_stamp.get(key) == stamp:
-            self.stale[key] += 1
-            return False
-        self._last_stamp[key] = stamp
-        return True
+        return f"{key}_t" not in s or stamp_fresh(y, key, self._last_stamp, self.stale, self.max_age)
 
     def make_step(self, y: Measurement, u=None) -> Estimate:
         """Predict with the command, update with the fresh values of ``y`` (as PayloadEKF):

@@ -235,8 +235,8 @@ static int unconstrained_minimiser(softctl_mpc *m) {
         if (bu[i] - bl[i] < zero_tol) return 0;
     for (i = 0; i < NU - NX; i++)
         if (bu[NU + i] - bl[NU + i] < zero_tol) return 0;
-    for (i = 0; i < NU; i++)   /* upper triangle of the symmetrised H, as DAQP packs it */
-        for (j = i; j < NU; j++) Rf[i * NU + j] = (softctl_real)0.5 * (H[i * NU + j] + H[j * NU + i]);
+    for (i = 0; i < NU; i++)   /* upper triangle (solve() writes H exactly symmetric) */
+        for (j = i; j < NU; j++) Rf[i * NU + j] = H[i * NU + j];
     /* two pivots per sweep: the trailing rows are read and written once per pair */
     for (j = 0; j < NU; j += 2) {
         softctl_real *restrict r0 = &Rf[j * NU];
