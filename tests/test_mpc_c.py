@@ -185,6 +185,11 @@ def test_c_unconstrained_shortcut_and_daqp_agree_with_python_across_active_rows(
     # minimiser (one iteration) where Python's warm-started DAQP may first drop rows
     for (ip, ic), act in zip(iters, active):
         assert ic == (ip if act else 1)
+    # the steps with active rows went the least-distance route (the minimiser's own
+    # factorisation), none to DAQP's own set-up
+    routes = cc._c.routes()
+    assert routes["least_distance"] == sum(active) and routes["daqp"] == 0, routes
+    assert routes["minimiser"] == len(active) - sum(active), routes
 
 
 def test_single_precision_c_step_tracks_like_double(arm, figure8):
@@ -215,6 +220,8 @@ def test_pinned_channel_in_c_as_in_python():
     du, up, uc, _ = lockstep(py, cc, lag(math.exp(-DT / 0.1)), x0, 40)
     assert du.max() <= s.qp_tol * cc.pscale
     assert uc[-1, grip] == pytest.approx(hi[grip])          # ramped to the pin and held
+    # a pin is a pair of equal bounds: DAQP holds it as an equality on the least-distance form
+    assert cc._c.routes()["least_distance"] == 40 and cc._c.routes()["daqp"] == 0
     assert np.all(np.abs(np.diff(uc[:, grip])) <= rate + 1e-6)
 
 

@@ -182,7 +182,7 @@ def _mpc_tables(ctl):
         "SOFTCTL_NX": n, "SOFTCTL_N": N, "SOFTCTL_K": K, "SOFTCTL_NU": nu, "SOFTCTL_NH": ctl.n_hist,
         "SOFTCTL_NSOFT": nsoft, "SOFTCTL_NSOFT_1": max(nsoft, 1), "SOFTCTL_NS": ns, "SOFTCTL_NSS": nss,
         "SOFTCTL_NZS": nu + ns, "SOFTCTL_MA_SOFT": max(nu - n + nss * ns, 1),
-        "SOFTCTL_M_SOFT": nu + ns + nu - n + nss * ns,
+        "SOFTCTL_M_SOFT": nu + ns + nu - n + nss * ns, "SOFTCTL_M_LDP": 2 * nu - n,
         "SOFTCTL_HAS_PAYLOAD": int("payload" in ctl.pred.scalar_inputs),
         "SOFTCTL_TIP_OK": int(bool(ctl._tip_ok)),
     }

@@ -1,10 +1,13 @@
 /* softctl generated MPC step: see softctl_mpc.h. The data tables (softctl_mpc_data.c)
    and the model (softctl_model.c) are generated for one model; this file is the same
    for every model. It mirrors softctl.control.mpc.RTIController (qp_solver="daqp")
-   operation for operation, so that the two give the same commands, with one shortcut:
-   the limit-free QP's unconstrained minimiser is tested here before DAQP is called
-   (unconstrained_minimiser), where Python's DAQP, warm-started, may first drop rows to
-   reach the same solution (so qp_iterations can be 1 here where Python's is more). */
+   operation for operation, so that the two give the same commands, with two departures
+   in how the limit-free QP is solved: its unconstrained minimiser is tested here before
+   DAQP is called (unconstrained_minimiser), where Python's DAQP, warm-started, may first
+   drop rows to reach the same solution (so qp_iterations can be 1 here where Python's
+   is more); and when rows are active, DAQP solves the least-distance problem formed
+   from that minimiser's factorisation (ldp_solve) instead of factorising the QP again.
+   The solution is the same (the QP is strictly convex), from the same warm start. */
 #include <math.h>
 #include <string.h>
 
@@ -87,6 +90,37 @@ static int qp_setup(softctl_mpc *m, int q) {
     return SOFTCTL_OK;
 }
 
+/* The limit-free QP as DAQP's least-distance problem (no Hessian, no linear term): every
+   row general, rows 0..NU-1 the knot bounds, then the rate rows, as in problem 0, so the
+   two share multipliers and warm starts. ldp_solve writes the rows each time. */
+static int ldp_setup(softctl_mpc *m) {
+    const int mm = SOFTCTL_M_LDP;
+    int i;
+    memset(m->ldpA, 0, sizeof(m->ldpA));
+    for (i = 0; i < mm; i++) {
+        m->ldpA[i * NU + (i < NU ? i : i - NU)] = 1;   /* placeholder rows: nonzero */
+        m->ldpbu[i] = BIG;
+        m->ldpbl[i] = -BIG;
+        m->ldpsense[i] = 0;
+    }
+    m->ldp.n = NU;
+    m->ldp.m = mm;
+    m->ldp.ms = 0;
+    m->ldp.H = NULL;
+    m->ldp.f = NULL;
+    m->ldp.A = m->ldpA;
+    m->ldp.bupper = m->ldpbu;
+    m->ldp.blower = m->ldpbl;
+    m->ldp.sense = m->ldpsense;
+    m->ldp.break_points = NULL;
+    m->ldp.nh = 0;
+    m->ldp.problem_type = 0;
+    memset(&m->ldpwork, 0, sizeof(DAQPWorkspace));
+    m->ldpwork.settings = &m->qsettings;
+    if (setup_daqp(&m->ldp, &m->ldpwork, NULL) < 0) return SOFTCTL_E_SETUP;
+    return SOFTCTL_OK;
+}
+
 int softctl_mpc_init(softctl_mpc *m, const softctl_real *u_init) {
     int c, h, j;
     memset(m, 0, sizeof(*m));
@@ -105,8 +139,8 @@ int softctl_mpc_init(softctl_mpc *m, const softctl_real *u_init) {
     m->qsettings.iter_limit = softctl_max_iter;
     m->qsettings.eq_reduction = DAQP_EQ_REDUCTION_OFF;
     m->n_qp = NSD > 0 ? 2 : 1;
-    for (j = 0; j < m->n_qp; j++) {
-        int e = qp_setup(m, j);
+    for (j = 0; j <= m->n_qp; j++) {
+        int e = j < m->n_qp ? qp_setup(m, j) : ldp_setup(m);
         if (e != SOFTCTL_OK) {
             softctl_mpc_free(m);
             return e;
@@ -125,6 +159,11 @@ void softctl_mpc_free(softctl_mpc *m) {
             free_daqp_ldp(&m->work[q]);
         }
     }
+    if (m->ldpwork.settings != NULL) {
+        m->ldpwork.settings = NULL;
+        free_daqp_workspace(&m->ldpwork);
+        free_daqp_ldp(&m->ldpwork);
+    }
     m->ready = 0;
 }
 
@@ -140,6 +179,11 @@ int softctl_mpc_unpin(softctl_mpc *m, int c) {
     if (c < 0 || c >= NX) return SOFTCTL_E_CHANNEL;
     m->pinned[c] = 0;
     return SOFTCTL_OK;
+}
+
+void softctl_mpc_routes(const softctl_mpc *m, long *counts) {
+    int i;
+    for (i = 0; i < 4; i++) counts[i] = m->route[i];
 }
 
 int softctl_mpc_sizeof(void) { return (int)sizeof(softctl_mpc); }
@@ -221,20 +265,21 @@ static void update_disturbance(softctl_mpc *m, const softctl_real *x0, softctl_r
    that route), done here without the rest of DAQP's set-up. The usual step, far from
    every bound, then costs one Cholesky factorisation H = R'R (right-looking, rows of R
    contiguous so the updates vectorise) and two triangular solves. Returns 1 with z in
-   m->qx[0]; 0 when DAQP must solve: a row would be violated, a pair of bounds is an
-   equality (a pinned channel: DAQP holds it as one and skips the test), or a pivot or
-   the condition estimate is where DAQP regularises the Hessian. */
+   m->qx[0]; 2 with the factor in m->chol and z in m->qx[0] when a row would be violated
+   or a pair of bounds is an equality (a pinned channel: DAQP holds it as one and skips
+   the test), for ldp_solve; 0 when a pivot or the condition estimate is where DAQP
+   regularises the Hessian (DAQP solves the QP itself). */
 static int unconstrained_minimiser(softctl_mpc *m) {
     softctl_real *Rf = m->chol, *z = m->qx[0], *y = m->zwork;
     const softctl_real *H = m->qH[0], *f = m->qf[0], *bu = m->qbu[0], *bl = m->qbl[0];
     const softctl_real tol = m->qsettings.primal_tol, zero_tol = m->qsettings.zero_tol;
     const softctl_real eps_mach = sizeof(softctl_real) == sizeof(float) ? 1.1920929e-07 : 2.220446049250313e-16;
     softctl_real pmin = BIG, pmax = 0;
-    int i, j, k;
+    int i, j, k, equal = 0;
     for (i = 0; i < NU; i++)
-        if (bu[i] - bl[i] < zero_tol) return 0;
+        if (bu[i] - bl[i] < zero_tol) equal = 1;
     for (i = 0; i < NU - NX; i++)
-        if (bu[NU + i] - bl[NU + i] < zero_tol) return 0;
+        if (bu[NU + i] - bl[NU + i] < zero_tol) equal = 1;
     for (i = 0; i < NU; i++)   /* upper triangle (solve() writes H exactly symmetric) */
         for (j = i; j < NU; j++) Rf[i * NU + j] = H[i * NU + j];
     /* two pivots per sweep: the trailing rows are read and written once per pair */
@@ -281,10 +326,72 @@ static int unconstrained_minimiser(softctl_mpc *m) {
         z[i] = s / ri[i];
     }
     for (i = 0; i < NU; i++)
-        if (!isfinite(z[i]) || bu[i] - z[i] < -tol || bl[i] - z[i] > tol) return 0;
+        if (!isfinite(z[i])) return 0;
+    if (equal) return 2;
+    for (i = 0; i < NU; i++)
+        if (bu[i] - z[i] < -tol || bl[i] - z[i] > tol) return 2;
     for (i = 0; i < NU - NX; i++) {   /* rate rows: U_{j} - U_{j-1} */
         softctl_real s = z[NX + i] - z[i];
-        if (bu[NU + i] - s < -tol || bl[NU + i] - s > tol) return 0;
+        if (bu[NU + i] - s < -tol || bl[NU + i] - s > tol) return 2;
+    }
+    return 1;
+}
+
+/* The limit-free QP with active rows, from the factor H = R'R and the unconstrained
+   minimiser z that unconstrained_minimiser left: with U = z + R^-1 u the cost is |u|^2/2
+   plus a constant and a row bl <= a'U <= bu becomes bl - a'z <= a'R^-1 u <= bu - a'z, so
+   DAQP solves the least-distance problem (the form it reduces every QP to) on rows that
+   cost almost nothing to form: a knot bound's row is a row of R^-1, a rate row the
+   difference of two. DAQP's own set-up would factorise H again, invert the factor and
+   multiply every rate row by the inverse (DAQP's update_R, finish_Rinv, update_M). The
+   same rows, primal tolerance and warm start (the multipliers of problem 0, which has
+   the same rows in the same order) as problem 0; returns 1 with U in m->qx[0], 0 if DAQP
+   did not solve it (the caller then lets DAQP solve problem 0). */
+static int ldp_solve(softctl_mpc *m, int *exitflag, int *iters) {
+    const softctl_real *Rf = m->chol, *bu = m->qbu[0], *bl = m->qbl[0];
+    softctl_real *X = m->ldpA, *z = m->qx[0], *u = m->ldpu;
+    DAQPResult res;
+    int i, j, k, r;
+    for (i = NU - 1; i >= 0; i--) {   /* rows of X = R^-1 from R X = I, upwards */
+        softctl_real *restrict xi = &X[i * NU];
+        const softctl_real *ri = &Rf[i * NU];
+        const softctl_real di = 1 / ri[i];
+        for (k = 0; k < NU; k++) xi[k] = 0;
+        xi[i] = 1;
+        for (j = i + 1; j < NU; j++) {
+            const softctl_real c = ri[j];
+            const softctl_real *restrict xj = &X[j * NU];
+            for (k = j; k < NU; k++) xi[k] -= c * xj[k];
+        }
+        for (k = i; k < NU; k++) xi[k] *= di;
+    }
+    for (r = 0; r < NU - NX; r++) {   /* rate rows: U_{j} - U_{j-1} */
+        softctl_real *restrict ar = &X[(NU + r) * NU];
+        const softctl_real *restrict a1 = &X[(NX + r) * NU], *restrict a0 = &X[r * NU];
+        for (k = 0; k < NU; k++) ar[k] = a1[k] - a0[k];
+        m->ldpbu[NU + r] = bu[NU + r] - (z[NX + r] - z[r]);
+        m->ldpbl[NU + r] = bl[NU + r] - (z[NX + r] - z[r]);
+    }
+    for (i = 0; i < NU; i++) {
+        m->ldpbu[i] = bu[i] - z[i];
+        m->ldpbl[i] = bl[i] - z[i];
+    }
+    for (i = 0; i < SOFTCTL_M_LDP; i++) m->ldpsense[i] = 0;
+    if (m->qwarm[0]) daqp_dual_init_active(&m->ldp, m->qlam_warm[0]);
+    res.x = u;
+    res.lam = m->qlam[0];
+    if (daqp_update_ldp(DAQP_UPDATE_M | DAQP_UPDATE_d | DAQP_UPDATE_sense, &m->ldpwork, &m->ldp) < 0)
+        return 0;
+    daqp_solve(&res, &m->ldpwork);
+    *exitflag = res.exitflag;
+    *iters = res.iter;
+    if (!(res.exitflag == DAQP_EXIT_OPTIMAL || res.exitflag == DAQP_EXIT_OPTIMAL_INEXACT) ||
+        !finite_all(u, NU)) return 0;
+    for (i = 0; i < NU; i++) {   /* U = z + R^-1 u */
+        const softctl_real *xi = &X[i * NU];
+        softctl_real s = z[i];
+        for (k = i; k < NU; k++) s += xi[k] * u[k];
+        z[i] = s;
     }
     return 1;
 }
@@ -476,14 +583,24 @@ static int solve(softctl_mpc *m, softctl_real payload, const softctl_real *ref,
             if (hi < m->qbu[q][c]) m->qbu[q][c] = hi;
             if (lo > m->qbl[q][c]) m->qbl[q][c] = lo;
         }
-        if (q == 0 && unconstrained_minimiser(m)) {
-            /* DAQP's result for this case: optimal, one iteration, no active constraint */
-            for (v = 0; v < m->qp[0].m; v++) m->qlam[0][v] = 0;
-            *exitflag = DAQP_EXIT_OPTIMAL;
-            it = 1;
-            ok = 1;
-        } else {
+        ok = 0;
+        if (q == 0) {
+            int um = unconstrained_minimiser(m);
+            if (um == 1) {
+                /* DAQP's result for this case: optimal, one iteration, no active constraint */
+                for (v = 0; v < m->qp[0].m; v++) m->qlam[0][v] = 0;
+                *exitflag = DAQP_EXIT_OPTIMAL;
+                it = 1;
+                ok = 1;
+                m->route[0]++;
+            } else if (um == 2 && ldp_solve(m, exitflag, &it)) {
+                ok = 1;
+                m->route[1]++;
+            }
+        }
+        if (!ok) {
             ok = qp_solve(m, q, exitflag, &it);
+            m->route[q ? 3 : 2]++;
         }
         *iters += it;
         m->used_qp = q;
