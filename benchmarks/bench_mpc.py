@@ -522,6 +522,10 @@ def main(argv=None):
             print(f"   C backend not available: {e}")
         else:
             R["c"] = run("RTI knots, C step (ctypes)", *softctl_runner(cc), arm, traj, steps)
+            r = cc._c.routes()
+            print(f"   C step's QP routes over the run: {r['minimiser']} by the unconstrained minimiser, "
+                  f"{r['least_distance']} by DAQP on the least-distance form (rows active), {r['daqp']} by "
+                  f"DAQP's own set-up, {r['soft']} soft-limit QPs")
     R["dense_all"] = run("RTI all steps, DAQP",
                          *softctl_runner(RTIController(arm, replace(BASE, knots=None, qp_solver="daqp"),
                                                        reference=traj)), arm, traj, steps)

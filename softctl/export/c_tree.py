@@ -383,7 +383,8 @@ bellows 1 in the paper's numbering), horizon {ctl.N} steps of {s.dt:g} s, knots
 {ctl.knots.tolist()}, pressure bounds {(ctl.lo / 1e3).tolist()} .. {(ctl.hi / 1e3).tolist()} kPa,
 rate bound {s.rate_max / 1e3:g} kPa per step. {'With' if ekf is not None else 'Without'} the payload EKF.
 
-- `softctl_mpc.h`: `softctl_mpc_init`, `softctl_mpc_step` (pressures in Pa, SI throughout), pins.
+- `softctl_mpc.h`: `softctl_mpc_init`, `softctl_mpc_step` (pressures in Pa, SI throughout), pins,
+  `softctl_mpc_routes` (how many QPs each solver route took).
 {_readme_ekf(ekf) if ekf is not None else ''}
 - `make` builds `libsoftctl.a`, `libsoftctl.so`, `loop_example` and `bench_step` with the host compiler;
   `make PRECISION=single` builds everything in float.
