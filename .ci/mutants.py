@@ -263,12 +263,16 @@ MUTANTS = (
     m("C3", CMPC, "the C step's least-distance rate rows lose the minimiser's offset",
       "tests/test_mpc_c.py::test_c_unconstrained_shortcut_and_daqp_agree_with_python_across_active_rows",
       T_CMPC,
-      ("        m->ldpbu[NU + r] = bu[NU + r] - (z[NX + r] - z[r]);",
-       "        m->ldpbu[NU + r] = bu[NU + r];")),
+      ("        const softctl_real shift = z[NX + r] - z[r];",
+       "        const softctl_real shift = 0;")),
     m("C4", CMPC, "the C step's R^-1 rows are not divided by the pivot off the diagonal",
       "tests/test_mpc_c.py::test_c_unconstrained_shortcut_and_daqp_agree_with_python_across_active_rows",
       T_CMPC,
       ("        for (k = i; k < NU; k++) xi[k] *= di;", "        xi[i] *= di;")),
+    m("C5", CMPC, "the C step's least-distance soft rows lose the minimiser's offset",
+      "tests/test_mpc_c.py::test_c_step_matches_python_with_payload_sensors_and_soft_limits",
+      T_CMPC,
+      ("            shift += c * z[i];\n", "")),
 )
 
 

@@ -525,7 +525,8 @@ def main(argv=None):
             r = cc._c.routes()
             print(f"   C step's QP routes over the run: {r['minimiser']} by the unconstrained minimiser, "
                   f"{r['least_distance']} by DAQP on the least-distance form (rows active), {r['daqp']} by "
-                  f"DAQP's own set-up, {r['soft']} soft-limit QPs")
+                  f"DAQP's own set-up; soft-limit QPs {r['soft_least_distance']} least-distance, "
+                  f"{r['soft_daqp']} DAQP's own set-up")
     R["dense_all"] = run("RTI all steps, DAQP",
                          *softctl_runner(RTIController(arm, replace(BASE, knots=None, qp_solver="daqp"),
                                                        reference=traj)), arm, traj, steps)

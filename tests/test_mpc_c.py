@@ -111,6 +111,9 @@ def test_c_step_matches_python_with_payload_sensors_and_soft_limits(arm):
     assert du.max() <= s.qp_tol * cc.pscale
     assert np.allclose(py.disturbance, cc.disturbance, atol=1e-9)
     assert np.linalg.norm(py.disturbance) > 1e-3          # the correction did something
+    # the soft-limit QPs went the least-distance route, from the limit-free QP's factorisation
+    routes = cc._c.routes()
+    assert routes["soft_least_distance"] == sum(i[3] for i in info) and routes["soft_daqp"] == 0, routes
 
 
 def test_c_step_matches_python_with_a_tip_tracker(arm):

@@ -82,7 +82,7 @@ class CStep:
         lib.softctl_mpc_unpin.argtypes = [vp, ctypes.c_int]
         lib.softctl_mpc_free.argtypes = [vp]
         lib.softctl_mpc_routes.argtypes = [vp, vp]
-        self._routes = (ctypes.c_long * 4)()
+        self._routes = (ctypes.c_long * 5)()
         u0 = np.asarray(ctl.u_last, self.dtype)
         if lib.softctl_mpc_init(self._m, u0.ctypes.data) != 0:
             raise ParameterError("softctl_mpc_init failed (DAQP set-up)")
@@ -101,10 +101,11 @@ class CStep:
         """How the C step's QPs were solved since it was made (``softctl_mpc_routes``):
         ``minimiser`` (limit-free QP, no row active), ``least_distance`` (limit-free QP
         with active rows or a pin, DAQP on the least-distance form of the step's own
-        factorisation), ``daqp`` (limit-free QP by DAQP's own set-up), ``soft`` (the QP
-        with the soft limits)."""
+        factorisation), ``daqp`` (limit-free QP by DAQP's own set-up), ``soft_least_distance``
+        and ``soft_daqp`` (the QP with the soft limits, by the same two routes)."""
         self.lib.softctl_mpc_routes(self._m, self._routes)
-        return dict(zip(("minimiser", "least_distance", "daqp", "soft"), self._routes))
+        return dict(zip(("minimiser", "least_distance", "daqp", "soft_least_distance", "soft_daqp"),
+                        self._routes))
 
     def set_pins(self, pins: dict) -> None:
         for c in range(self.ctl.n):

@@ -5,9 +5,10 @@
    in how the limit-free QP is solved: its unconstrained minimiser is tested here before
    DAQP is called (unconstrained_minimiser), where Python's DAQP, warm-started, may first
    drop rows to reach the same solution (so qp_iterations can be 1 here where Python's
-   is more); and when rows are active, DAQP solves the least-distance problem formed
-   from that minimiser's factorisation (ldp_solve) instead of factorising the QP again.
-   The solution is the same (the QP is strictly convex), from the same warm start. */
+   is more); and when rows are active, and for the soft-limit QP, DAQP solves the
+   least-distance problem formed from that minimiser's factorisation (ldp_solve) instead
+   of factorising the QP again. The solution is the same (the QP is strictly convex),
+   from the same warm start. */
 #include <math.h>
 #include <string.h>
 
@@ -90,34 +91,34 @@ static int qp_setup(softctl_mpc *m, int q) {
     return SOFTCTL_OK;
 }
 
-/* The limit-free QP as DAQP's least-distance problem (no Hessian, no linear term): every
-   row general, rows 0..NU-1 the knot bounds, then the rate rows, as in problem 0, so the
-   two share multipliers and warm starts. ldp_solve writes the rows each time. */
-static int ldp_setup(softctl_mpc *m) {
-    const int mm = SOFTCTL_M_LDP;
+/* QP q as DAQP's least-distance problem (no Hessian, no linear term): every row general,
+   in the order of problem q (the bounds of the n variables, the rate rows, the soft rows),
+   so the two share multipliers and warm starts. ldp_solve writes the rows each time. */
+static int ldp_setup(softctl_mpc *m, int q) {
+    const int n = q ? SOFTCTL_NZS : NU, mm = q ? SOFTCTL_M_SOFT : SOFTCTL_M_LDP;
     int i;
-    memset(m->ldpA, 0, sizeof(m->ldpA));
+    memset(m->ldpA[q], 0, sizeof(m->ldpA[q]));
     for (i = 0; i < mm; i++) {
-        m->ldpA[i * NU + (i < NU ? i : i - NU)] = 1;   /* placeholder rows: nonzero */
-        m->ldpbu[i] = BIG;
-        m->ldpbl[i] = -BIG;
-        m->ldpsense[i] = 0;
+        m->ldpA[q][i * n + i % n] = 1;   /* until the first solve: nonzero rows */
+        m->ldpbu[q][i] = BIG;
+        m->ldpbl[q][i] = -BIG;
+        m->ldpsense[q][i] = 0;
     }
-    m->ldp.n = NU;
-    m->ldp.m = mm;
-    m->ldp.ms = 0;
-    m->ldp.H = NULL;
-    m->ldp.f = NULL;
-    m->ldp.A = m->ldpA;
-    m->ldp.bupper = m->ldpbu;
-    m->ldp.blower = m->ldpbl;
-    m->ldp.sense = m->ldpsense;
-    m->ldp.break_points = NULL;
-    m->ldp.nh = 0;
-    m->ldp.problem_type = 0;
-    memset(&m->ldpwork, 0, sizeof(DAQPWorkspace));
-    m->ldpwork.settings = &m->qsettings;
-    if (setup_daqp(&m->ldp, &m->ldpwork, NULL) < 0) return SOFTCTL_E_SETUP;
+    m->ldp[q].n = n;
+    m->ldp[q].m = mm;
+    m->ldp[q].ms = 0;
+    m->ldp[q].H = NULL;
+    m->ldp[q].f = NULL;
+    m->ldp[q].A = m->ldpA[q];
+    m->ldp[q].bupper = m->ldpbu[q];
+    m->ldp[q].blower = m->ldpbl[q];
+    m->ldp[q].sense = m->ldpsense[q];
+    m->ldp[q].break_points = NULL;
+    m->ldp[q].nh = 0;
+    m->ldp[q].problem_type = 0;
+    memset(&m->ldpwork[q], 0, sizeof(DAQPWorkspace));
+    m->ldpwork[q].settings = &m->qsettings;
+    if (setup_daqp(&m->ldp[q], &m->ldpwork[q], NULL) < 0) return SOFTCTL_E_SETUP;
     return SOFTCTL_OK;
 }
 
@@ -139,8 +140,8 @@ int softctl_mpc_init(softctl_mpc *m, const softctl_real *u_init) {
     m->qsettings.iter_limit = softctl_max_iter;
     m->qsettings.eq_reduction = DAQP_EQ_REDUCTION_OFF;
     m->n_qp = NSD > 0 ? 2 : 1;
-    for (j = 0; j <= m->n_qp; j++) {
-        int e = j < m->n_qp ? qp_setup(m, j) : ldp_setup(m);
+    for (j = 0; j < 2 * m->n_qp; j++) {
+        int e = j < m->n_qp ? qp_setup(m, j) : ldp_setup(m, j - m->n_qp);
         if (e != SOFTCTL_OK) {
             softctl_mpc_free(m);
             return e;
@@ -159,10 +160,12 @@ void softctl_mpc_free(softctl_mpc *m) {
             free_daqp_ldp(&m->work[q]);
         }
     }
-    if (m->ldpwork.settings != NULL) {
-        m->ldpwork.settings = NULL;
-        free_daqp_workspace(&m->ldpwork);
-        free_daqp_ldp(&m->ldpwork);
+    for (q = 0; q < 2; q++) {
+        if (m->ldpwork[q].settings != NULL) {
+            m->ldpwork[q].settings = NULL;
+            free_daqp_workspace(&m->ldpwork[q]);
+            free_daqp_ldp(&m->ldpwork[q]);
+        }
     }
     m->ready = 0;
 }
@@ -183,7 +186,7 @@ int softctl_mpc_unpin(softctl_mpc *m, int c) {
 
 void softctl_mpc_routes(const softctl_mpc *m, long *counts) {
     int i;
-    for (i = 0; i < 4; i++) counts[i] = m->route[i];
+    for (i = 0; i < 5; i++) counts[i] = m->route[i];
 }
 
 int softctl_mpc_sizeof(void) { return (int)sizeof(softctl_mpc); }
@@ -264,13 +267,13 @@ static void update_disturbance(softctl_mpc *m, const softctl_real *x0, softctl_r
    the same primal tolerance, the same pivot and condition limits under which DAQP takes
    that route), done here without the rest of DAQP's set-up. The usual step, far from
    every bound, then costs one Cholesky factorisation H = R'R (right-looking, rows of R
-   contiguous so the updates vectorise) and two triangular solves. Returns 1 with z in
-   m->qx[0]; 2 with the factor in m->chol and z in m->qx[0] when a row would be violated
-   or a pair of bounds is an equality (a pinned channel: DAQP holds it as one and skips
-   the test), for ldp_solve; 0 when a pivot or the condition estimate is where DAQP
+   contiguous so the updates vectorise) and two triangular solves. The factor is left in
+   m->chol and z in m->zmin. Returns 1 when z keeps every row; 2 when a row would be
+   violated or a pair of bounds is an equality (a pinned channel: DAQP holds it as one and
+   skips the test), for ldp_solve; 0 when a pivot or the condition estimate is where DAQP
    regularises the Hessian (DAQP solves the QP itself). */
 static int unconstrained_minimiser(softctl_mpc *m) {
-    softctl_real *Rf = m->chol, *z = m->qx[0], *y = m->zwork;
+    softctl_real *Rf = m->chol, *z = m->zmin, *y = m->zwork;
     const softctl_real *H = m->qH[0], *f = m->qf[0], *bu = m->qbu[0], *bl = m->qbl[0];
     const softctl_real tol = m->qsettings.primal_tol, zero_tol = m->qsettings.zero_tol;
     const softctl_real eps_mach = sizeof(softctl_real) == sizeof(float) ? 1.1920929e-07 : 2.220446049250313e-16;
@@ -337,22 +340,12 @@ static int unconstrained_minimiser(softctl_mpc *m) {
     return 1;
 }
 
-/* The limit-free QP with active rows, from the factor H = R'R and the unconstrained
-   minimiser z that unconstrained_minimiser left: with U = z + R^-1 u the cost is |u|^2/2
-   plus a constant and a row bl <= a'U <= bu becomes bl - a'z <= a'R^-1 u <= bu - a'z, so
-   DAQP solves the least-distance problem (the form it reduces every QP to) on rows that
-   cost almost nothing to form: a knot bound's row is a row of R^-1, a rate row the
-   difference of two. DAQP's own set-up would factorise H again, invert the factor and
-   multiply every rate row by the inverse (DAQP's update_R, finish_Rinv, update_M). The
-   same rows, primal tolerance and warm start (the multipliers of problem 0, which has
-   the same rows in the same order) as problem 0; returns 1 with U in m->qx[0], 0 if DAQP
-   did not solve it (the caller then lets DAQP solve problem 0). */
-static int ldp_solve(softctl_mpc *m, int *exitflag, int *iters) {
-    const softctl_real *Rf = m->chol, *bu = m->qbu[0], *bl = m->qbl[0];
-    softctl_real *X = m->ldpA, *z = m->qx[0], *u = m->ldpu;
-    DAQPResult res;
-    int i, j, k, r;
-    for (i = NU - 1; i >= 0; i--) {   /* rows of X = R^-1 from R X = I, upwards */
+/* R^-1 by rows, from R X = I, upwards (X is upper triangular) */
+static void inverse_factor(softctl_mpc *m) {
+    const softctl_real *Rf = m->chol;
+    softctl_real *X = m->rinv;
+    int i, j, k;
+    for (i = NU - 1; i >= 0; i--) {
         softctl_real *restrict xi = &X[i * NU];
         const softctl_real *ri = &Rf[i * NU];
         const softctl_real di = 1 / ri[i];
@@ -365,34 +358,96 @@ static int ldp_solve(softctl_mpc *m, int *exitflag, int *iters) {
         }
         for (k = i; k < NU; k++) xi[k] *= di;
     }
+}
+
+/* QP q (0: limit-free, 1: with the soft limits) with active rows, from the factor
+   H = R'R of the knot block and the unconstrained minimiser z_min that
+   unconstrained_minimiser left. With z = z_min + R1^-1 u (R1 = R, and for q = 1 the
+   slacks' sqrt(h_s) beside it) the cost is |u|^2/2 plus a constant, and a row
+   bl <= a'z <= bu becomes bl - a'z_min <= a'R1^-1 u <= bu - a'z_min: DAQP solves this
+   least-distance problem (the form it reduces every QP to) on rows that cost little to
+   form: a knot bound's row is a row of R^-1, a rate row the difference of two, a soft row
+   its U-part times R^-1. DAQP's own set-up would factorise H again, invert the factor
+   and multiply every general row by the inverse (update_R, finish_Rinv, update_M). The
+   same rows, primal tolerance and warm start (the multipliers of problem q, whose rows
+   are these in the same order); returns 1 with the solution in m->qx[q], 0 if DAQP did
+   not solve it (the caller then lets DAQP solve problem q). */
+static int ldp_solve(softctl_mpc *m, int q, int *exitflag, int *iters) {
+    const int n = q ? SOFTCTL_NZS : NU, ns = n - NU, mm = m->ldp[q].m;
+    const softctl_real *bu = m->qbu[q], *bl = m->qbl[q], *z = m->zmin, *X = m->rinv;
+    softctl_real *A = m->ldpA[q], *u = m->ldpu[q], *x = m->qx[q];
+    softctl_real *lbu = m->ldpbu[q], *lbl = m->ldpbl[q];
+    softctl_real zs[NSD + 1], is[NSD + 1];   /* the slacks' minimiser and 1/sqrt(h_s) */
+    DAQPResult res;
+    int i, k, r, s;
+    if (!m->rinv_done) {
+        inverse_factor(m);
+        m->rinv_done = 1;
+    }
+    for (i = 0; i < NU; i++) {   /* knot bounds: rows of R^-1 */
+        softctl_real *restrict ai = &A[i * n];
+        const softctl_real *restrict xi = &X[i * NU];
+        for (k = 0; k < NU; k++) ai[k] = xi[k];
+        for (; k < n; k++) ai[k] = 0;
+        lbu[i] = bu[i] - z[i];
+        lbl[i] = bl[i] - z[i];
+    }
+    for (s = 0; s < ns; s++) {   /* slacks: s >= 0, a row e_s / sqrt(h_s) */
+        const softctl_real h = m->qH[1][(NU + s) * n + NU + s];
+        softctl_real *ai = &A[(NU + s) * n];
+        is[s] = 1 / (softctl_real)sqrt(h);
+        zs[s] = -m->qf[1][NU + s] / h;
+        for (k = 0; k < n; k++) ai[k] = 0;
+        ai[NU + s] = is[s];
+        lbu[NU + s] = bu[NU + s] - zs[s];
+        lbl[NU + s] = bl[NU + s] - zs[s];
+    }
     for (r = 0; r < NU - NX; r++) {   /* rate rows: U_{j} - U_{j-1} */
-        softctl_real *restrict ar = &X[(NU + r) * NU];
+        softctl_real *restrict ar = &A[(n + r) * n];
         const softctl_real *restrict a1 = &X[(NX + r) * NU], *restrict a0 = &X[r * NU];
+        const softctl_real shift = z[NX + r] - z[r];
         for (k = 0; k < NU; k++) ar[k] = a1[k] - a0[k];
-        m->ldpbu[NU + r] = bu[NU + r] - (z[NX + r] - z[r]);
-        m->ldpbl[NU + r] = bl[NU + r] - (z[NX + r] - z[r]);
+        for (; k < n; k++) ar[k] = 0;
+        lbu[n + r] = bu[n + r] - shift;
+        lbl[n + r] = bl[n + r] - shift;
     }
-    for (i = 0; i < NU; i++) {
-        m->ldpbu[i] = bu[i] - z[i];
-        m->ldpbl[i] = bl[i] - z[i];
+    for (r = NU - NX; r < mm - n; r++) {   /* soft rows (q = 1): [Ac R^-1, -sign / sqrt(h_s)] */
+        const softctl_real *ac = &m->qA[1][r * n];
+        softctl_real *restrict ar = &A[(n + r) * n];
+        softctl_real shift = 0;
+        for (k = 0; k < n; k++) ar[k] = 0;
+        for (i = 0; i < NU; i++) {
+            const softctl_real c = ac[i];
+            const softctl_real *restrict xi = &X[i * NU];
+            if (c == 0) continue;
+            for (k = i; k < NU; k++) ar[k] += c * xi[k];
+            shift += c * z[i];
+        }
+        for (s = 0; s < ns; s++) {
+            ar[NU + s] = ac[NU + s] * is[s];
+            shift += ac[NU + s] * zs[s];
+        }
+        lbu[n + r] = bu[n + r] - shift;
+        lbl[n + r] = bl[n + r] - shift;
     }
-    for (i = 0; i < SOFTCTL_M_LDP; i++) m->ldpsense[i] = 0;
-    if (m->qwarm[0]) daqp_dual_init_active(&m->ldp, m->qlam_warm[0]);
+    for (i = 0; i < mm; i++) m->ldpsense[q][i] = 0;
+    if (m->qwarm[q]) daqp_dual_init_active(&m->ldp[q], m->qlam_warm[q]);
     res.x = u;
-    res.lam = m->qlam[0];
-    if (daqp_update_ldp(DAQP_UPDATE_M | DAQP_UPDATE_d | DAQP_UPDATE_sense, &m->ldpwork, &m->ldp) < 0)
+    res.lam = m->qlam[q];
+    if (daqp_update_ldp(DAQP_UPDATE_M | DAQP_UPDATE_d | DAQP_UPDATE_sense, &m->ldpwork[q], &m->ldp[q]) < 0)
         return 0;
-    daqp_solve(&res, &m->ldpwork);
+    daqp_solve(&res, &m->ldpwork[q]);
     *exitflag = res.exitflag;
     *iters = res.iter;
     if (!(res.exitflag == DAQP_EXIT_OPTIMAL || res.exitflag == DAQP_EXIT_OPTIMAL_INEXACT) ||
-        !finite_all(u, NU)) return 0;
-    for (i = 0; i < NU; i++) {   /* U = z + R^-1 u */
+        !finite_all(u, n)) return 0;
+    for (i = 0; i < NU; i++) {   /* z = z_min + R1^-1 u */
         const softctl_real *xi = &X[i * NU];
-        softctl_real s = z[i];
-        for (k = i; k < NU; k++) s += xi[k] * u[k];
-        z[i] = s;
+        softctl_real t = z[i];
+        for (k = i; k < NU; k++) t += xi[k] * u[k];
+        x[i] = t;
     }
+    for (s = 0; s < ns; s++) x[NU + s] = zs[s] + is[s] * u[NU + s];
     return 1;
 }
 
@@ -586,21 +641,25 @@ static int solve(softctl_mpc *m, softctl_real payload, const softctl_real *ref,
         ok = 0;
         if (q == 0) {
             int um = unconstrained_minimiser(m);
+            m->factored = um != 0;
+            m->rinv_done = 0;
             if (um == 1) {
                 /* DAQP's result for this case: optimal, one iteration, no active constraint */
                 for (v = 0; v < m->qp[0].m; v++) m->qlam[0][v] = 0;
+                for (v = 0; v < NU; v++) m->qx[0][v] = m->zmin[v];
                 *exitflag = DAQP_EXIT_OPTIMAL;
                 it = 1;
                 ok = 1;
                 m->route[0]++;
-            } else if (um == 2 && ldp_solve(m, exitflag, &it)) {
-                ok = 1;
-                m->route[1]++;
             }
+        }
+        if (!ok && m->factored && ldp_solve(m, q, exitflag, &it)) {
+            ok = 1;
+            m->route[q ? 3 : 1]++;
         }
         if (!ok) {
             ok = qp_solve(m, q, exitflag, &it);
-            m->route[q ? 3 : 2]++;
+            m->route[q ? 4 : 2]++;
         }
         *iters += it;
         m->used_qp = q;

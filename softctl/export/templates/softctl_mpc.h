@@ -80,7 +80,7 @@ typedef struct {
     int pinned[SOFTCTL_NX];
     softctl_real pin_value[SOFTCTL_NX];
     long steps;
-    long route[4];   /* QP solves by route: see softctl_mpc_routes */
+    long route[5];   /* QP solves by route: see softctl_mpc_routes */
     /* per-step work arrays */
     softctl_real F[SOFTCTL_N * SOFTCTL_NX];
     softctl_real X[SOFTCTL_N * SOFTCTL_NX];
@@ -96,14 +96,17 @@ typedef struct {
     softctl_real klo[SOFTCTL_NU], khi[SOFTCTL_NU];
     softctl_real chol[SOFTCTL_NU * SOFTCTL_NU];  /* Cholesky factor of the limit-free QP's H */
     softctl_real zwork[SOFTCTL_NU];
-    /* the limit-free QP with active rows as DAQP's least-distance problem in u = R (U - z):
-       rows of R^-1 (bounds), their differences (rates); see ldp_solve */
-    softctl_real ldpA[SOFTCTL_M_LDP * SOFTCTL_NU];
-    softctl_real ldpbu[SOFTCTL_M_LDP], ldpbl[SOFTCTL_M_LDP];
-    int ldpsense[SOFTCTL_M_LDP];
-    softctl_real ldpu[SOFTCTL_NU];
-    DAQPProblem ldp;
-    DAQPWorkspace ldpwork;
+    softctl_real zmin[SOFTCTL_NU];              /* the limit-free QP's unconstrained minimiser */
+    softctl_real rinv[SOFTCTL_NU * SOFTCTL_NU];  /* R^-1 by rows, when a step needs it */
+    int factored, rinv_done;                     /* this step: chol/zmin valid, rinv formed */
+    /* the two QPs as DAQP's least-distance problems in u = R (z - z_min) (see ldp_solve),
+       rows in the QPs' order, n = SOFTCTL_NU (0) or SOFTCTL_NZS (1) columns */
+    softctl_real ldpA[2][SOFTCTL_M_SOFT * SOFTCTL_NZS];
+    softctl_real ldpbu[2][SOFTCTL_M_SOFT], ldpbl[2][SOFTCTL_M_SOFT];
+    int ldpsense[2][SOFTCTL_M_SOFT];
+    softctl_real ldpu[2][SOFTCTL_NZS];
+    DAQPProblem ldp[2];
+    DAQPWorkspace ldpwork[2];
     /* the two QPs: 0 without soft limits, 1 with them */
     softctl_real qH[2][SOFTCTL_NZS * SOFTCTL_NZS];
     softctl_real qf[2][SOFTCTL_NZS];
@@ -144,11 +147,11 @@ int softctl_mpc_step(softctl_mpc *m, const softctl_real *x0, softctl_real payloa
                      const softctl_real *ref, const softctl_sensors *sensors,
                      softctl_real *u_out, softctl_mpc_info *info);
 
-/* How the step's QPs were solved since init, 4 counts: the limit-free QP by its
+/* How the step's QPs were solved since init, 5 counts: the limit-free QP by its
    unconstrained minimiser (no row active), by DAQP on the least-distance form built from
    the step's own factorisation (rows active or a pinned channel), by DAQP on the QP (a
    pivot or the condition where DAQP regularises, or the least-distance solve failed);
-   the QP with the soft limits (by DAQP). */
+   the QP with the soft limits on the least-distance form, and by DAQP on the QP. */
 void softctl_mpc_routes(const softctl_mpc *m, long *counts);
 
 /* Command channel c to value (Pa, within its bounds) instead of optimising it
