@@ -355,6 +355,33 @@ def test_cached_library_is_checked_before_loading(exported, tmp_path, monkeypatc
         load_library(lib)
 
 
+def test_library_is_built_for_this_processor_and_keyed_by_it(exported, tmp_path, monkeypatch):
+    import os
+
+    from softctl._codegen import find_compiler
+    from softctl.export import build
+    from softctl.export.build import NATIVE, build_library, native_target
+
+    monkeypatch.setenv("SOFTCTL_CACHE", str(tmp_path / "cache"))
+    cc = find_compiler()
+    target = native_target(cc)
+    # gcc and clang on x86-64 and arm64 resolve -march=native to the processor's own name
+    assert target is not None and "native" not in target.split(), target
+    lib = build_library(exported)
+    # another processor (a cache shared over a network home): another library, not this one
+    monkeypatch.setattr(build, "native_target", lambda c: target.replace("-m", "-mno-", 1))
+    assert build_library(exported) != lib
+    # a compiler that refuses the flag: the library is built without it
+    fake = tmp_path / "cc-no-native"
+    fake.write_text(f'#!/bin/sh\nfor a in "$@"; do [ "$a" = "{NATIVE}" ] && exit 1; done\nexec {cc} "$@"\n')
+    os.chmod(fake, 0o755)
+    monkeypatch.undo()
+    monkeypatch.setenv("SOFTCTL_CACHE", str(tmp_path / "cache"))
+    assert native_target(str(fake)) is None
+    other = build_library(exported, compiler=str(fake))
+    assert other != lib and other.exists()
+
+
 def test_cli_export_c(tmp_path):
     out = tmp_path / "ctree"
     r = subprocess.run([sys.executable, "-m", "softctl.cli.main", "export", "c", "extensa", "--horizon", "10",

@@ -15,9 +15,11 @@ loaded.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
+import shlex
 import subprocess
 import tempfile
 from pathlib import Path
@@ -28,6 +30,9 @@ from ..errors import InputError
 
 #: compiler flags of the library (on top of -fPIC); -O3 and no errno from libm
 CFLAGS = ("-O3", "-fno-math-errno")
+#: added to :data:`CFLAGS` when the compiler resolves it (:func:`native_target`): the host's
+#: own vector instructions (AVX2/FMA or AVX-512 on x86-64, NEON on arm64)
+NATIVE = "-march=native"
 PRECISION_FLAGS = {"double": (), "single": ("-DSOFTCTL_SINGLE", "-DDAQP_SINGLE_PRECISION", "-Dcasadi_real=float")}
 
 
@@ -44,6 +49,38 @@ def _checked_dir(d: Path) -> Path:
         raise CompileError(f"{e}: refusing to load compiled code from it") from None
 
 
+@functools.lru_cache(maxsize=None)
+def native_target(cc: str) -> str | None:
+    """What ``-march=native`` means for the compiler ``cc`` on this machine: the target
+    options its driver expands the flag to (gcc: ``-march=rocketlake -mavx2 ...``; clang:
+    ``-target-cpu`` and its ``-target-feature`` list), or None when ``cc`` refuses the flag
+    or passes it on unexpanded. It is part of the library's cache key, so that a library
+    built for one processor is never loaded on another (a home directory, and so the
+    cache, shared by machines with different processors)."""
+    try:
+        r = subprocess.run([cc, NATIVE, "-###", "-x", "c", "-c", os.devnull, "-o", os.devnull],
+                           capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if r.returncode != 0:
+        return None
+    opts = []
+    for line in r.stderr.splitlines():
+        try:
+            words = shlex.split(line)
+        except ValueError:
+            continue
+        if not words or "cc1" not in Path(words[0]).name and "-cc1" not in words:
+            continue              # the compiler proper's command line only (not the driver's echo)
+        for prev, w in zip([""] + words, words):
+            if w.startswith("-m") or prev in ("-target-cpu", "-target-feature", "--param"):
+                opts.append(w)
+    cpu = [w for w in opts if w.startswith("-march=") and w != NATIVE]
+    if not cpu and not any(w for w in opts if w != "native" and not w.startswith("-m")):
+        return None
+    return " ".join(opts)
+
+
 def _compile(cc, flags, src: Path, includes, obj: Path) -> None:
     cmd = [cc, *flags, "-fPIC", *(f"-I{i}" for i in includes), "-c", str(src), "-o", str(obj)]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
@@ -58,7 +95,9 @@ def build_library(tree, precision: str = "double", cflags=None, compiler: str | 
     ----------
     tree : the written tree
     precision : ``"double"`` or ``"single"``
-    cflags : compiler flags replacing :data:`CFLAGS` (e.g. ``("-O2",)``, ``("-O3", "-march=native")``)
+    cflags : compiler flags replacing the default, :data:`CFLAGS` and :data:`NATIVE` when the
+        compiler resolves it (e.g. ``("-O2",)``, or :data:`CFLAGS` alone for code that runs on
+        any processor of the architecture)
     compiler : C compiler (default: :func:`softctl._codegen.find_compiler`)
 
     Returns
@@ -70,11 +109,14 @@ def build_library(tree, precision: str = "double", cflags=None, compiler: str | 
     cc = compiler or find_compiler()
     if not cc:
         raise CompileError("the C backend needs a C compiler ($CC, gcc, cc or clang on PATH)")
-    flags = tuple(cflags if cflags is not None else CFLAGS) + PRECISION_FLAGS[precision]
+    native = native_target(cc)
+    base = tuple(cflags) if cflags is not None else CFLAGS + ((NATIVE,) if native else ())
+    flags = base + PRECISION_FLAGS[precision]
     root = Path(tree.path)
     cache = _checked_dir(Path(cache_dir()) / "c")
     objdir = _checked_dir(cache / "obj")
-    tag = (cc + "\0" + "\0".join(flags)).encode()
+    # -march=native is keyed by the processor it resolved to
+    tag = (cc + "\0" + "\0".join(flags) + ("\0" + (native or "") if NATIVE in flags else "")).encode()
     includes = [root / i for i in tree.include_dirs]
     headers_all = b"".join(p.read_bytes() for i in includes for p in sorted(i.glob("*.h")))
     headers_daqp = b"".join(p.read_bytes() for p in sorted((root / "daqp" / "include").glob("*.h")))

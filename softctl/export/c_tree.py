@@ -175,9 +175,10 @@ def _mpc_tables(ctl):
     from ..control.mpc.dense_qp import DenseQP
 
     P_slack = float(ctl.P_slack)
-    # first stage each knot reaches (the response is causal), non-decreasing over knots
+    # knots 0 .. nreach[k] - 1 hold every knot that stage k responds to (the last with a
+    # nonzero response, plus one; the response is causal, so the later knots are zero there)
     reach = np.any(ctl.Ts != 0, axis=2)                       # (N, K)
-    kstart = np.maximum.accumulate(np.where(reach.any(axis=0), reach.argmax(axis=0), N))
+    nreach = np.where(reach.any(axis=1), K - np.argmax(reach[:, ::-1], axis=1), 0)
     defines = {
         "SOFTCTL_NX": n, "SOFTCTL_N": N, "SOFTCTL_K": K, "SOFTCTL_NU": nu, "SOFTCTL_NH": ctl.n_hist,
         "SOFTCTL_NSOFT": nsoft, "SOFTCTL_NSOFT_1": max(nsoft, 1), "SOFTCTL_NS": ns, "SOFTCTL_NSS": nss,
@@ -188,8 +189,8 @@ def _mpc_tables(ctl):
     }
     items = [
         _array("softctl_apow", ctl.apow), _array("softctl_Gh", ctl.Gh), _array("softctl_Ts", ctl.Ts),
-        _array("softctl_TswT", (ctl.Ts * ctl.wsq).transpose(1, 2, 0)),     # (K, n, N)
-        _array("softctl_kstart", kstart, "int"),
+        _array("softctl_Tsw", ctl.Ts * ctl.wsq),                              # (N, K, n)
+        _array("softctl_nreach", nreach, "int"),
         _array("softctl_R", ctl.R), _array("softctl_B", ctl.B), _array("softctl_B_shift", ctl.B_shift),
         _array("softctl_knots", ctl.knots, "int"), _array("softctl_soft_stages", ctl.soft_stages, "int"),
         _array("softctl_side_lim", ctl.side_lim, "int"), _array("softctl_side_sign", ctl.side_sign),

@@ -2,9 +2,10 @@
 #   make                    libsoftctl.a, libsoftctl.so, loop_example, bench_step (double)
 #   make PRECISION=single   the same in float
 #   make CC=aarch64-linux-gnu-gcc CFLAGS_ARCH=   cross-compile (e.g. for a Raspberry Pi)
+#   make CFLAGS_ARCH=       for any processor of the host's architecture (not only this one)
 CC ?= cc
 PRECISION ?= double
-CFLAGS_ARCH ?=
+CFLAGS_ARCH ?= -march=native
 CFLAGS ?= -O3 -fno-math-errno -Wall -Wno-unused-function -Wno-unused-variable -Wno-unused-but-set-variable
 ifeq ($(PRECISION),single)
   PREC = -DSOFTCTL_SINGLE -DDAQP_SINGLE_PRECISION -Dcasadi_real=float

@@ -503,51 +503,54 @@ static int solve(softctl_mpc *m, softctl_real payload, const softctl_real *ref,
         softctl_stage_0(m->c_arg, m->c_res, m->c_iw, m->c_w, 0);
     }
     /* The Gauss-Newton tip rows are L = [J_k diag(Tsw[k, j, :])] (stage k, knot j), never
-       formed: H = L'L = sum_k D_k' (J_k' J_k) D_k is accumulated from the n x n blocks
-       M_k = J_k' J_k, only over the stages a knot reaches (kstart), and g = L' r from
-       q_k = J_k' r_k; a third of the arithmetic of L'L. */
+       formed: H = L'L = sum_k D_k' (J_k' J_k) D_k is accumulated stage by stage from the
+       n x n block M_k = J_k' J_k over the knots the stage reaches (nreach), and g = L' r from
+       q_k = J_k' r_k. Row v of stage k's term is Tsw[k, v] P[cv, w] with
+       P[c, w] = Tsw[k, w] M_k[c, w mod n], added to the upper triangle of H as one axpy per
+       row (contiguous, so it vectorises, where a sum over stages per entry does not). */
+    for (v = 0; v < NU; v++) {
+        for (w = v; w < NU; w++) H[v * NU + w] = softctl_R[v * NU + w];
+        g[v] = 0;
+    }
     for (k = 0; k < NH; k++) {
         const softctl_real *J = &m->jt[k * NX * 3];
-        softctl_real dxw[NX];
+        const softctl_real *restrict tk = &softctl_Tsw[k * NU];
+        const int kr = softctl_nreach[k], nr = kr * NX;
+        softctl_real dxw[NX], rk[3], Mk[NX * NX], qk[NX];
+        int jv, cv, cw;
         for (c = 0; c < NX; c++) {
             softctl_real t = 0;
-            for (j = 0; j < KK; j++) t += softctl_TswT[(j * NX + c) * NH + k] * ub[j * NX + c];
+            for (j = 0; j < kr; j++) t += tk[j * NX + c] * ub[j * NX + c];
             dxw[c] = t;
         }
         for (i = 0; i < 3; i++) {   /* residual r = c0 - L Ubar */
             softctl_real t = (m->tip[k * 3 + i] + m->d[i] - ref[k * 3 + i]) * softctl_wsq;
             for (c = 0; c < NX; c++) t -= J[c * 3 + i] * dxw[c];
-            m->r[k * 3 + i] = t;
+            rk[i] = t;
         }
         for (c = 0; c < NX; c++) {
             for (w = c; w < NX; w++)
-                m->M[(c * NX + w) * NH + k] = J[c * 3] * J[w * 3] + J[c * 3 + 1] * J[w * 3 + 1] +
-                                              J[c * 3 + 2] * J[w * 3 + 2];
-            m->q[c * NH + k] = J[c * 3] * m->r[k * 3] + J[c * 3 + 1] * m->r[k * 3 + 1] +
-                               J[c * 3 + 2] * m->r[k * 3 + 2];
+                Mk[c * NX + w] = Mk[w * NX + c] =
+                    J[c * 3] * J[w * 3] + J[c * 3 + 1] * J[w * 3 + 1] + J[c * 3 + 2] * J[w * 3 + 2];
+            qk[c] = J[c * 3] * rk[0] + J[c * 3 + 1] * rk[1] + J[c * 3 + 2] * rk[2];
         }
+        for (c = 0; c < NX; c++) {
+            softctl_real *restrict pc = &m->P[c * NU];
+            for (j = 0; j < kr; j++)
+                for (cw = 0; cw < NX; cw++) pc[j * NX + cw] = tk[j * NX + cw] * Mk[c * NX + cw];
+        }
+        for (jv = 0, v = 0; jv < kr; jv++)
+            for (cv = 0; cv < NX; cv++, v++) {
+                const softctl_real a = tk[v];
+                const softctl_real *restrict p = &m->P[cv * NU];
+                softctl_real *restrict h = &H[v * NU];
+                for (w = v; w < nr; w++) h[w] += a * p[w];
+                g[v] += a * qk[cv];
+            }
     }
     cs = 0;
     for (v = 0; v < NU; v++) {
-        int jv = v / NX, cv = v % NX, jw, cw;
-        const softctl_real *restrict tv = &softctl_TswT[v * NH];
-        softctl_real s = 0;
-        for (k = softctl_kstart[jv]; k < NH; k++) s += tv[k] * m->q[cv * NH + k];
-        g[v] = s;
-        /* w = jw NX + cw >= v, by knot and channel (no division per entry); kstart is
-           nondecreasing, so the stages both knots reach start at kstart[jw] */
-        for (jw = jv; jw < KK; jw++) {
-            const int k0 = softctl_kstart[jw];
-            for (cw = jw == jv ? cv : 0; cw < NX; cw++) {
-                w = jw * NX + cw;
-                const softctl_real *restrict tw = &softctl_TswT[w * NH];
-                const softctl_real *restrict Mk = &m->M[((cv < cw ? cv : cw) * NX + (cv < cw ? cw : cv)) * NH];
-                softctl_real h = softctl_R[v * NU + w];
-                for (k = k0; k < NH; k++) h += tv[k] * tw[k] * Mk[k];
-                H[v * NU + w] = h;
-                H[w * NU + v] = h;
-            }
-        }
+        for (w = v + 1; w < NU; w++) H[w * NU + v] = H[v * NU + w];
         cs += H[v * NU + v];
     }
     cs /= NU;

@@ -88,9 +88,7 @@ typedef struct {
     softctl_real jt[SOFTCTL_N * SOFTCTL_NX * 3];
     softctl_real cons[SOFTCTL_N * SOFTCTL_NSOFT_1];
     softctl_real jct[SOFTCTL_N * SOFTCTL_NX * SOFTCTL_NSOFT_1];
-    softctl_real M[SOFTCTL_NX * SOFTCTL_NX * SOFTCTL_N];   /* J_k' J_k, (c, c', k) */
-    softctl_real q[SOFTCTL_NX * SOFTCTL_N];                /* J_k' r_k, (c, k) */
-    softctl_real r[3 * SOFTCTL_N];
+    softctl_real P[SOFTCTL_NX * SOFTCTL_NU];   /* a stage's Tsw[k, w] (J_k' J_k)[c, w mod n] */
     softctl_real Hk[SOFTCTL_NU * SOFTCTL_NU];
     softctl_real g[SOFTCTL_NU];
     softctl_real klo[SOFTCTL_NU], khi[SOFTCTL_NU];
