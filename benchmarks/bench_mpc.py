@@ -395,11 +395,15 @@ def c_inside(arm, traj, steps):
     if find_compiler() is None:
         return None
     with tempfile.TemporaryDirectory() as tmp:
-        period = steps * DT
-        ref = traj.at(np.arange(steps) * DT)
+        # bench_step reads its table periodically; the table runs N samples past the last
+        # step, held at the end as the Python preview holds it, so that no preview wraps
+        # around to the start (the figure-eight's lead-in from rest: a jump)
+        m = steps + N
+        period = m * DT
+        ref = traj.at(np.arange(m) * DT)
         tree = export_c(arm, Path(tmp), BASE)
         (tree.path / "softctl_demo_ref.h").write_text(
-            f"#define SOFTCTL_DEMO_M {steps}\nstatic const double softctl_demo_ref[{ref.size}] = {{"
+            f"#define SOFTCTL_DEMO_M {m}\nstatic const double softctl_demo_ref[{ref.size}] = {{"
             + ",".join(repr(float(v)) for v in ref.ravel()) + "};\n")
         src = (tree.path / "bench_step.c").read_text().replace("period = 10.0", f"period = {period!r}")
         (tree.path / "bench_step.c").write_text(src)
@@ -447,6 +451,46 @@ def host_gaps():
             return None
         g20, g40, lost = subprocess.run([str(exe)], capture_output=True, text=True).stdout.split()
     return int(g20), int(g40), float(lost)
+
+
+def saturating_rows(arm, steps=150):
+    """Steps with active rows: from rest to a far target (0.06, -0.03, 0.34) m under a tight
+    rate bound (4 kPa per step), the reference settings otherwise; the Python dense step and
+    the C step (ctypes) get the same estimates each step (the plant follows the Python
+    commands), timed apart, so the steps DAQP solves with rows active are the same steps."""
+    s = replace(BASE, rate_max=4e3, qp_solver="daqp")
+    py = RTIController(arm, s)
+    try:
+        cc = RTIController(arm, s, backend="c")
+    except Exception as e:  # noqa: BLE001 - no compiler: the row says so
+        print(f"   rows active: C backend not available ({e})")
+        return
+    target = np.array([0.06, -0.03, 0.34])
+    for c in (py, cc):
+        c.set_target(target)
+    a = math.exp(-DT / TAU)
+    x = np.zeros(arm.n_inputs)
+    tp, tc, active, du = [], [], [], []
+    for k in range(steps):
+        e = Estimate(t=k * DT, pressures=x, payload=0.0)
+        t0 = time.perf_counter()
+        u1 = py.make_step(e)
+        t1 = time.perf_counter()
+        u2 = cc.make_step(e)
+        tc.append(time.perf_counter() - t1)
+        tp.append(t1 - t0)
+        active.append(bool(np.any(py.qp_free.lam != 0)))
+        du.append(float(np.max(np.abs(u1 - u2))))
+        x = a * x + (1 - a) * u1
+    act = np.array(active)
+    tp, tc = np.array(tp) * 1e6, np.array(tc) * 1e6
+    r = cc._c.routes()
+    for name, t in (("Python dense (DAQP)", tp), ("C step (ctypes)", tc)):
+        print(f"   rows active, {name:<19}: {act.sum()} of {steps} steps with active rows, median "
+              f"{np.median(t[act]):7.1f} us (the others {np.median(t[~act]):6.1f} us), p99 of all "
+              f"{np.percentile(t, 99):7.1f} us")
+    print(f"   rows active: C routes {r['least_distance']} least-distance, {r['minimiser']} minimiser, "
+          f"{r['daqp']} DAQP's own set-up; largest |u_C - u_Python| {max(du):.2g} Pa")
 
 
 def ekf_rows(arm, steps):
@@ -545,6 +589,7 @@ def main(argv=None):
             hit = f"; a {med:.1f} us step holds one with probability ~{g40 * med * 1e-4:.2f} %" if med else ""
             print(f"   host interruptions of a busy C loop (1 s): {g20} gaps > 20 us, {g40} > 40 us, "
                   f"{lost * 1e3:.1f} ms lost{hit} (above 1 %: the p99 is the host's, not the step's)")
+        saturating_rows(arm)
         ekf_rows(arm, steps)
 
     print(f"\nB. NMPC, all steps free, one slack per limit side with an L1 penalty only, IPOPT tol {IPOPT_TOL:g}")
