@@ -62,6 +62,8 @@ FUN = "softctl/estimation/functional.py"
 OBS = "softctl/estimation/observability.py"
 SAFE = "softctl/hardware/safety.py"
 CMPC = "softctl/export/templates/softctl_mpc.c"
+#: the C step against Python across active rows (both QP routes and the minimiser)
+K_ROWS = "tests/test_mpc_c.py::test_c_unconstrained_shortcut_and_daqp_agree_with_python_across_active_rows"
 
 T_EXT = ("tests/test_extensa.py",)
 T_KIN = ("tests/test_kinematics.py", "tests/test_extensa.py")
@@ -252,26 +254,16 @@ MUTANTS = (
       ("lo, hi = np.maximum(lo, ulo), np.minimum(hi, uhi)", "lo, hi = ulo, uhi")),
     # --- generated C step (softctl/export/templates) -----------------------------------------
     m("C1", CMPC, "the C step's unconstrained minimiser is taken although it breaks a rate row",
-      "tests/test_mpc_c.py::test_c_unconstrained_shortcut_and_daqp_agree_with_python_across_active_rows",
-      T_CMPC,
+      K_ROWS, T_CMPC,
       ("        if (bu[NU + i] - s < -tol || bl[NU + i] - s > tol) return 2;", "        if (0) return 2;")),
-    m("C2", CMPC, "the C step's unconstrained minimiser is taken although it breaks a bound",
-      "tests/test_mpc_c.py::test_c_unconstrained_shortcut_and_daqp_agree_with_python_across_active_rows",
-      T_CMPC,
-      ("        if (bu[i] - z[i] < -tol || bl[i] - z[i] > tol) return 2;",
-       "        if (0) return 2;")),
-    m("C3", CMPC, "the C step's least-distance rate rows lose the minimiser's offset",
-      "tests/test_mpc_c.py::test_c_unconstrained_shortcut_and_daqp_agree_with_python_across_active_rows",
-      T_CMPC,
-      ("        const softctl_real shift = z[NX + r] - z[r];",
-       "        const softctl_real shift = 0;")),
-    m("C4", CMPC, "the C step's R^-1 rows are not divided by the pivot off the diagonal",
-      "tests/test_mpc_c.py::test_c_unconstrained_shortcut_and_daqp_agree_with_python_across_active_rows",
-      T_CMPC,
+    m("C2", CMPC, "the C step's unconstrained minimiser is taken although it breaks a bound", K_ROWS, T_CMPC,
+      ("        if (bu[i] - z[i] < -tol || bl[i] - z[i] > tol) return 2;", "        if (0) return 2;")),
+    m("C3", CMPC, "the C step's least-distance rate rows lose the minimiser's offset", K_ROWS, T_CMPC,
+      ("        const softctl_real shift = z[NX + r] - z[r];", "        const softctl_real shift = 0;")),
+    m("C4", CMPC, "the C step's R^-1 rows are not divided by the pivot off the diagonal", K_ROWS, T_CMPC,
       ("        for (k = i; k < NU; k++) xi[k] *= di;", "        xi[i] *= di;")),
     m("C5", CMPC, "the C step's least-distance soft rows lose the minimiser's offset",
-      "tests/test_mpc_c.py::test_c_step_matches_python_with_payload_sensors_and_soft_limits",
-      T_CMPC,
+      "tests/test_mpc_c.py::test_c_step_matches_python_with_payload_sensors_and_soft_limits", T_CMPC,
       ("            shift += c * z[i];\n", "")),
 )
 

@@ -41,6 +41,27 @@ static softctl_real clipr(softctl_real v, softctl_real lo, softctl_real hi) {
     return v < lo ? lo : (v > hi ? hi : v);
 }
 
+/* a DAQP problem on the controller's arrays, and its workspace (DAQP allocates it here) */
+static int daqp_problem(softctl_mpc *m, DAQPProblem *p, DAQPWorkspace *w, int n, int mm, int ms,
+                        softctl_real *H, softctl_real *f, softctl_real *A, softctl_real *bu,
+                        softctl_real *bl, int *sense) {
+    p->n = n;
+    p->m = mm;
+    p->ms = ms;
+    p->H = H;
+    p->f = f;
+    p->A = A;
+    p->bupper = bu;
+    p->blower = bl;
+    p->sense = sense;
+    p->break_points = NULL;
+    p->nh = 0;
+    p->problem_type = 0;
+    memset(w, 0, sizeof(DAQPWorkspace));
+    w->settings = &m->qsettings;
+    return setup_daqp(p, w, NULL) < 0 ? SOFTCTL_E_SETUP : SOFTCTL_OK;
+}
+
 /* DAQP problem q: 0 = without soft limits (NU variables), 1 = with them (NU + NSD) */
 static int qp_setup(softctl_mpc *m, int q) {
     int nz = q ? SOFTCTL_NZS : NU;
@@ -71,24 +92,10 @@ static int qp_setup(softctl_mpc *m, int q) {
         m->qbu[q][nz + r] = softctl_rate_bound[NX + r];
         m->qbl[q][nz + r] = -softctl_rate_bound[NX + r];
     }
-    m->qp[q].n = nz;
-    m->qp[q].m = mm;
-    m->qp[q].ms = nz;
-    m->qp[q].H = H;
-    m->qp[q].f = m->qf[q];
-    m->qp[q].A = A;
-    m->qp[q].bupper = m->qbu[q];
-    m->qp[q].blower = m->qbl[q];
-    m->qp[q].sense = m->qsense[q];
-    m->qp[q].break_points = NULL;
-    m->qp[q].nh = 0;
-    m->qp[q].problem_type = 0;
-    memset(&m->work[q], 0, sizeof(DAQPWorkspace));
-    m->work[q].settings = &m->qsettings;
     (void)ns;
-    if (setup_daqp(&m->qp[q], &m->work[q], NULL) < 0) return SOFTCTL_E_SETUP;
     m->qwarm[q] = 0;
-    return SOFTCTL_OK;
+    return daqp_problem(m, &m->qp[q], &m->work[q], nz, mm, nz, H, m->qf[q], A, m->qbu[q], m->qbl[q],
+                        m->qsense[q]);
 }
 
 /* QP q as DAQP's least-distance problem (no Hessian, no linear term): every row general,
@@ -104,22 +111,8 @@ static int ldp_setup(softctl_mpc *m, int q) {
         m->ldpbl[q][i] = -BIG;
         m->ldpsense[q][i] = 0;
     }
-    m->ldp[q].n = n;
-    m->ldp[q].m = mm;
-    m->ldp[q].ms = 0;
-    m->ldp[q].H = NULL;
-    m->ldp[q].f = NULL;
-    m->ldp[q].A = m->ldpA[q];
-    m->ldp[q].bupper = m->ldpbu[q];
-    m->ldp[q].blower = m->ldpbl[q];
-    m->ldp[q].sense = m->ldpsense[q];
-    m->ldp[q].break_points = NULL;
-    m->ldp[q].nh = 0;
-    m->ldp[q].problem_type = 0;
-    memset(&m->ldpwork[q], 0, sizeof(DAQPWorkspace));
-    m->ldpwork[q].settings = &m->qsettings;
-    if (setup_daqp(&m->ldp[q], &m->ldpwork[q], NULL) < 0) return SOFTCTL_E_SETUP;
-    return SOFTCTL_OK;
+    return daqp_problem(m, &m->ldp[q], &m->ldpwork[q], n, mm, 0, NULL, NULL, m->ldpA[q], m->ldpbu[q],
+                        m->ldpbl[q], m->ldpsense[q]);
 }
 
 int softctl_mpc_init(softctl_mpc *m, const softctl_real *u_init) {
