@@ -360,16 +360,17 @@ def test_library_is_built_for_this_processor_and_keyed_by_it(exported, tmp_path,
 
     from softctl._codegen import find_compiler
     from softctl.export import build
-    from softctl.export.build import NATIVE, build_library, native_target
+    from softctl.export.build import NATIVE, CompileError, build_library, load_library, native_target
 
     monkeypatch.setenv("SOFTCTL_CACHE", str(tmp_path / "cache"))
     cc = find_compiler()
     target = native_target(cc)
-    # gcc and clang on x86-64 and arm64 resolve -march=native to the processor's own name
-    assert target is not None and "native" not in target.split(), target
+    if target is None:                    # e.g. clang on arm64 before it knew -march=native
+        pytest.skip(f"{cc} does not resolve {NATIVE}")
+    assert "native" not in target, target          # resolved to this processor's name
     lib = build_library(exported)
     # another processor (a cache shared over a network home): another library, not this one
-    monkeypatch.setattr(build, "native_target", lambda c: target.replace("-m", "-mno-", 1))
+    monkeypatch.setattr(build, "native_target", lambda c, flags=(NATIVE,): target.replace("-m", "-mno-", 1))
     assert build_library(exported) != lib
     # a compiler that refuses the flag: the library is built without it
     fake = tmp_path / "cc-no-native"
@@ -380,6 +381,17 @@ def test_library_is_built_for_this_processor_and_keyed_by_it(exported, tmp_path,
     assert native_target(str(fake)) is None
     other = build_library(exported, compiler=str(fake))
     assert other != lib and other.exists()
+    # one that resolves it but cannot build the step with it: built again without
+    half = tmp_path / "cc-half-native"
+    half.write_text(f'#!/bin/sh\nn=0; m=0\nfor a in "$@"; do [ "$a" = "{NATIVE}" ] && n=1; '
+                    f'case "$a" in *softctl_mpc.c) m=1;; esac; done\n'
+                    f'[ $n = 1 ] && [ $m = 1 ] && exit 1\nexec {cc} "$@"\n')
+    os.chmod(half, 0o755)
+    assert native_target(str(half)) is not None
+    load_library(build_library(exported, compiler=str(half)))
+    # a processor-dependent flag the compiler does not resolve is refused, not keyed blindly
+    with pytest.raises(CompileError, match="does not resolve"):
+        build_library(exported, compiler=str(fake), cflags=("-O2", NATIVE))
 
 
 def test_cli_export_c(tmp_path):

@@ -31,7 +31,7 @@ from ..errors import InputError
 #: compiler flags of the library (on top of -fPIC); -O3 and no errno from libm
 CFLAGS = ("-O3", "-fno-math-errno")
 #: added to :data:`CFLAGS` when the compiler resolves it (:func:`native_target`): the host's
-#: own vector instructions (AVX2/FMA or AVX-512 on x86-64, NEON on arm64)
+#: own instructions (AVX2/FMA or AVX-512 on x86-64; e.g. dotprod or SVE on arm64)
 NATIVE = "-march=native"
 PRECISION_FLAGS = {"double": (), "single": ("-DSOFTCTL_SINGLE", "-DDAQP_SINGLE_PRECISION", "-Dcasadi_real=float")}
 
@@ -49,20 +49,37 @@ def _checked_dir(d: Path) -> Path:
         raise CompileError(f"{e}: refusing to load compiled code from it") from None
 
 
+#: a loop the probe of :func:`native_target` compiles and assembles with the flags
+_PROBE = "void f(double *restrict a, const double *restrict b, int n) { int i; for (i = 0; i < n; i++) a[i] += 2.0 * b[i]; }\n"
+
+
+def host_flags(flags) -> tuple:
+    """The flags among ``flags`` whose meaning depends on the processor (``-march=native``,
+    ``-mcpu=native``, ``-mtune=native``, ...)."""
+    return tuple(f for f in flags if f.endswith("=native"))
+
+
 @functools.lru_cache(maxsize=None)
-def native_target(cc: str) -> str | None:
-    """What ``-march=native`` means for the compiler ``cc`` on this machine: the target
-    options its driver expands the flag to (gcc: ``-march=rocketlake -mavx2 ...``; clang:
-    ``-target-cpu`` and its ``-target-feature`` list), or None when ``cc`` refuses the flag
-    or passes it on unexpanded. It is part of the library's cache key, so that a library
-    built for one processor is never loaded on another (a home directory, and so the
-    cache, shared by machines with different processors)."""
+def native_target(cc: str, flags: tuple = (NATIVE,)) -> str | None:
+    """What the processor-dependent ``flags`` (default ``-march=native``) mean for the
+    compiler ``cc`` on this machine: the target options its driver expands them to (gcc:
+    ``-march=rocketlake -mavx2 ...``; clang: ``-target-cpu`` and its ``-target-feature``
+    list), or None when ``cc`` refuses them, cannot compile and assemble a vectorised loop
+    with them (a compiler newer than its assembler), or passes them on unexpanded. It is
+    part of the library's cache key, so that a library built for one processor is never
+    loaded on another (a home directory, and so the cache, shared by machines with
+    different processors)."""
     try:
-        r = subprocess.run([cc, NATIVE, "-###", "-x", "c", "-c", os.devnull, "-o", os.devnull],
+        with tempfile.TemporaryDirectory() as tmp:
+            src = Path(tmp) / "probe.c"
+            src.write_text(_PROBE)
+            built = subprocess.run([cc, "-O3", *flags, "-c", str(src), "-o", str(Path(tmp) / "probe.o")],
+                                   capture_output=True, text=True, timeout=60).returncode == 0
+        r = subprocess.run([cc, *flags, "-###", "-x", "c", "-c", os.devnull, "-o", os.devnull],
                            capture_output=True, text=True, timeout=60)
     except (OSError, subprocess.SubprocessError):
         return None
-    if r.returncode != 0:
+    if not built or r.returncode != 0:
         return None
     opts = []
     for line in r.stderr.splitlines():
@@ -74,10 +91,13 @@ def native_target(cc: str) -> str | None:
             continue              # the compiler proper's command line only (not the driver's echo)
         for prev, w in zip([""] + words, words):
             if w.startswith("-m") or prev in ("-target-cpu", "-target-feature", "--param"):
-                opts.append(w)
-    cpu = [w for w in opts if w.startswith("-march=") and w != NATIVE]
-    if not cpu and not any(w for w in opts if w != "native" and not w.startswith("-m")):
-        return None
+                opts.append(w if prev != "-target-cpu" else f"-target-cpu={w}")
+    # each flag resolved: gcc names the processor in the same option, clang as its target cpu
+    for f in flags:
+        opt = f.split("=", 1)[0] + "="
+        if not any(w.startswith(opt) and w != f for w in opts) and \
+                not any(w.startswith("-target-cpu=") and w != "-target-cpu=native" for w in opts):
+            return None
     return " ".join(opts)
 
 
@@ -96,8 +116,10 @@ def build_library(tree, precision: str = "double", cflags=None, compiler: str | 
     tree : the written tree
     precision : ``"double"`` or ``"single"``
     cflags : compiler flags replacing the default, :data:`CFLAGS` and :data:`NATIVE` when the
-        compiler resolves it (e.g. ``("-O2",)``, or :data:`CFLAGS` alone for code that runs on
-        any processor of the architecture)
+        compiler resolves it (if the build with it fails all the same, it is built again
+        without); e.g. ``("-O2",)``, or :data:`CFLAGS` alone for code that runs on any
+        processor of the architecture. Processor-dependent flags (``-mcpu=native``, ...) key
+        the cache by what they resolve to, and are refused when they do not resolve.
     compiler : C compiler (default: :func:`softctl._codegen.find_compiler`)
 
     Returns
@@ -109,14 +131,28 @@ def build_library(tree, precision: str = "double", cflags=None, compiler: str | 
     cc = compiler or find_compiler()
     if not cc:
         raise CompileError("the C backend needs a C compiler ($CC, gcc, cc or clang on PATH)")
-    native = native_target(cc)
-    base = tuple(cflags) if cflags is not None else CFLAGS + ((NATIVE,) if native else ())
-    flags = base + PRECISION_FLAGS[precision]
+    if cflags is None:
+        if native_target(cc) is not None:
+            try:
+                return _build(tree, cc, CFLAGS + (NATIVE,) + PRECISION_FLAGS[precision])
+            except CompileError:
+                pass          # the compiler resolves the flag but cannot build this with it
+        return _build(tree, cc, CFLAGS + PRECISION_FLAGS[precision])
+    hd = host_flags(cflags)
+    if hd and native_target(cc, hd) is None:
+        raise CompileError(f"{' '.join(hd)}: {cc} does not resolve it to this processor, so the "
+                           f"compiled-code cache cannot be keyed by the processor; leave it out")
+    return _build(tree, cc, tuple(cflags) + PRECISION_FLAGS[precision])
+
+
+def _build(tree, cc, flags) -> Path:
+    """:func:`build_library` with the flags decided."""
     root = Path(tree.path)
     cache = _checked_dir(Path(cache_dir()) / "c")
     objdir = _checked_dir(cache / "obj")
-    # -march=native is keyed by the processor it resolved to
-    tag = (cc + "\0" + "\0".join(flags) + ("\0" + (native or "") if NATIVE in flags else "")).encode()
+    # processor-dependent flags are keyed by what they resolved to on this machine
+    hd = host_flags(flags)
+    tag = (cc + "\0" + "\0".join(flags) + ("\0" + (native_target(cc, hd) or "") if hd else "")).encode()
     includes = [root / i for i in tree.include_dirs]
     headers_all = b"".join(p.read_bytes() for i in includes for p in sorted(i.glob("*.h")))
     headers_daqp = b"".join(p.read_bytes() for p in sorted((root / "daqp" / "include").glob("*.h")))

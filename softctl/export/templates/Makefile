@@ -5,7 +5,11 @@
 #   make CFLAGS_ARCH=       for any processor of the host's architecture (not only this one)
 CC ?= cc
 PRECISION ?= double
-CFLAGS_ARCH ?= -march=native
+# this processor's own instructions, when the compiler can build for it (else none)
+ifeq ($(origin CFLAGS_ARCH), undefined)
+  CFLAGS_ARCH := $(shell printf 'void f(double *a, int n) { int i; for (i = 0; i < n; i++) a[i] *= 2.0; }\n' | \
+    $(CC) -O3 -march=native -x c -c - -o /dev/null >/dev/null 2>&1 && echo -march=native)
+endif
 CFLAGS ?= -O3 -fno-math-errno -Wall -Wno-unused-function -Wno-unused-variable -Wno-unused-but-set-variable
 ifeq ($(PRECISION),single)
   PREC = -DSOFTCTL_SINGLE -DDAQP_SINGLE_PRECISION -Dcasadi_real=float

@@ -2,7 +2,7 @@
    and the model (softctl_model.c) are generated for one model; this file is the same
    for every model. It mirrors softctl.control.mpc.RTIController (qp_solver="daqp")
    operation for operation, so that the two give the same commands, with two departures
-   in how the limit-free QP is solved: its unconstrained minimiser is tested here before
+   in how the QPs are solved: the limit-free QP's unconstrained minimiser is tested here before
    DAQP is called (unconstrained_minimiser), where Python's DAQP, warm-started, may first
    drop rows to reach the same solution (so qp_iterations can be 1 here where Python's
    is more); and when rows are active, and for the soft-limit QP, DAQP solves the
@@ -29,6 +29,7 @@
 #define NSS SOFTCTL_NSS
 #define NHIST SOFTCTL_NH
 #define BIG ((softctl_real)1e30)
+#define EPS_MACH (sizeof(softctl_real) == sizeof(float) ? (softctl_real)1.1920929e-07 : (softctl_real)2.220446049250313e-16)
 
 static int finite_all(const softctl_real *v, int n) {
     int i;
@@ -269,7 +270,7 @@ static int unconstrained_minimiser(softctl_mpc *m) {
     softctl_real *Rf = m->chol, *z = m->zmin, *y = m->zwork;
     const softctl_real *H = m->qH[0], *f = m->qf[0], *bu = m->qbu[0], *bl = m->qbl[0];
     const softctl_real tol = m->qsettings.primal_tol, zero_tol = m->qsettings.zero_tol;
-    const softctl_real eps_mach = sizeof(softctl_real) == sizeof(float) ? 1.1920929e-07 : 2.220446049250313e-16;
+    const softctl_real eps_mach = EPS_MACH;
     softctl_real pmin = BIG, pmax = 0;
     int i, j, k, equal = 0;
     for (i = 0; i < NU; i++)
@@ -333,11 +334,14 @@ static int unconstrained_minimiser(softctl_mpc *m) {
     return 1;
 }
 
-/* R^-1 by rows, from R X = I, upwards (X is upper triangular) */
+/* R^-1 by rows, from R X = I, upwards (X is upper triangular); and the two terms of
+   DAQP's condition estimate cond(H) >= max (H^-1)_ii max H_ii (H^-1 = X X': a row's
+   squared norm is (H^-1)_ii) */
 static void inverse_factor(softctl_mpc *m) {
     const softctl_real *Rf = m->chol;
     softctl_real *X = m->rinv;
     int i, j, k;
+    m->hinv_max = m->hmax = 0;
     for (i = NU - 1; i >= 0; i--) {
         softctl_real *restrict xi = &X[i * NU];
         const softctl_real *ri = &Rf[i * NU];
@@ -351,6 +355,12 @@ static void inverse_factor(softctl_mpc *m) {
         }
         for (k = i; k < NU; k++) xi[k] *= di;
     }
+    for (i = 0; i < NU; i++) {
+        softctl_real s2 = 0;
+        for (k = i; k < NU; k++) s2 += X[i * NU + k] * X[i * NU + k];
+        if (s2 > m->hinv_max) m->hinv_max = s2;
+        if (m->qH[0][i * NU + i] > m->hmax) m->hmax = m->qH[0][i * NU + i];
+    }
 }
 
 /* QP q (0: limit-free, 1: with the soft limits) with active rows, from the factor
@@ -363,8 +373,10 @@ static void inverse_factor(softctl_mpc *m) {
    its U-part times R^-1. DAQP's own set-up would factorise H again, invert the factor
    and multiply every general row by the inverse (update_R, finish_Rinv, update_M). The
    same rows, primal tolerance and warm start (the multipliers of problem q, whose rows
-   are these in the same order); returns 1 with the solution in m->qx[q], 0 if DAQP did
-   not solve it (the caller then lets DAQP solve problem q). */
+   are these in the same order), and the condition test DAQP's set-up applies once it has
+   inverted the factor (daqp_finish_Rinv: where it would regularise the Hessian or refine
+   the solution, DAQP's own set-up solves). Returns 1 with the solution in m->qx[q], 0 if
+   the test fails or DAQP did not solve it (the caller then lets DAQP solve problem q). */
 static int ldp_solve(softctl_mpc *m, int q, int *exitflag, int *iters) {
     const int n = q ? SOFTCTL_NZS : NU, ns = n - NU, mm = m->ldp[q].m;
     const softctl_real *bu = m->qbu[q], *bl = m->qbl[q], *z = m->zmin, *X = m->rinv;
@@ -373,10 +385,19 @@ static int ldp_solve(softctl_mpc *m, int q, int *exitflag, int *iters) {
     softctl_real zs[NSD + 1], is[NSD + 1];   /* the slacks' minimiser and 1/sqrt(h_s) */
     DAQPResult res;
     int i, k, r, s;
+    softctl_real hinv = 0, hm = 0;
     if (!m->rinv_done) {
         inverse_factor(m);
         m->rinv_done = 1;
     }
+    hinv = m->hinv_max;
+    hm = m->hmax;
+    for (s = 0; s < ns; s++) {   /* the slacks' diagonal block: (H^-1)_ss = 1 / h_s */
+        const softctl_real h = m->qH[1][(NU + s) * n + NU + s];
+        if (1 / h > hinv) hinv = 1 / h;
+        if (h > hm) hm = h;
+    }
+    if (!(n * EPS_MACH * hinv * hm <= DAQP_HESSIAN_COND_EPS) || !(hinv * hm <= DAQP_REFINE_COND)) return 0;
     for (i = 0; i < NU; i++) {   /* knot bounds: rows of R^-1 */
         softctl_real *restrict ai = &A[i * n];
         const softctl_real *restrict xi = &X[i * NU];

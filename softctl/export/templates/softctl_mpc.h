@@ -97,6 +97,7 @@ typedef struct {
     softctl_real zmin[SOFTCTL_NU];              /* the limit-free QP's unconstrained minimiser */
     softctl_real rinv[SOFTCTL_NU * SOFTCTL_NU];  /* R^-1 by rows, when a step needs it */
     int factored, rinv_done;                     /* this step: chol/zmin valid, rinv formed */
+    softctl_real hinv_max, hmax;                 /* max (H^-1)_ii and max H_ii, with rinv */
     /* the two QPs as DAQP's least-distance problems in u = R (z - z_min) (see ldp_solve),
        rows in the QPs' order, n = SOFTCTL_NU (0) or SOFTCTL_NZS (1) columns */
     softctl_real ldpA[2][SOFTCTL_M_SOFT * SOFTCTL_NZS];
