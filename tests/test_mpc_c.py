@@ -394,6 +394,45 @@ def test_library_is_built_for_this_processor_and_keyed_by_it(exported, tmp_path,
         build_library(exported, compiler=str(fake), cflags=("-O2", NATIVE))
 
 
+def test_tree_sources_compile_in_parallel_and_a_failure_stops_the_build(exported, tmp_path, monkeypatch):
+    import os
+
+    from softctl._codegen import find_compiler
+    from softctl.export.build import CompileError, build_library, load_library
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one core: the sources compile one after another")
+    monkeypatch.setenv("SOFTCTL_CACHE", str(tmp_path / "cache"))
+    cc = find_compiler()
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    # each compile says it started, and the first waits (at most 10 s) for a second to start:
+    # an overlap mark is written only by a compile that saw another running beside it
+    fake = tmp_path / "cc-rendezvous"
+    fake.write_text(f'#!/bin/sh\nd={marks}\ntouch "$d/start.$$"\ni=0\n'
+                    f'while [ $(ls "$d" | grep -c "^start") -lt 2 ] && [ $i -lt 200 ]; do sleep 0.05; i=$((i+1)); done\n'
+                    f'[ $(ls "$d" | grep -c "^start") -ge 2 ] && touch "$d/overlap.$$"\n'
+                    f'exec {cc} "$@"\n')
+    os.chmod(fake, 0o755)
+    lib = build_library(exported, compiler=str(fake), cflags=("-O0",))
+    load_library(lib)
+    starts = list(marks.glob("start.*"))
+    assert len(starts) == len(exported.sources) + 1          # every source, then the link
+    assert list(marks.glob("overlap.*")), "no two compiles ran at the same time"
+    # a compiler that fails on the model's code (the largest source, so compiled first):
+    # CompileError naming it, no library linked, and no compile starts after the failure
+    libs = sorted((tmp_path / "cache" / "c").glob("*.so"))
+    bad = tmp_path / "cc-no-model"
+    bad.write_text(f'#!/bin/sh\nfor a in "$@"; do case "$a" in *softctl_model.c) echo "model refused" >&2; exit 1;; esac; done\n'
+                   f'echo "$@" >> {tmp_path}/bad.log\nexec {cc} "$@"\n')
+    os.chmod(bad, 0o755)
+    with pytest.raises(CompileError, match="compiling softctl_model.c failed: model refused"):
+        build_library(exported, compiler=str(bad), cflags=("-O1",))
+    assert sorted((tmp_path / "cache" / "c").glob("*.so")) == libs
+    others = (tmp_path / "bad.log").read_text().splitlines() if (tmp_path / "bad.log").exists() else []
+    assert len(others) < len(exported.sources) - 1, others
+
+
 def test_cli_export_c(tmp_path):
     out = tmp_path / "ctree"
     r = subprocess.run([sys.executable, "-m", "softctl.cli.main", "export", "c", "extensa", "--horizon", "10",

@@ -4,7 +4,8 @@ The library is built with the system C compiler (:func:`softctl._codegen.find_co
 into softctl's compiled-code cache (:func:`softctl._codegen.cache_dir`), under a hash
 of every source and header of the tree, the compiler and the flags, so a given
 controller is compiled once. Object files of the vendored DAQP (the same for every
-model) are cached on their own, so a new model compiles only its own files.
+model) are cached on their own, so a new model compiles only its own files; the files
+to compile are compiled in parallel, one per core this process may use.
 
 Before a library from the cache is loaded it is checked as the cache's own code is:
 the cache directory (created 0700, no symlink), the library and its manifest belong to
@@ -108,6 +109,45 @@ def _compile(cc, flags, src: Path, includes, obj: Path) -> None:
         raise CompileError(f"compiling {src.name} failed: {r.stderr.strip()[:2000]}")
 
 
+def _compile_all(cc, flags, jobs, includes, objdir: Path) -> None:
+    """Compile each ``(source, object)`` of ``jobs`` into the object cache, as many at a time
+    as this process may use cores, the largest sources first (the model's generated code is
+    half of a tree's compile time). Each object is written under a temporary name and moved
+    into place whole. After a failure no further compile starts; the failure is raised
+    (:class:`CompileError`) once the compiles running have ended, and the objects that did
+    compile stay cached."""
+    if not jobs:
+        return
+    jobs = sorted(jobs, key=lambda j: j[0].stat().st_size, reverse=True)
+
+    def one(job):
+        src, obj = job
+        with tempfile.TemporaryDirectory(dir=objdir) as tmp:
+            t = Path(tmp) / "x.o"
+            _compile(cc, flags, src, includes, t)
+            os.replace(t, obj)
+
+    try:
+        workers = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):          # no affinity on macOS and Windows
+        workers = os.cpu_count() or 1
+    workers = max(1, min(workers, len(jobs)))
+    if workers == 1:
+        for job in jobs:
+            one(job)
+        return
+    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(one, job) for job in jobs]
+        wait(futures, return_when=FIRST_EXCEPTION)
+        for f in futures:
+            f.cancel()                    # not started yet: a failed build compiles no more
+    for f in futures:
+        if not f.cancelled() and f.exception() is not None:
+            raise f.exception()
+
+
 def build_library(tree, precision: str = "double", cflags=None, compiler: str | None = None) -> Path:
     """Compile ``tree`` (:class:`~softctl.export.c_tree.CTree`) into a checked shared library.
 
@@ -156,7 +196,7 @@ def _build(tree, cc, flags) -> Path:
     includes = [root / i for i in tree.include_dirs]
     headers_all = b"".join(p.read_bytes() for i in includes for p in sorted(i.glob("*.h")))
     headers_daqp = b"".join(p.read_bytes() for p in sorted((root / "daqp" / "include").glob("*.h")))
-    objs, lib_key = [], hashlib.sha256(tag)
+    objs, lib_key, missing = [], hashlib.sha256(tag), []
     for rel in tree.sources:
         src = root / rel
         hdr = headers_daqp if rel.startswith("daqp/") else headers_all
@@ -164,11 +204,9 @@ def _build(tree, cc, flags) -> Path:
         lib_key.update(key.encode())
         obj = objdir / f"{Path(rel).stem}_{key}.o"
         if not obj.exists():
-            with tempfile.TemporaryDirectory(dir=objdir) as tmp:
-                t = Path(tmp) / "x.o"
-                _compile(cc, flags, src, includes, t)
-                os.replace(t, obj)
+            missing.append((src, obj))
         objs.append(obj)
+    _compile_all(cc, flags, missing, includes, objdir)
     lib = cache / f"softctl_c_{lib_key.hexdigest()[:24]}.so"
     if not verified(lib, lib_key.hexdigest()):      # missing, or failing its checks: build it anew
         with tempfile.TemporaryDirectory(dir=cache) as tmp:
