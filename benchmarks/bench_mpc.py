@@ -484,7 +484,7 @@ def saturating_rows(arm, steps=150):
         x = a * x + (1 - a) * u1
     act = np.array(active)
     tp, tc = np.array(tp) * 1e6, np.array(tc) * 1e6
-    r = cc._c.routes()
+    r = cc.qp_routes()
     for name, t in (("Python dense (DAQP)", tp), ("C step (ctypes)", tc)):
         print(f"   rows active, {name:<19}: {act.sum()} of {steps} steps with active rows, median "
               f"{np.median(t[act]):7.1f} us (the others {np.median(t[~act]):6.1f} us), p99 of all "
@@ -566,7 +566,7 @@ def main(argv=None):
             print(f"   C backend not available: {e}")
         else:
             R["c"] = run("RTI knots, C step (ctypes)", *softctl_runner(cc), arm, traj, steps)
-            r = cc._c.routes()
+            r = cc.qp_routes()
             print(f"   C step's QP routes over the run: {r['minimiser']} by the unconstrained minimiser, "
                   f"{r['least_distance']} by DAQP on the least-distance form (rows active), {r['daqp']} by "
                   f"DAQP's own set-up; soft-limit QPs {r['soft_least_distance']} least-distance, "

@@ -19,6 +19,7 @@ from _c_alloc import ALLOC_COUNTER
 from softctl._codegen import find_compiler
 from softctl.control.mpc import MPCSettings, RTIController
 from softctl.control.trajectory import builtin
+from softctl.errors import ParameterError
 from softctl.interfaces import Estimate, Measurement
 from softctl.models import get_model
 
@@ -112,7 +113,7 @@ def test_c_step_matches_python_with_payload_sensors_and_soft_limits(arm):
     assert np.allclose(py.disturbance, cc.disturbance, atol=1e-9)
     assert np.linalg.norm(py.disturbance) > 1e-3          # the correction did something
     # the soft-limit QPs went the least-distance route, from the limit-free QP's factorisation
-    routes = cc._c.routes()
+    routes = cc.qp_routes()
     assert routes["soft_least_distance"] == sum(i[3] for i in info) and routes["soft_daqp"] == 0, routes
 
 
@@ -190,9 +191,11 @@ def test_c_unconstrained_shortcut_and_daqp_agree_with_python_across_active_rows(
         assert ic == (ip if act else 1)
     # the steps with active rows went the least-distance route (the minimiser's own
     # factorisation), none to DAQP's own set-up
-    routes = cc._c.routes()
+    routes = cc.qp_routes()
     assert routes["least_distance"] == sum(active) and routes["daqp"] == 0, routes
     assert routes["minimiser"] == len(active) - sum(active), routes
+    with pytest.raises(ParameterError, match="backend is 'python'"):
+        py.qp_routes()
 
 
 def test_single_precision_c_step_tracks_like_double(arm, figure8):
@@ -224,7 +227,7 @@ def test_pinned_channel_in_c_as_in_python():
     assert du.max() <= s.qp_tol * cc.pscale
     assert uc[-1, grip] == pytest.approx(hi[grip])          # ramped to the pin and held
     # a pin is a pair of equal bounds: DAQP holds it as an equality on the least-distance form
-    assert cc._c.routes()["least_distance"] == 40 and cc._c.routes()["daqp"] == 0
+    assert cc.qp_routes()["least_distance"] == 40 and cc.qp_routes()["daqp"] == 0
     assert np.all(np.abs(np.diff(uc[:, grip])) <= rate + 1e-6)
 
 

@@ -317,6 +317,17 @@ class RTIController(MPCBase):
         self.info["qp_solver"] = self.qp_solver
         return u
 
+    def qp_routes(self) -> dict:
+        """How the C step (``backend="c"``) solved its QPs since it was made, by route
+        (``softctl_mpc_routes``; :meth:`~softctl.control.mpc.c_backend.CStep.routes`):
+        ``minimiser``, ``least_distance``, ``daqp`` for the limit-free QP and
+        ``soft_least_distance``, ``soft_daqp`` for the QP with the soft limits.
+        :class:`ParameterError` on the Python backend, where DAQP's own set-up solves every QP."""
+        if self._c is None:
+            raise ParameterError(f"qp_routes() counts the C step's QP routes; this controller's "
+                                 f"backend is {self.backend!r} (use backend='c')")
+        return self._c.routes()
+
     def pin_channel(self, channel: int, value: float | None) -> None:
         super().pin_channel(channel, value)
         if self._c is not None:
