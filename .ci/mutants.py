@@ -71,7 +71,7 @@ T_FOLD = ("tests/test_foldable.py",)
 T_MDOF = ("tests/test_multidof.py",)
 T_EKF = ("tests/test_estimation.py",)
 T_OBS = ("tests/test_estimation_observability.py",)
-T_SAFE = ("tests/test_hw_safety.py", "tests/test_safety_vent_ramp.py")
+T_SAFE = ("tests/test_hw_safety.py", "tests/test_safety_vent_ramp.py", "tests/test_hw_reconnect.py")
 T_CMPC = ("tests/test_mpc_c.py",)
 
 
@@ -234,7 +234,7 @@ MUTANTS = (
       ("out = np.minimum(np.maximum(clamped, prev - step), prev + step)", "out = clamped.copy()")),
     m("S4", SAFE, "slew step twice the rate times the elapsed time",
       "tests/test_hw_safety.py::test_slew_limit_closed_form", T_SAFE,
-      ("step = self._rate * elapsed", "step = 2 * self._rate * elapsed")),
+      ("step = self._rate * min(elapsed, self._window)", "step = 2 * self._rate * min(elapsed, self._window)")),
     m("S5", SAFE, "limits applied before the slew only (limits excluding 0 Pa lost after a vent)",
       "tests/test_hw_safety.py::test_limits_excluding_zero_win_over_slew_after_vent", T_SAFE,
       ("out = np.minimum(np.maximum(out, lo), hi)", "out = out")),
@@ -252,6 +252,13 @@ MUTANTS = (
     m("S9", SAFE, "user limits replace the driver's (can widen them)",
       "tests/test_hw_safety.py::test_user_limits_only_narrow", T_SAFE,
       ("lo, hi = np.maximum(lo, ulo), np.minimum(hi, uhi)", "lo, hi = ulo, uhi")),
+    m("S10", SAFE, "time without a command saved up into one jump (no slew window)",
+      "tests/test_hw_safety.py::test_slew_window_time_without_a_command_is_not_saved_up_into_one_jump", T_SAFE,
+      ("step = self._rate * min(elapsed, self._window)", "step = self._rate * elapsed")),
+    m("S11", SAFE, "a driver's reconnection does not vent (the slew reference outlives a restarted device)",
+      "tests/test_hw_reconnect.py::test_layer_vents_on_a_changed_count_and_a_driver_without_one_is_unaffected",
+      T_SAFE, ("        if count == self._reconnects:\n            return False\n",
+               "        if True:\n            return False\n")),
     # --- generated C step (softctl/export/templates) -----------------------------------------
     m("C1", CMPC, "the C step's unconstrained minimiser is taken although it breaks a rate row",
       K_ROWS, T_CMPC,

@@ -74,9 +74,12 @@ command reaches real valves late: there a step whose compute time (or lateness)
 exceeds ``overrun_limit`` (default: the watchdog period) aborts the run with
 :class:`~softctl.errors.SafetyError` before its late command is sent. In simulated
 time nothing waits for the controller, so a slow step (the first IPOPT solve, a loaded
-machine) never aborts the run: it is counted (:attr:`RunResult.deadline_misses`,
+machine) is not a deadline abort: it is counted (:attr:`RunResult.deadline_misses`,
 the ``miss`` column), and :meth:`RunResult.summary` says when the controller could not
-keep up with real time (``keeps_real_time``).
+keep up with real time (``keeps_real_time``). The safety layer's watchdog still runs on
+the wall clock, on the simulated rig too (it is the same layer that guards hardware): a
+step longer than its period (``--safety watchdog``, default 1 s) vents and ends the run
+with :class:`~softctl.errors.SafetyError`.
 
 ``progress(done, total)``, if given, is called after every step (steps done, steps in
 all): a progress bar's hook (:class:`softctl.progress.Progress` throttles it).

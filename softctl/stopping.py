@@ -13,7 +13,10 @@ Three ways a request is handled, process-wide (signal handlers run in the main t
   is complete) and then stops; a second request raises at once (a driver call that hangs);
 * *never during a vent* (inside :func:`shielded`, which the plant uses while it vents and
   closes): requests are recorded and act when the vent is over, so no signal can cut a vent
-  short.
+  short. :func:`vent_guard` gives the same to code that never called :func:`install` (a
+  user's script around ``with SafeController(...)``): it routes the stop signals here for the
+  length of the vent and hands a request that came meanwhile to the script's own handler
+  once the vent is over.
 
 Exit status of a command stopped this way: 128 + the signal number (130 for SIGINT, 143 for
 SIGTERM, 129 for SIGHUP), the shell's convention.
@@ -148,3 +151,35 @@ def shielded():
     if ok and not _STATE.shielding and not _STATE.deferring and _STATE.pending is not None \
             and _STATE.installed:
         raise Interrupted(take_pending(), "during the vent (vented first)")
+
+
+@contextmanager
+def vent_guard():
+    """Within: no stop signal cuts the block short, whether or not :func:`install` ran.
+
+    Installed (the ``softctl`` command, the run loop): :func:`shielded`. Not installed, in
+    the main thread (a script with Python's default Ctrl-C handler, or its own): the stop
+    signals are routed here for the length of the block and restored after it; a request
+    recorded meanwhile is then raised again with :func:`signal.raise_signal`, so the
+    script's own handler acts on it (Python's default: ``KeyboardInterrupt``; SIGTERM's
+    default: the process ends), after the vent. In another thread: nothing to guard (only
+    the main thread receives signals).
+    """
+    if _STATE.installed or threading.current_thread() is not threading.main_thread():
+        with shielded():
+            yield
+        return
+    # a handler set outside Python (getsignal gives None) cannot be put back: left alone
+    previous = {s: h for s in STOP_SIGNALS if (h := signal.getsignal(s)) is not None}
+    for s in previous:
+        signal.signal(s, _handler)
+    _STATE.shielding += 1
+    try:
+        yield
+    finally:
+        _STATE.shielding -= 1
+        signum = take_pending() if not _STATE.shielding else None
+        for s, h in previous.items():
+            signal.signal(s, h)
+        if signum is not None:
+            signal.raise_signal(signum)

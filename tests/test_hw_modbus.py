@@ -274,9 +274,13 @@ def test_reconnects_after_a_brief_server_restart(terminal):
     restarts = []
     d._sleep = sleep_and_restart
     d.write([3e4, -3e4, 0.0])
-    assert t.words([0, 1, 2]) == [300, 0x10000 - 300, 0]  # it reached the restarted server
+    # it reached the restarted server, as 0 Pa: after a reconnect the terminal's state is unknown,
+    # so the write vents instead of sending the command (the safety layer then ramps up from 0)
+    assert t.holding and set(t.holding.values()) == {0} and t.words([0, 1, 2]) == [0, 0, 0]
     assert d.reconnects == 1 and d.last_fault is None and len(restarts) == 2
-    np.testing.assert_array_equal(d.read(), [3e4, -3e4, 0.0])
+    np.testing.assert_array_equal(d.read(), [0.0, 0.0, 0.0])
+    d.write([3e4, -3e4, 0.0])                               # the link holds: the command goes out
+    assert t.words([0, 1, 2]) == [300, 0x10000 - 300, 0] and d.reconnects == 1
     d.close()
 
 

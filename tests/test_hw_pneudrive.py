@@ -90,6 +90,7 @@ def test_rated_range_and_options():
     assert parse_segments("0-2") == (0, 1, 2)
     for kw, match in [({"p_max": "3.5e5"}, "rated range"), ({"p_min": "-2e5"}, "rated range"),
                       ({"segments": "9"}, "0..8"), ({"segments": "1,1"}, "twice"), ({"mode": 4}, "mode"),
+                      ({"segments": "3,1"}, "segments='3,1' is not in increasing order"),
                       ({"speed": 1}, "unknown option 'speed'"), ({"transport": object()}, "no open")]:
         with pytest.raises(ParameterError, match=match):
             PneuDrive(**{"transport": PneuDrivePeer(), **kw})

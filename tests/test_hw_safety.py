@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from softctl.errors import HardwareError, SafetyError, ShapeError, InputError, VentError
 from softctl.hardware import PressureController, SafeController, SafetyConfig
-from softctl.hardware.safety import SLEW_RATE_RANGE
+from softctl.hardware.safety import DEFAULT_SLEW_WINDOW, SLEW_RATE_RANGE
 
 FAST = SLEW_RATE_RANGE[1]     # the loosest slew limit there is (it cannot be switched off)
 
@@ -27,16 +27,19 @@ SETTINGS = dict(derandomize=True, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
-def make(n=4, lo=-50e3, hi=150e3, slew=1e6, watchdog=1.0, limits=None, **kw):
+def make(n=4, lo=-50e3, hi=150e3, slew=1e6, watchdog=1.0, limits=None, window=1.0, **kw):
+    """A layer on a recording driver with fake clocks. These tests step the clock by up to a
+    second at a time, so the slew window is at its widest (1 s) unless given: the rate is
+    what they test (the window's own tests give it)."""
     clock = FakeClock()
     wall = FakeClock()
     rec = RecordingController(n, lo, hi, clock=clock, **kw)
     safe = SafeController(rec, SafetyConfig(slew_rate=slew, watchdog=watchdog, thread=False,
-                                            limits=limits), wall_clock=wall, clock=clock)
+                                            limits=limits, slew_window=window), wall_clock=wall, clock=clock)
     return safe, rec, clock, wall
 
 
-def check_transport(rec: RecordingController, lo, hi, slew, eps=1e-6):
+def check_transport(rec: RecordingController, lo, hi, slew, eps=1e-6, window=1.0):
     """Independent check of everything the transport saw. Returns the number of writes.
 
     The slew reference after a vent is 0 Pa, or the nearest limit on a channel whose
@@ -57,7 +60,8 @@ def check_transport(rec: RecordingController, lo, hi, slew, eps=1e-6):
         assert np.all(v >= lo - eps) and np.all(v <= hi + eps), (v, lo, hi)
         assert prev is not None, "a write reached the transport before the open-vent"
         slew_arr = np.broadcast_to(np.asarray(slew, float), v.shape)
-        allowed = np.where(np.isinf(slew_arr), np.inf, np.where(np.isinf(slew_arr), 0, slew_arr) * (t - t_prev))
+        allowed = np.where(np.isinf(slew_arr), np.inf,
+                           np.where(np.isinf(slew_arr), 0, slew_arr) * min(t - t_prev, window))
         assert np.all(np.abs(v - prev) <= allowed + eps), (v, prev, allowed)
         prev, t_prev = v, t
     return writes
@@ -137,11 +141,85 @@ def test_limits_excluding_zero_win_over_slew_after_vent():
 def test_per_channel_slew_rate():
     clock = FakeClock()
     rec = RecordingController(2, clock=clock)
-    safe = SafeController(rec, SafetyConfig(slew_rate=(1e4, 1e5), thread=False), clock=clock,
+    safe = SafeController(rec, SafetyConfig(slew_rate=(1e4, 1e5), thread=False, slew_window=1.0), clock=clock,
                           wall_clock=FakeClock())
     safe.open()
     clock.advance(1.0)
     np.testing.assert_allclose(safe.write([1e6, 1e6]), [1e4, 1e5])
+
+
+def test_slew_window_time_without_a_command_is_not_saved_up_into_one_jump():
+    """Set-up time after the open-vent, and a slow step, count only up to the window (20 ms)."""
+    safe, rec, clock, _ = make(slew=2e6, window=DEFAULT_SLEW_WINDOW)
+    assert safe.slew_window == DEFAULT_SLEW_WINDOW == SafetyConfig().slew_window == 0.02
+    safe.open()
+    clock.advance(0.5)                                  # sensors, probes, a cold first solve
+    np.testing.assert_allclose(safe.write(np.full(4, 150e3)), 2e6 * 0.02)      # 40 kPa, not 150
+    clock.advance(0.01)                                 # a step inside the window: the full rate
+    np.testing.assert_allclose(safe.write(np.full(4, 150e3)), 40e3 + 2e6 * 0.01)
+    clock.advance(0.4)                                  # one slow step mid-run
+    np.testing.assert_allclose(safe.write(np.full(4, 150e3)), 60e3 + 40e3)
+    assert safe.slew_counts.tolist() == [3, 3, 3, 3]
+    check_transport(rec, *safe.limits, safe.slew_rate, window=DEFAULT_SLEW_WINDOW)
+
+
+def test_slew_window_setting_is_checked_and_named():
+    assert SafetyConfig.from_options({"slew_window": "0.1"}).slew_window == 0.1
+    for bad, msg in [(0.0, r"slew_window = 0 s is outside \[0.001, 1\] s"), (2.0, "slew_window = 2 s"),
+                     (math.nan, "slew_window = nan"), ("x", "slew_window = 'x' is not a number")]:
+        with pytest.raises(InputError, match=msg):
+            SafetyConfig(slew_window=bad)
+    with pytest.raises(InputError, match="safety option: could not convert"):
+        SafetyConfig.from_options({"slew_window": "fast"})
+
+
+def test_first_command_of_a_real_time_run_after_a_slow_first_step_ramps(tmp_path):
+    """A Protocol-only plug-in (no clock, no advance) on the wall clock: the controller's first
+    step takes 0.1 s, five 10 ms periods; the first set-point still moves by one window's
+    worth, not by 0.1 s of slew (which would be the whole 200 kPa)."""
+    from softctl.hardware.plant import HardwarePlant
+    from softctl.loop import run_loop
+
+    class Valves:                                        # exactly the documented Protocol
+        def __init__(self):
+            self.n_channels = 3
+            self.limits = (np.zeros(3), np.full(3, 200e3))
+            self.sent = []
+
+        def open(self):
+            pass
+
+        def close(self):
+            pass
+
+        def write(self, p):
+            self.sent.append(np.array(p, float))
+
+        def read(self):
+            return self.sent[-1].copy() if self.sent else np.zeros(3)
+
+        def vent(self):
+            self.sent.append(np.zeros(3))
+
+    class SlowFirst:
+        def __init__(self):
+            self.k = 0
+
+        def make_step(self, x):
+            self.k += 1
+            if self.k == 1:
+                time.sleep(0.1)
+            return np.full(3, 200e3)
+
+    drv = Valves()
+    plant = HardwarePlant(drv, rate=100.0, wait="sleep")
+    run_loop(plant, SlowFirst(), steps=4, log=tmp_path / "run.csv")
+    writes = [p for p in drv.sent if p.any()]
+    window = 2e6 * 0.02                                # default slew rate times the default window: 40 kPa
+    assert plant.safe.slew_rate[0] == 2e6 and plant.safe.slew_window == 0.02
+    assert writes and float(writes[0].max()) <= window + 1e-6
+    steps = np.diff(np.vstack([np.zeros(3)] + writes), axis=0)
+    assert float(np.abs(steps).max()) <= window + 1e-6
 
 
 @pytest.mark.parametrize("bad", [[np.nan, 0, 0, 0], [0, np.inf, 0, 0], [0, 0, -np.inf, 0]])

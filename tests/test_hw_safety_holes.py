@@ -22,11 +22,12 @@ from softctl.hardware.safety import (SLEW_RATE_RANGE, VENT_TRIES, WATCHDOG_RANGE
 from _hw_doubles import FakeClock, RecordingController
 
 
-def fake(n=3, slew=1e6, watchdog=1.0, **kw):
+def fake(n=3, slew=1e6, watchdog=1.0, window=1.0, **kw):
+    """Fake clocks that step by up to a second: the slew window at its widest (1 s), see make()."""
     clock, wall = FakeClock(), FakeClock()
     rec = RecordingController(n, clock=clock, **kw)
-    safe = SafeController(rec, SafetyConfig(slew_rate=slew, watchdog=watchdog, thread=False),
-                          wall_clock=wall, clock=clock)
+    safe = SafeController(rec, SafetyConfig(slew_rate=slew, watchdog=watchdog, thread=False,
+                                            slew_window=window), wall_clock=wall, clock=clock)
     return safe, rec, clock, wall
 
 

@@ -103,9 +103,12 @@ def test_register_map_is_the_sources():
     assert setpoint_register(0, (0,)) == 40004 and setpoint_register(1, (0,)) == 40005
     assert setpoint_register(0, (7,)) == 40001 + 2 + 21 + 1
     assert actual_register(1, (0,)) == 45397 and actual_register(3, (0, 5)) == 45392 + 3 + 15 + 2
-    assert parse_slots("0-2") == (0, 1, 2) and parse_slots("5,1") == (1, 5)
+    assert parse_slots("0-2") == (0, 1, 2) and parse_slots("1,5") == (1, 5)
     assert parse_slots(None) == tuple(range(8)) and parse_slots("all") == tuple(range(8))
-    for bad, match in [("8", "0..7"), ("1,1", "twice"), ("x", "give numbers 0..7"), ("1.5", "give numbers")]:
+    # channel 2k is the k-th slot listed: a list out of order would be re-sorted under the user's
+    # feet (channel 0 on slot 1 where "5,1" asks for slot 5), so it is refused
+    for bad, match in [("8", "0..7"), ("1,1", "twice"), ("x", "give numbers 0..7"), ("1.5", "give numbers"),
+                       ("5,1", r"slots='5,1' is not in increasing order.*\(1,5\).*channel_map=")]:
         with pytest.raises(ParameterError, match=match):
             parse_slots(bad)
 
@@ -354,6 +357,10 @@ def test_reconnects_after_a_brief_server_restart(vtem):
         calls.append(s)
 
     d._sleep = sleep_and_restart
+    d.write([30e3, -30e3])
+    # the write that reconnected sends 0 Pa, not the command: the terminal's state after the outage
+    # is unknown (the safety layer then ramps up from 0); the next write goes out as given
+    assert e.setpoints_mbar(0) == [0, 0] and d.reconnects == 1
     d.write([30e3, -30e3])
     assert e.setpoints_mbar(0) == [300, -300] and d.reconnects == 1
     d.close()

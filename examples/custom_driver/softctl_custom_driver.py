@@ -11,7 +11,10 @@ softctl wraps the driver in its safety layer, so ``write`` only ever receives fi
 values inside ``limits`` that change no faster than the slew limit, and only between
 ``open`` and ``close``; the driver itself converts units and talks to the device.
 Raise an exception (any; ``softctl.errors.HardwareError`` if softctl is installed)
-when the device does not answer: the run loop then vents and closes.
+when the device does not answer: the run loop then vents and closes. A driver that
+reconnects to its device inside a call instead counts it in an int attribute
+``reconnects`` (the safety layer then vents and ramps up again from 0 Pa, since the
+device may have restarted with other set-points); it never reconnects silently.
 
 Options are the keyword arguments of ``__init__``: ``--opt channels=4`` arrives as
 the int 4 because of the annotation.

@@ -77,7 +77,8 @@ def sensor_options(names: list[str], items: list[str] | None) -> list[tuple[str,
     return [(n, opts[n]) for n in names]
 
 
-SAFETY_HELP = ("safety option KEY=VALUE, repeatable: slew_rate (Pa/s, 1e3..1e8), watchdog (s, 0.01..10), "
+SAFETY_HELP = ("safety option KEY=VALUE, repeatable: slew_rate (Pa/s, 1e3..1e8), slew_window (s, 0.001..1: "
+               "the longest pause a command's slew allowance counts), watchdog (s, 0.01..10), "
                "p_min, p_max (Pa, may only narrow the driver's limits)")
 
 

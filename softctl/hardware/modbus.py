@@ -62,7 +62,11 @@ waiting the backoff and reconnecting. When the budget is spent, or the terminal
 answers with a Modbus exception (wrong address or unit: retrying cannot help), the
 driver tries once to vent (zeros to every set-point) and raises
 :class:`~softctl.errors.HardwareError`; the message says whether venting worked, and
-``last_fault`` holds the details.
+``last_fault`` holds the details. A link that comes back is no proof that the terminal
+kept its set-points (it may have restarted with its outputs at 0): a write that needed a
+reconnect sends 0 Pa to every channel instead of its command, the driver counts the
+reconnection in ``reconnects``, and the safety layer, seeing that count change, vents and
+ramps up again from 0 Pa (:mod:`softctl.hardware.safety`, "Links that come back").
 
 pymodbus is imported when the driver connects, not at module import. The client calls
 use the ``device_id=`` keyword of pymodbus >= 3.10 (before 3.10 it was ``slave=``, before
@@ -190,7 +194,8 @@ class ModbusController(VentOnExit):
     rated : (min, max) arrays (n_channels,), Pa: the device's rated range
     last_fault : :class:`ModbusFault` of the last failed operation, or None
     vent_attempts : how often the fail-safe path tried to vent
-    reconnects : successful reconnections after a failure
+    reconnects : successful reconnections after a failure (a write that reconnected sent 0 Pa
+        instead of its command; the safety layer then vents and ramps up from 0 Pa)
     side_vents : vents sent on a second connection while another call was in progress
     """
 
@@ -364,8 +369,9 @@ class ModbusController(VentOnExit):
             raise _Rejected(f"read returned {len(regs)} registers, expected {count}")
         return registers_to_pa(regs[::self.input_stride])
 
-    def _attempts(self, fn, connect, drop, abandon=None):
-        """Run ``fn(client)`` with the retry policy: (ok, result, attempts, last error)."""
+    def _attempts(self, fn, connect, drop, abandon=None, retry_fn=None):
+        """Run ``fn(client)`` with the retry policy: (ok, result, attempts, last error);
+        the retries run ``retry_fn`` instead when given."""
         from pymodbus.exceptions import ModbusException
 
         error = "not attempted"
@@ -377,7 +383,7 @@ class ModbusController(VentOnExit):
                     return False, None, attempts, f"{error}; abandoned: vented meanwhile"
             attempts += 1
             try:
-                return True, fn(connect()), attempts, ""
+                return True, (fn if not attempt or retry_fn is None else retry_fn)(connect()), attempts, ""
             except _Rejected as e:
                 return False, None, attempts, str(e)
             except (ModbusException, OSError) as e:
@@ -389,20 +395,25 @@ class ModbusController(VentOnExit):
         return False, None, attempts, error
 
     def _run(self, operation: str, fn, vent_on_failure: bool = True):
+        # a write that has to reconnect sends 0 Pa, not the command: the terminal may have
+        # restarted with its outputs at 0, and the old set-point in one request would be a
+        # jump; the safety layer sees `reconnects` change and ramps up again from 0 Pa
+        retry = (lambda c: self._do_write(c, [0] * self.n_channels)) if operation == "write" else None
         with self._lock:
             gen = self._vent_gen
             vented_meanwhile = lambda: self._vent_gen != gen  # noqa: E731
             ok, result, attempts, error = self._attempts(
                 fn, self._connect, self._drop,
-                abandon=vented_meanwhile if operation == "write" else None)
+                abandon=vented_meanwhile if operation == "write" else None, retry_fn=retry)
             if ok and operation == "write" and vented_meanwhile():
                 # the set-points may have landed after the vent on the second connection
                 ok, error = False, "a vent ran on a second connection while this write was in flight"
             if ok:
                 if attempts > 1:
                     self.reconnects += 1
-                    _log.info("%s %s:%s: %s succeeded after reconnecting (%d attempts)", self.NAME,
-                              self.host, self.port, operation, attempts)
+                    _log.info("%s %s:%s: %s succeeded after reconnecting (%d attempts)%s", self.NAME,
+                              self.host, self.port, operation, attempts,
+                              "; sent 0 Pa, not the command" if retry is not None else "")
                 return result
             self._fail(operation, attempts, error, vent_on_failure)
 

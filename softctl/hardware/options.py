@@ -113,9 +113,12 @@ def rated_limits(driver: str, n: int, rated, p_min=None, p_max=None) -> tuple[np
 
 def index_list(driver: str, name: str, value, n: int) -> tuple[int, ...]:
     """Device addresses (slots, segments) numbered ``0 .. n-1`` as the vendor numbers them:
-    ``"0,1,2"``, a range ``"0-2"``, an int or a sequence -> sorted tuple without repeats.
+    ``"0,1,2"``, a range ``"0-2"``, an int or a sequence -> tuple, increasing, without repeats.
 
-    Raises :class:`ParameterError` naming the option, the value and the allowed range.
+    Raises :class:`ParameterError` naming the option, the value and the allowed range. A list
+    out of increasing order is refused, not sorted: a driver's channels follow its addresses in
+    increasing order, and a user who lists ``2,0`` expects channel 0 on address 2; the order of
+    channels to bellows is the channel map's (``--opt channel_map=...``, a ``[wiring]`` table).
     """
     items = []
     parts = value.split(",") if isinstance(value, str) else np.atleast_1d(value).tolist()
@@ -138,4 +141,8 @@ def index_list(driver: str, name: str, value, n: int) -> tuple[int, ...]:
                              + (f", got {bad[0]}" if bad else ""))
     if len(set(items)) != len(items):
         raise ParameterError(f"{driver}: option {name}={value!r} names a number twice")
-    return tuple(sorted(items))
+    if items != sorted(items):
+        raise ParameterError(f"{driver}: option {name}={value!r} is not in increasing order; the channels "
+                             f"follow the {name} in increasing order ({','.join(map(str, sorted(items)))}): "
+                             "list them so, and give the order of the bellows with a channel map (channel_map=...)")
+    return tuple(items)

@@ -397,22 +397,28 @@ class HardwarePlant:
 
     def close(self, failing: bool = False) -> None:
         """Vent (retried, :data:`VENT_PAUSES`) and close the controller, then close the sensors
-        (always all of them). No stop signal interrupts this (:func:`softctl.stopping.shielded`).
+        (always all of them). No stop signal interrupts this (:func:`softctl.stopping.vent_guard`).
 
-        When every vent failed, :attr:`vent_failure` says so and :class:`VentFailed` is raised,
+        When every vent failed (the retries and the safety layer's vent on close),
+        :attr:`vent_failure` says so and :class:`VentFailed` is raised,
         also when ``failing`` (an exception already on its way: the vent failure is the worse news;
         the first exception is its ``__context__``). A failure to close after a good vent raises
         :class:`~softctl.errors.HardwareError` only when not ``failing``.
         """
-        from ..stopping import shielded
+        from ..stopping import vent_guard
 
-        with shielded():
+        with vent_guard():
+            was_open = self.safe.is_open
             vent_error = self._vent_retrying()
             close_error = None
             try:
                 self.safe.close()          # vents once more, then closes the driver (always)
             except BaseException as e:  # noqa: BLE001 - reported below
                 close_error = e
+            if vent_error is not None and close_error is None and was_open:
+                # the close's own vent went through (it raises VentError otherwise): vented after all
+                _log.info("vented on close after %d failed vent attempts", self.vent_attempts)
+                vent_error, self.vent_failure = None, None
             errors = []
             while self._opened_sensors:
                 s = self._opened_sensors.pop()

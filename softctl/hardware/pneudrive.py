@@ -63,7 +63,7 @@ Rated range
 
 Channels: the used segments (``segments``, the firmware's numbering 0..8, "segNum(0-8)
 and bellowNum(0-5)" in ``SoftArm.cpp``), 6 bellows each: channel ``6 k + b`` is bellows
-``b`` of the k-th segment listed.
+``b`` of the k-th segment listed (in increasing order: a list out of order is refused).
 
 Options (strings from ``--opt`` are converted):
 

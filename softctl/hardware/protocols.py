@@ -78,7 +78,8 @@ class SimulatedTime(Protocol):
 class VentOnExit:
     """Mixin: a driver usable as ``with driver: ...`` that opens, then vents and closes.
 
-    On exit (normal, exception or Ctrl-C) it vents and always closes. A vent that
+    On exit (normal, exception or Ctrl-C) it vents and always closes; a stop signal that
+    arrives meanwhile acts after the close (:func:`softctl.stopping.vent_guard`). A vent that
     fails while an exception is already propagating does not hide that exception;
     on a normal exit it is raised. Drivers override :meth:`_can_vent` when venting
     needs a live link (e.g. the port never opened).
@@ -90,15 +91,17 @@ class VentOnExit:
 
     def __exit__(self, exc_type, exc, tb):
         from ..errors import HardwareError
+        from ..stopping import vent_guard
 
-        try:
-            if self._can_vent():
-                self.vent()
-        except HardwareError:
-            if exc_type is None:
-                raise
-        finally:
-            self.close()
+        with vent_guard():           # a stop signal acts once the vent and the close are done
+            try:
+                if self._can_vent():
+                    self.vent()
+            except HardwareError:
+                if exc_type is None:
+                    raise
+            finally:
+                self.close()
         return False
 
     def _can_vent(self) -> bool:

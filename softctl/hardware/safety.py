@@ -19,14 +19,28 @@ Guarantees, for every value that reaches the driver's ``write``:
   clamped channel is counted in :attr:`SafeController.clamp_counts`. The limits are
   fixed at construction: :attr:`SafeController.limits` hands out read-only copies and
   cannot be rebound, nor can the slew rate, the watchdog period or the configuration;
-* it differs from the previous value sent by at most ``slew_rate * elapsed``
-  (Pa/s times seconds of the controller's time base) on every channel; venting
+* it differs from the previous value sent by at most
+  ``slew_rate * min(elapsed, slew_window)`` (Pa/s times seconds of the controller's time
+  base since the previous command or vent, at most :data:`DEFAULT_SLEW_WINDOW` = 20 ms by
+  default, the period of the slowest run loop) on every channel: time without a command
+  (setting up before the first one, a slow step) is not saved up into one jump; venting
   is the one allowed jump (to 0 Pa gauge), and the slew limit then ramps up from 0,
   every vent included (the watchdog's, one made while a driver call blocked, the
   vent at ``open``); on a channel whose limits exclude 0 Pa, the limits win: the
   first command after a vent jumps to the nearest limit and ramps from there;
 * it is sent only between :meth:`~SafeController.open` and
   :meth:`~SafeController.close` (otherwise :class:`~softctl.errors.SafetyError`).
+
+Links that come back: a driver that re-establishes a lost link by itself (the Modbus
+drivers reconnect within a call) may find a device that restarted with other set-points
+than the last one sent (a power blip, a re-plugged cable, a fieldbus fail-safe that zeroed
+its outputs), so the layer's slew reference would be wrong. Such a driver counts its
+reconnections in an integer attribute ``reconnects`` (documented-optional: a driver that
+never reconnects by itself has none). When a call changes that count, the layer vents at
+once (reason ``"reconnect"``, counted in :attr:`SafeController.reconnect_vents`) and the next
+command ramps up from 0 Pa, as after any vent; a ``write`` that changed it returns 0 Pa.
+A driver that reconnects without counting it is outside this guarantee: it must raise
+instead.
 
 Settings have finite ranges (:data:`SLEW_RATE_RANGE`, :data:`WATCHDOG_RANGE`): no
 setting switches a check off. ``thread=False`` (no watchdog thread: the watchdog is
@@ -127,6 +141,12 @@ DEFAULT_SLEW_RATE = 2e6
 #: allowed slew rates, Pa/s: from 1 kPa/s (a 100 kPa move takes 100 s) to 100 kPa/ms, about the
 #: fastest set-point change a proportional pneumatic valve can follow; never off
 SLEW_RATE_RANGE = (1e3, 1e8)
+#: longest time a command's slew allowance counts, s: 20 ms, the period of the run loop's slowest
+#: rate (50 Hz), so a loop at its rate is never held back by it, while set-up time before the first
+#: command or a slow step cannot be saved up into one jump (at 2 MPa/s: at most 40 kPa per command)
+DEFAULT_SLEW_WINDOW = 0.02
+#: allowed slew windows, s: 1 ms (a 1 kHz loop) to 1 s
+SLEW_WINDOW_RANGE = (1e-3, 1.0)
 #: default watchdog period, s of wall time
 DEFAULT_WATCHDOG = 1.0
 #: allowed watchdog periods, s: from 10 ms (a loop at 100 Hz or faster) to 10 s
@@ -171,6 +191,11 @@ class SafetyConfig:
         scalars; they can only narrow the driver's own limits, never widen them
     slew_rate : largest rate of change of a command, Pa/s, scalar or one per channel,
         each within :data:`SLEW_RATE_RANGE` (1e3 .. 1e8 Pa/s)
+    slew_window : longest time since the previous command (or vent) that a command's slew
+        allowance counts, s, within :data:`SLEW_WINDOW_RANGE` (1 ms .. 1 s): a command moves
+        each channel by at most ``slew_rate * min(elapsed, slew_window)``. Default 20 ms, the
+        period of the run loop's slowest rate; a script that commands less often than that
+        ramps more slowly than ``slew_rate`` unless it raises the window
     watchdog : s of wall time after the last command within which the layer has vented
         (it trips ``min(watchdog / 8, 50 ms)`` earlier), within :data:`WATCHDOG_RANGE` (0.01 .. 10 s)
     thread : run the watchdog thread; False (checked only on calls and
@@ -184,6 +209,7 @@ class SafetyConfig:
     limits: tuple | None = None
     slew_rate: float | tuple = DEFAULT_SLEW_RATE
     watchdog: float = DEFAULT_WATCHDOG
+    slew_window: float = DEFAULT_SLEW_WINDOW
     thread: bool = True
     only_narrow: bool = False
 
@@ -194,6 +220,8 @@ class SafetyConfig:
         checked = tuple(_in_range(r, "slew_rate", "Pa/s", SLEW_RATE_RANGE) for r in rates)
         object.__setattr__(self, "slew_rate", checked[0] if np.ndim(self.slew_rate) == 0 else checked)
         object.__setattr__(self, "watchdog", _in_range(self.watchdog, "watchdog", "s", WATCHDOG_RANGE))
+        object.__setattr__(self, "slew_window",
+                           _in_range(self.slew_window, "slew_window", "s", SLEW_WINDOW_RANGE))
         if not isinstance(self.thread, (bool, np.bool_)):
             raise InputError(f"thread = {self.thread!r} must be True or False")
         object.__setattr__(self, "thread", bool(self.thread))
@@ -202,7 +230,8 @@ class SafetyConfig:
 
     @classmethod
     def from_options(cls, options: dict[str, str]) -> "SafetyConfig":
-        """From CLI-style strings: ``slew_rate`` (Pa/s), ``watchdog`` (s), ``p_min``, ``p_max`` (Pa), ``thread``."""
+        """From CLI-style strings: ``slew_rate`` (Pa/s), ``slew_window`` (s), ``watchdog`` (s),
+        ``p_min``, ``p_max`` (Pa), ``thread``."""
         opts = dict(options)
         kw: dict[str, Any] = {}
         try:
@@ -210,6 +239,8 @@ class SafetyConfig:
                 kw["slew_rate"] = float(opts.pop("slew_rate"))
             if "watchdog" in opts:
                 kw["watchdog"] = float(opts.pop("watchdog"))
+            if "slew_window" in opts:
+                kw["slew_window"] = float(opts.pop("slew_window"))
             if "p_min" in opts or "p_max" in opts:
                 kw["limits"] = (float(opts.pop("p_min", "-inf")), float(opts.pop("p_max", "inf")))
         except ValueError as e:
@@ -221,7 +252,7 @@ class SafetyConfig:
             kw["thread"] = v in ("1", "true", "yes", "on")
         if opts:
             raise InputError(f"unknown safety option {sorted(opts)[0]!r}; known: "
-                             "slew_rate, watchdog, p_min, p_max, thread")
+                             "slew_rate, slew_window, watchdog, p_min, p_max, thread")
         return cls(**kw)
 
 
@@ -309,6 +340,7 @@ class SafeController:
     watchdog_trips : number of times the watchdog vented
     emergency_vents : watchdog vents made while a driver call was blocking (see the module docstring)
     revents : vents repeated because a command was in flight during an emergency vent
+    reconnect_vents : vents made because the driver reconnected during a call (``reconnects``)
     vents : successful vents
     vent_failures : list of :class:`VentFailure` (the latest 100)
     last_trip : :class:`TripRecord` of the last latched fault, or None
@@ -317,7 +349,8 @@ class SafeController:
     last_clamped, last_slewed : channels changed by the last command (counts)
     """
 
-    _SEALED = frozenset({"_inner", "_config", "_n", "_lo", "_hi", "_rate", "_watchdog", "_grace", "_trip_after",
+    _SEALED = frozenset({"_inner", "_config", "_n", "_lo", "_hi", "_rate", "_window", "_watchdog", "_grace",
+                         "_trip_after",
                          "_clock", "_wall", "_lock", "_check_clock_rate"})
 
     def __init__(self, inner, config: SafetyConfig | None = None,
@@ -353,6 +386,7 @@ class SafeController:
                                  f"[{lo[c]:.6g}, {hi[c]:.6g}] Pa")
         self._lo, self._hi = _frozen(lo), _frozen(hi)
         self._rate = _frozen(_channel_array(self._config.slew_rate, n, "slew_rate"))
+        self._window = float(self._config.slew_window)
         self._watchdog = float(self._config.watchdog)
         # the time a driver call holding the lock gets before the layer vents without it; the
         # watchdog trips that much before its period ends, so that the vent is within the period
@@ -396,6 +430,8 @@ class SafeController:
         self.watchdog_trips = 0
         self.emergency_vents = 0
         self.revents = 0
+        self.reconnect_vents = 0
+        self._reconnects = self._reconnect_count()
         self.vents = 0
         self.vent_failures: deque[VentFailure] = deque(maxlen=100)
         self.last_trip: TripRecord | None = None
@@ -425,6 +461,25 @@ class SafeController:
             raise HardwareError(f"controller {type(inner).__name__}: limits of channel {c + 1} "
                                 f"[{lo[c]}, {hi[c]}] Pa must be finite with min <= max")
         return lo, hi
+
+    def _reconnect_count(self) -> int | None:
+        """The driver's ``reconnects`` count, or None when it keeps none (documented-optional)."""
+        v = getattr(self._inner, "reconnects", None)
+        return int(v) if isinstance(v, (int, np.integer)) and not isinstance(v, bool) else None
+
+    def _reconnected_locked(self) -> bool:
+        """After a driver call: vent when the call reconnected (the device's set-point is unknown)."""
+        if self._reconnects is None:
+            return False
+        count = self._reconnect_count()
+        if count == self._reconnects:
+            return False
+        self._reconnects = count
+        self.reconnect_vents += 1
+        _log.info("safety layer: controller %s reconnected (reconnects = %s): venting, the next command "
+                  "ramps up from 0 Pa", type(self._inner).__name__, count)
+        self._vent("reconnect")
+        return True
 
     @staticmethod
     def _read_clock(clock, name: str) -> float:
@@ -460,6 +515,11 @@ class SafeController:
     def slew_rate(self) -> np.ndarray:
         """(n,) slew-rate limit, Pa/s (a read-only copy)."""
         return _frozen(self._rate)
+
+    @property
+    def slew_window(self) -> float:
+        """Longest time since the previous command that a command's slew allowance counts, s."""
+        return self._window
 
     @property
     def watchdog(self) -> float:
@@ -582,7 +642,8 @@ class SafeController:
             clamped = np.minimum(np.maximum(cmd, lo), hi)
             nclamp = clamped != cmd
             elapsed, now = self._elapsed_locked()
-            step = self._rate * elapsed
+            # time without a command counts up to the window only: never one jump after a pause
+            step = self._rate * min(elapsed, self._window)
             prev = self._ref
             out = np.minimum(np.maximum(clamped, prev - step), prev + step)
             # limits before slew: after a vent a channel whose limits exclude 0 Pa jumps to them
@@ -609,6 +670,8 @@ class SafeController:
                               commands=self.commands + 1)
             if arming:                     # the thread sleeps while disarmed: give it the deadline
                 self._wake.set()
+            if self._reconnects is not None and self._reconnected_locked():
+                return self._ref.copy()    # vented: the set-point now is 0 Pa
             return out.copy()
 
     def _checked_command(self, pressures) -> np.ndarray:
@@ -663,6 +726,8 @@ class SafeController:
                 raise SafetyError("read refused: the controller is not open")
             self._check_watchdog_locked()
             raw = self._inner.read()
+            if self._reconnects is not None:
+                self._reconnected_locked()
         try:
             p = np.asarray(raw, dtype=float)
         except (TypeError, ValueError):
@@ -830,6 +895,7 @@ class SafeController:
                 continue
             self.vents += 1
             self._vent_pending = None
+            self._reconnects = self._reconnect_count()   # the vent's own reconnects need no second vent
             return
         failure = VentFailure(self._wall(), reason, VENT_TRIES, f"{type(err).__name__}: {err}")
         self.vent_failures.append(failure)
@@ -862,35 +928,42 @@ class SafeController:
         """JSON-ready counters of the layer."""
         return {"clamps": int(self.clamp_counts.sum()), "slew_limited": int(self.slew_counts.sum()),
                 "rejected": self.rejected, "watchdog_trips": self.watchdog_trips,
-                "emergency_vents": self.emergency_vents, "revents": self.revents, "vents": self.vents,
+                "emergency_vents": self.emergency_vents, "revents": self.revents,
+                "reconnect_vents": self.reconnect_vents, "vents": self.vents,
                 "vent_failures": len(self.vent_failures)}
 
 
 def shutdown(ctrl: SafeController, failing: bool | BaseException) -> None:
-    """Vent and close ``ctrl``; survives one Ctrl-C during the vent and always closes.
+    """Vent and close ``ctrl``; no stop signal cuts the vent short, and it always closes.
 
+    A stop signal (Ctrl-C, SIGTERM, SIGHUP) that arrives while it vents and closes acts
+    once both are done (:func:`softctl.stopping.vent_guard`, also in a script that never
+    installed softctl's handlers).
     ``failing``: an exception is already propagating (True, or the exception itself).
     A vent that did not complete is raised as :class:`~softctl.errors.VentError` in
     every case (the propagating exception, named in its message when given, becomes
     its context); a failure to close is raised only when nothing else is.
     """
+    from ..stopping import vent_guard
+
     if failing is True:              # called in an except/finally block or __exit__: name it
         failing = sys.exc_info()[1] or True
     vent_error: BaseException | None = None
-    for _ in range(2):               # a second Ctrl-C while venting: try once more
-        try:
-            ctrl.vent("shutdown")
-            vent_error = None
-            break
-        except BaseException as e:  # noqa: BLE001 - reported below, after closing
-            vent_error = e
-            if not isinstance(e, KeyboardInterrupt):
-                break
     close_error = None
-    try:
-        ctrl._close(vent=vent_error is None)
-    except Exception as e:  # noqa: BLE001
-        close_error = e
+    with vent_guard():
+        for _ in range(2):           # a KeyboardInterrupt raised inside the driver: try once more
+            try:
+                ctrl.vent("shutdown")
+                vent_error = None
+                break
+            except BaseException as e:  # noqa: BLE001 - reported below, after closing
+                vent_error = e
+                if not isinstance(e, KeyboardInterrupt):
+                    break
+        try:
+            ctrl._close(vent=vent_error is None)
+        except Exception as e:  # noqa: BLE001
+            close_error = e
     if vent_error is not None:
         cause = (f"; stopping because of {type(failing).__name__}: {failing}"
                  if isinstance(failing, BaseException) else "")

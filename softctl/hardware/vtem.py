@@ -3,7 +3,7 @@
 The terminal has 8 valve slots (Festo numbers them 0..7) of 2 proportional valves each:
 16 pressure channels. The slots in use are an option (``slots``), so a six-bellows
 ExtenSA runs on three slots; channel ``2 k`` is set-point 1 and channel ``2 k + 1``
-set-point 2 of the k-th slot listed. Channel maps (model input -> driver channel) are
+set-point 2 of the k-th slot listed (in increasing order: a list out of order is refused). Channel maps (model input -> driver channel) are
 the plant's business (:mod:`softctl.hardware.plant`); this driver exposes the device's
 channels as they are.
 
