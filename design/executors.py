@@ -7,7 +7,8 @@ return the results in task order, so a study gives the same rows wherever it run
   processes (``spawn`` start method: CasADi and IPOPT state is never forked); in
   the calling process when there is one worker or one task.
 * ``dask``: a :class:`distributed.Client` connected to ``scheduler`` (e.g.
-  ``tcp://10.0.0.5:8786``), or, without an address, to a throw-away
+  ``tcp://10.0.0.5:8786``; a malformed address is refused before anything runs, see
+  :func:`check_scheduler_address`), or, without an address, to a throw-away
   :class:`distributed.LocalCluster` of ``workers`` single-threaded worker processes
   on 127.0.0.1 with the dashboard off. Needs the optional extra ``softctl[dask]``.
 
@@ -25,6 +26,54 @@ from softctl.errors import InputError
 EXECUTORS = ("local", "dask")
 
 
+#: schemes of a Dask scheduler address one can connect to from another process (all HOST:PORT)
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+SCHEDULER_FORM = "tcp://HOST:PORT (e.g. tcp://127.0.0.1:8786)"
+
+
+def check_scheduler_address(address) -> str:
+    """``address`` if it is a well-formed Dask scheduler address, else :class:`InputError`.
+
+    The form is Dask's: ``[SCHEME://]HOST:PORT`` with a scheme of
+    :data:`SCHEDULER_SCHEMES` (default ``tcp``), an IPv6 host in brackets
+    (``tcp://[::1]:8786``) and a port in 1..65535. Only the text is checked; nothing is
+    resolved or connected to (an unreachable scheduler is reported when connecting). The
+    error names the address, what is wrong with it and the expected form.
+    """
+    def bad(why: str):
+        return InputError(f"--scheduler {address!r} is not a Dask scheduler address ({why}); "
+                          f"expected {SCHEDULER_FORM}")
+
+    if not isinstance(address, str) or not address.strip():
+        raise bad("empty" if isinstance(address, str) else f"a {type(address).__name__}, not text")
+    text = address.strip()
+    if any(c.isspace() for c in text):
+        raise bad("it contains white space")
+    scheme, sep, loc = text.partition("://")
+    if not sep:
+        scheme, loc = "tcp", text
+    if scheme.lower() not in SCHEDULER_SCHEMES:
+        raise bad(f"unknown scheme {scheme!r}; allowed: {', '.join(SCHEDULER_SCHEMES)}")
+    if loc.startswith("["):                     # IPv6: [ADDR]:PORT
+        host, sep, tail = loc[1:].partition("]")
+        if not sep:
+            raise bad("no ']' after the IPv6 host")
+        if not tail.startswith(":"):
+            raise bad("missing :PORT")
+        port = tail[1:]
+    else:
+        host, sep, port = loc.rpartition(":")
+        if not sep:
+            raise bad("missing :PORT")
+        if ":" in host:
+            raise bad("an IPv6 host must be in brackets, e.g. tcp://[::1]:8786")
+    if not host or "/" in host:
+        raise bad("missing HOST" if not host else f"host {host!r} is not a host name or IP address")
+    if not (port.isascii() and port.isdigit()) or not 1 <= int(port) <= 65535:
+        raise bad(f"port {port!r} is not a number in 1..65535")
+    return address
+
+
 def _check(executor, workers, scheduler):
     if executor not in EXECUTORS:
         raise InputError(f"executor = {executor!r}; allowed: {', '.join(EXECUTORS)}")
@@ -32,6 +81,8 @@ def _check(executor, workers, scheduler):
         raise InputError(f"workers = {workers!r} must be an integer >= 1")
     if scheduler is not None and executor != "dask":
         raise InputError("--scheduler needs --executor dask")
+    if scheduler is not None:
+        check_scheduler_address(scheduler)
 
 
 class TaskRunner:

@@ -44,6 +44,10 @@ class UnreachableError(InputError):
     """A target lies outside what the arm can reach."""
 
 
+class NumericalError(InputError):
+    """The given values drive a model out of its numerical range: its result is not finite."""
+
+
 class HardwareError(SoftctlError, RuntimeError):
     """Communication with a pressure controller or sensor failed."""
 

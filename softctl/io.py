@@ -40,10 +40,7 @@ def read_numeric_csv(path, n_cols: int | None = None, required: list[str] | None
         naming file, line (1-based) and column (1-based) of the first bad cell.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise FileFormatError(f"cannot read {path}: {e.strerror}") from None
+    text = read_text(path)
     rows = [(i + 1, r) for i, r in enumerate(csv.reader(text.splitlines())) if any(c.strip() for c in r)]
     if not rows:
         raise FileFormatError(f"{path}: no data rows")
@@ -85,18 +82,30 @@ def read_numeric_csv(path, n_cols: int | None = None, required: list[str] | None
     return data, header
 
 
+def read_text(path) -> str:
+    """A text file's contents (UTF-8); a file that cannot be read, or is not UTF-8 text (a binary
+    file, a spreadsheet export in Latin-1), is :class:`FileFormatError` naming it."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise FileFormatError(f"cannot read {path}: {e.strerror}") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data.count(b"\n", 0, e.start) + 1
+        raise FileFormatError(f"{path} line {line}: not UTF-8 text (byte 0x{data[e.start]:02x}); "
+                              "save it as UTF-8") from None
+
+
 def read_toml(path) -> dict:
     """Parse a TOML file; errors become :class:`FileFormatError` with the file name."""
     import tomllib
 
-    path = Path(path)
     try:
-        with path.open("rb") as f:
-            return tomllib.load(f)
-    except OSError as e:
-        raise FileFormatError(f"cannot read {path}: {e.strerror}") from None
+        return tomllib.loads(read_text(path))
     except tomllib.TOMLDecodeError as e:
-        raise FileFormatError(f"{path}: invalid TOML: {e}") from None
+        raise FileFormatError(f"{Path(path)}: invalid TOML: {e}") from None
 
 
 def check_output_path(out, inputs=(), force: bool = False, what: str = "--out",
@@ -156,6 +165,16 @@ def check_output_path(out, inputs=(), force: bool = False, what: str = "--out",
         raise InputError(f"{what} {out}: folder {folder} is not writable")
     if p.exists() and not os.access(p, os.W_OK):
         raise InputError(f"{what} {out} is not writable")
+    # os.access answers "yes" for root and knows nothing of read-only mounts or /proc: create
+    # (and remove) a file there, so that a run is never lost to an output it cannot write
+    import tempfile
+
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".softctl-probe-")
+    except OSError as e:
+        raise InputError(f"{what} {out}: folder {folder} is not writable ({e.strerror})") from None
+    os.close(fd)
+    os.unlink(probe)
     return p
 
 

@@ -162,9 +162,41 @@ def _default(o: Any):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+def _first_non_finite(obj, where: str = "") -> str | None:
+    """The key path (``tip[2]``) of the first NaN/inf float in a JSON-ready object, or None."""
+    if isinstance(obj, (float, np.floating)):
+        return None if math.isfinite(float(obj)) else where or "the result"
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind in "fc" and not np.all(np.isfinite(obj)):
+            bad = np.argwhere(~np.isfinite(obj))[0]
+            return f"{where}[{']['.join(map(str, bad))}]"
+        return None if obj.dtype != object else _first_non_finite(obj.tolist(), where)
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            found = _first_non_finite(v, f"{where}.{k}" if where else str(k))
+            if found:
+                return found
+    elif isinstance(obj, (list, tuple)):
+        for i, v in enumerate(obj):
+            found = _first_non_finite(v, f"{where}[{i}]")
+            if found:
+                return found
+    return None
+
+
 def emit_json(obj) -> None:
-    """One JSON object on one line of stdout, flushed."""
-    sys.stdout.write(json.dumps(obj, default=_default) + "\n")
+    """One JSON object on one line of stdout, flushed.
+
+    Never invalid JSON: a NaN or inf in ``obj`` (a model driven out of its numerical range by
+    extreme parameters) is :class:`~softctl.errors.NumericalError` naming its key, and nothing
+    is written (commands that report a missing value write ``null`` themselves)."""
+    from ..errors import NumericalError
+
+    bad = _first_non_finite(obj)
+    if bad is not None:
+        raise NumericalError(f"the result is not finite ({bad}): the model is outside its numerical range "
+                             "for these values; check the parameters and inputs")
+    sys.stdout.write(json.dumps(obj, default=_default, allow_nan=False) + "\n")
     sys.stdout.flush()
 
 

@@ -131,10 +131,15 @@ def main(argv: list[str] | None = None) -> None:
 def _invoke(argv):
     """The app's command, invoked without click's own handling of Ctrl-C (which would turn it
     into a silent exit 130) and of errors (standalone mode off)."""
+    import numpy as np
+
     cmd = typer.main.get_command(app)
     args = list(sys.argv[1:] if argv is None else argv)
     refuse_repeated_options(cmd, args)
-    with cmd.make_context("softctl", args) as ctx:
+    # numpy's floating-point warnings (overflow, invalid value) would be lines of their own on
+    # stderr; what they warn of is a non-finite result, which the commands refuse in one line
+    # (emit_json, the models' checks)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"), cmd.make_context("softctl", args) as ctx:
         return cmd.invoke(ctx)
 
 
@@ -205,6 +210,10 @@ def describe_failure(e: BaseException, ce=None) -> tuple[int, str | None]:
     if isinstance(e, OSError):
         name = f"{e.filename}: " if getattr(e, "filename", None) else ""
         return 2, f"softctl: error: {name}{e.strerror or e}{where}"
+    if isinstance(e, UnicodeDecodeError):
+        # a reader that does not name its file (the ones that do raise FileFormatError)
+        return 2, (f"softctl: error: an input file is not UTF-8 text (byte 0x{e.object[e.start]:02x} at "
+                   f"offset {e.start}){where}")
     if run is not None:
         # anything else raised during a hardware run (a plug-in's own exception): the plant
         # vented and closed; one line, not a traceback

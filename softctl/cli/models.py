@@ -71,7 +71,9 @@ def _chain_format(doc: str, json: bool) -> None:
 def pose_cmd(
     model: ModelName = typer.Argument(..., help="the arm's model (softctl models)"),
     pressures: Optional[str] = typer.Option(None, "--pressures", help="comma-separated, one per channel"),
-    input: Optional[str] = typer.Option(None, "--input", help="CSV file, one row of pressures per line"),
+    input: Optional[str] = typer.Option(None, "--input", help="CSV file, one row of pressures per line; "
+                                        "a header names the columns (P1..Pn, any order), else they are "
+                                        "P1..Pn in order"),
     unit: Unit = typer.Option("Pa", "--unit", help="unit of the pressures (output is SI)"),
     payload: Optional[float] = typer.Option(None, "--payload",
                                             help="payload at the end plate / chain tip, kg (extensa, chain)"),
@@ -85,7 +87,6 @@ def pose_cmd(
     """Pose and tip for given channel pressures (SI output)."""
     from ..budget import check_file
     from ..errors import InputError, ParameterError
-    from ..io import read_numeric_csv
     from ..units import pressure_scale
 
     if (pressures is None) == (input is None):
@@ -101,9 +102,9 @@ def pose_cmd(
         if P.shape[1] != m.n_inputs:
             raise InputError(f"--pressures has {P.shape[1]} values; {model} has {m.n_inputs} channels "
                              f"({', '.join(m.input_names)})")
+        P = P * scale
     else:
-        P, _ = read_numeric_csv(input, n_cols=m.n_inputs)
-    P = P * scale
+        P = _read_pressure_csv(input, m, model, unit, scale)
     kw = {}
     if not m.supports_payload:
         if payload:
@@ -123,6 +124,60 @@ def pose_cmd(
             emit_json(rec)
         else:
             typer.echo(_human_chain(rec) if model == "chain" else _human(rec))
+
+
+def _read_pressure_csv(path, m, model: str, unit: str, scale: float) -> np.ndarray:
+    """The pressures of ``pose --input``: array (rows, n_inputs), Pa, channels in the model's order.
+
+    A header, if the file has one, must name every channel of the model once
+    (``m.input_names``: P1..Pn for extensa and foldable) in any order; the columns are
+    taken by name. Without a header the columns are the channels in order. Errors name
+    the file, its line (1-based) and column: a header name that is unknown, missing or
+    repeated (:class:`FileFormatError`), a bad cell (:func:`softctl.io.read_numeric_csv`),
+    a pressure outside the model's limits (:class:`LimitError`, the same limits and
+    tolerance the model checks).
+    """
+    import csv
+
+    from ..errors import FileFormatError, LimitError
+    from ..io import read_numeric_csv, read_text
+
+    names = list(m.input_names)
+    n = len(names)
+    expected = f"expected the {model} pressure labels {', '.join(names)} (in any order)"
+    data, header = read_numeric_csv(path, n_cols=None)
+    # the file line of every non-blank row, as read_numeric_csv counts them
+    lines = [i + 1 for i, r in enumerate(csv.reader(read_text(path).splitlines())) if any(c.strip() for c in r)]
+    if header is not None:
+        hline, lines = lines[0], lines[1:]
+        seen: dict[str, int] = {}
+        for c, name in enumerate(header):
+            if name not in names:
+                raise FileFormatError(f"{path} line {hline}, column {c + 1}: header {name!r} is not a pressure "
+                                      f"of {model}; {expected}")
+            if name in seen:
+                raise FileFormatError(f"{path} line {hline}: header {name!r} appears twice (columns "
+                                      f"{seen[name] + 1} and {c + 1}); {expected}")
+            seen[name] = c
+        missing = [x for x in names if x not in seen]
+        if missing:
+            raise FileFormatError(f"{path} line {hline}: header has no column {missing[0]!r}; {expected}")
+        cols = [seen[x] for x in names]
+        data = data[:, cols]
+    else:
+        cols = list(range(n))
+        if data.shape[1] != n:
+            raise FileFormatError(f"{path} line {lines[0]}: {data.shape[1]} values, expected {n} "
+                                  f"({', '.join(names)}; or a header naming the columns)")
+    P = data * scale
+    lo, hi = (np.broadcast_to(np.asarray(x, float), (n,)) for x in m.pressure_limits())
+    bad = (P < lo - 1e-9) | (P > hi + 1e-9)          # the models' check (softctl.models.base)
+    if bad.any():
+        r, c = (int(i) for i in np.argwhere(bad)[0])
+        shown = "" if unit == "Pa" else f" {unit} ({P[r, c]:.6g} Pa)"
+        raise LimitError(f"{path} line {lines[r]}, column {cols[c] + 1}: pressure {names[c]} = "
+                         f"{data[r, c]:.6g}{shown or ' Pa'} is outside the limits [{lo[c]:.6g}, {hi[c]:.6g}] Pa")
+    return P
 
 
 def _num(v: float, digits: int = 4) -> str:

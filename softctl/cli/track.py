@@ -6,6 +6,7 @@ from typing import List, Optional
 
 import typer
 
+from ..errors import InputError
 from ..io import PLOT_SUFFIXES
 from .common import (check_outputs, choice, emit_json, load_arm, no_duplicates, no_effect, number,
                      option_files, parse_kv, warn)
@@ -88,7 +89,6 @@ def track_cmd(
     from ..control.trajectory import BUILTINS, load
     from ..control.tracking import check_request, run_tracking
     from ..control.workspace_check import check_trajectory
-    from ..errors import InputError
     from ..hardware.plant import check_rate
     from ..loop import log_format
     from ..progress import Progress
@@ -195,11 +195,20 @@ def _health(items):
 
 def _report(res, report, outputs, estimate_payload, json, model, trajectory, rate, solver,
             realtime: bool = False, backend: str = "python") -> None:
-    """Summary, ``--json`` and ``--plot`` of a run (complete or stopped early)."""
+    """Summary, ``--json`` and ``--plot`` of a run (complete or stopped early).
+
+    A plot that cannot be written (a full disk, a file size limit) does not cost the run its
+    summary: the summary (or ``--json``) is printed first, then the failure is one error line
+    naming ``--plot`` (exit 2)."""
     object.__setattr__(res, "workspace", report)
     plot, log = outputs["--plot"], outputs["--log"]
+    plot_error = None
     if plot and res.t.size:
-        res.plot(plot)
+        try:
+            res.plot(plot)
+        except OSError as e:
+            plot_error = InputError(f"--plot {plot}: could not be written ({e.strerror or e}); the run "
+                                    f"is complete{' and its log ' + str(log) + ' written' if log else ''}")
     s = res.summary()
     if estimate_payload:
         last = res.payload_est[-1] if res.payload_est.size else math.nan
@@ -211,6 +220,8 @@ def _report(res, report, outputs, estimate_payload, json, model, trajectory, rat
         s["realtime"] = _realtime_summary(res, 1.0 / rate)
     if json:
         emit_json(_nan_to_null(s))
+        if plot_error is not None:
+            raise plot_error
         return
     typer.echo(f"{model}: {trajectory}, {s['steps']} steps at {rate:g} Hz, solver {solver}"
                + (" (stopped early)" if res.fault else ""))
@@ -247,6 +258,8 @@ def _report(res, report, outputs, estimate_payload, json, model, trajectory, rat
                    f"({', '.join(f'{k} {v}' for k, v in s['sensor_rejects_by_key'].items())})")
     if log:
         typer.echo(f"  log written to {log}")
+    if plot_error is not None:
+        raise plot_error
     if plot and res.t.size:
         typer.echo(f"  plot written to {plot}")
 

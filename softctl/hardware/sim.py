@@ -90,6 +90,28 @@ def _nonneg(value, what: str, unit: str) -> float:
     return v
 
 
+def _seed(owner: str, name: str, value) -> int:
+    """A seed option: an integer >= 0 (an int, an integral float or a string of one), exactly.
+
+    numpy's generators take only non-negative integers; anything else is refused here with a
+    :class:`ParameterError` naming ``owner`` (the plug-in), the option and the value, like the
+    other option checks (:func:`softctl.hardware.options.number`).
+    """
+    v = None
+    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
+        v = int(value)
+    elif isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer():
+        v = int(value)
+    elif isinstance(value, str):
+        try:
+            v = int(value.strip())
+        except ValueError:
+            pass
+    if v is None or v < 0:
+        raise ParameterError(f"{owner}: option {name}={value!r} must be an integer >= 0")
+    return v
+
+
 def _pairs(option: str, text, form: str, kinds=(float, float), error=InputError) -> list[tuple]:
     """``"a:b,c:d"`` -> ``[(a, b), (c, d)]`` converted by ``kinds``; errors name the item and ``form``."""
     out = []
@@ -127,8 +149,8 @@ class SimRig:
     offset_scale : relative std of the hidden per-bellows area and spring-rate offsets,
         and of the perturbed parameters of the other models (0: none)
     rest_length_offset : relative std of the hidden per-bellows rest-length offsets (0: none)
-    offset_seed : seed of the offsets (default: ``seed``)
-    seed : seed of the measurement noise
+    offset_seed : seed of the offsets (default: ``seed``), an integer >= 0
+    seed : seed of the measurement noise, an integer >= 0
     perturb : comma-separated float parameter names to perturb (models other than extensa)
     payload_steps : "t:kg,t:kg" payload changes at simulated times
     params : base parameters of the model: a Params object or a parameter file (TOML,
@@ -198,9 +220,10 @@ class SimRig:
         if (self._payload or self._schedule) and not getattr(self._model, "supports_payload", False):
             raise ParameterError(f"payload is simulated only for models with a payload (extensa, chain), "
                                  f"not {model}")
-        self.seed = int(seed)
+        self.seed = _seed("sim", "seed", seed)
         self._rng = np.random.default_rng([self.seed, 1])
-        orng = np.random.default_rng([self.seed if offset_seed is None else int(offset_seed), 2])
+        orng = np.random.default_rng([self.seed if offset_seed is None
+                                      else _seed("sim", "offset_seed", offset_seed), 2])
         self._setup_offsets(orng, perturb)
         self._groups = _sensor_groups(self._model)
         self._arm = None if model == "extensa" else _FastArm(self._model)
@@ -681,6 +704,8 @@ class _SimSensor:
 
     keys: tuple[str, ...] = ()
     stuck_after: int | None = None
+    #: the plug-in name (entry point in ``softctl.sensors``), for messages
+    plugin = "sim sensor"
 
     def __init__(self, controller=None, seed: int | None = None, rate: float | None = None,
                  freeze_at: float | None = None):
@@ -689,7 +714,7 @@ class _SimSensor:
             raise ParameterError(f"{type(self).__name__} needs the simulated rig as its controller "
                                  f"(got {type(controller).__name__}); use --controller sim")
         self.rig = rig
-        s = rig.seed if seed is None else int(seed)
+        s = rig.seed if seed is None else _seed(self.plugin, "seed", seed)
         self._rng = np.random.default_rng([s, 3, sum(map(ord, type(self).__name__))])
         if rate is not None and not (math.isfinite(float(rate)) and float(rate) > 0):
             raise InputError(f"sensor rate = {rate!r} Hz must be finite and > 0")
@@ -736,6 +761,7 @@ class SimLengthEncoder(_SimSensor):
     seed, rate, freeze_at : see :class:`_SimSensor`
     """
 
+    plugin = "sim-length"
     keys = ("length",)
 
     def __init__(self, controller=None, resolution: float = 1e-3, noise: float = 0.0,
@@ -777,6 +803,7 @@ class SimIMU(_SimSensor):
     returning a cached value, and the loop stops (see :class:`~softctl.hardware.plant.HardwarePlant`).
     """
 
+    plugin = "sim-imu"
     keys = ("alpha", "beta")
 
     def __init__(self, controller=None, noise: float = math.radians(0.5), seed: int | None = None,
@@ -812,6 +839,7 @@ class SimTipTracker(_SimSensor):
     seed, rate, freeze_at : see :class:`_SimSensor`
     """
 
+    plugin = "sim-tip"
     keys = ("x", "y", "z")
 
     def __init__(self, controller=None, noise: float = 1e-3, seed: int | None = None,

@@ -1,0 +1,73 @@
+"""Bad files and failing outputs end a command with one line and exit 2, and a run's results
+are never lost to an output that fails after the work is done.
+
+* an input that is not UTF-8 text (a binary file, a Latin-1 spreadsheet export) names its file
+  and line;
+* ``--json`` is never invalid JSON: a model driven out of its numerical range (NaN/inf in the
+  result) is an error naming the key, with no numpy warning lines;
+* an output folder that cannot be written is refused before any work, also for root (for whom
+  ``os.access`` says yes to everything): /proc;
+* a plot that fails while being written (a file size limit) comes after the summary / JSON.
+"""
+from __future__ import annotations
+
+import json
+import resource
+import subprocess
+import sys
+
+import pytest
+
+from _cli import run
+
+
+def _one_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+def test_non_utf8_csv_and_toml_inputs_name_file_and_line(capsys, tmp_path):
+    csv = tmp_path / "latin1.csv"
+    csv.write_bytes("P1,P2,P3,P4,P5,P6\n0,0,0,0,0,0\n10\xb5,0,0,0,0,0\n".encode("latin-1"))
+    code, out, err = run(capsys, "pose", "extensa", "--input", str(csv))
+    assert code == 2 and out == ""
+    assert _one_line(err) == f"softctl: error: {csv} line 3: not UTF-8 text (byte 0xb5); save it as UTF-8"
+    toml = tmp_path / "params.toml"
+    toml.write_bytes(b"[params]\narea = 1\n# \xff\n")
+    code, out, err = run(capsys, "pose", "extensa", "--pressures", "0,0,0,0,0,0", "--params", str(toml))
+    assert code == 2 and "params.toml line 3: not UTF-8 text (byte 0xff)" in _one_line(err)
+
+
+@pytest.mark.parametrize("args, key", [
+    (["pose", "extensa", "--pressures", "100,0,0,0,0,0", "--unit", "kPa", "--param", "area=1e300"], "(alpha)"),
+    (["workspace", "module", "--samples", "20", "--param", "elong_rate=1000"], "(bbox.min[0])"),
+])
+def test_json_is_never_invalid_a_non_finite_result_is_one_error_line(capsys, args, key):
+    code, out, err = run(capsys, *args, "--json")
+    assert code == 2 and out == ""
+    line = _one_line(err)                              # no RuntimeWarning lines from numpy
+    assert line.startswith("softctl: error: the result is not finite ") and key in line, line
+
+
+def test_an_unwritable_output_folder_is_refused_before_the_run(capsys):
+    code, out, err = run(capsys, "track", "extensa", "--duration", "1", "--plot", "/proc/x.png", "--json")
+    assert code == 2 and out == ""
+    assert _one_line(err).startswith("softctl: error: --plot /proc/x.png: folder /proc is not writable")
+
+
+def test_a_plot_that_fails_to_write_comes_after_the_runs_json(tmp_path):
+    """A file size limit of 16 KiB: the PNG cannot be written (EFBIG; Python ignores SIGXFSZ)."""
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (16 * 1024, 16 * 1024))
+
+    plot = tmp_path / "run.png"
+    r = subprocess.run([sys.executable, "-m", "softctl.cli.main", "track", "extensa", "--duration", "1",
+                        "--plot", str(plot), "--json"], capture_output=True, text=True, timeout=300,
+                       preexec_fn=limit, cwd=tmp_path)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    summary = json.loads(r.stdout)                     # the run's results are there
+    assert summary["steps"] == 50 and summary["rms_tip_error_m"] > 0
+    line = _one_line(r.stderr)
+    assert line.startswith(f"softctl: error: --plot {plot}: could not be written (File too large)"), line
+    assert not plot.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
