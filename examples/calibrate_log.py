@@ -14,7 +14,6 @@ Run:  .venv/bin/python examples/calibrate_log.py [--out-dir out] [--seed 1]
 """
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 
@@ -28,8 +27,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=1, help="seed of the rig (its hidden offsets and noise)")
     ap.add_argument("--payload", type=float, default=0.9, help="known weight of the plan, kg")
     a = ap.parse(argv, {"--seed": dict(lo=0), "--payload": dict(lo=0, hi=5, lo_open=True, unit="kg")})
-    out = Path(a.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ap.out_dir(a.out_dir)
     log, params = out / "calibration.csv", out / "extensa_calibrated.toml"
     rig = ["--controller", "sim", "--opt", f"seed={a.seed}"]
     argv = ["calibrate", "run", "extensa", *rig, "--sensor", "sim-length", "--sensor", "sim-imu",

@@ -23,7 +23,6 @@ Run:  .venv/bin/python examples/loaded_experiments.py [--controller inverse|mpc|
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 from softctl.cli.common import ExampleParser
 from softctl.estimation.experiments import (calibrate_on_sim_rig, plot_runs, run_mpc_on_sim_rig,
@@ -58,8 +57,7 @@ def main(argv=None):
           f"{1e3 * c.rms_after['length']:.2f} mm, bend residual "
           f"{57.2958 * c.rms_before['bx']:.2f} -> {57.2958 * c.rms_after['bx']:.2f} deg")
     model = BellowsArm(cal.params)
-    out = Path(a.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ap.out_dir(a.out_dir)
     kinds = ["inverse", "mpc"] if a.controller == "both" else [a.controller]
     table = []
     bar = Progress("loaded experiments", 4 * len(kinds), "runs")     # on stderr, only on a terminal

@@ -358,3 +358,16 @@ def test_example_scripts_refuse_bad_arguments(tmp_path, script, args, phrase):
     assert "Traceback" not in r.stderr
     assert time.monotonic() - t0 < 60.0
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("script", ["calibrate_log.py", "loaded_experiments.py"])
+def test_example_scripts_refuse_an_output_folder_they_cannot_write(tmp_path, script):
+    """A missing parent is not created (a mistyped path never grows a tree), /proc is refused also
+    for root: one line, exit 2, before any work."""
+    for out in (tmp_path / "no" / "such", "/proc/softctl-example"):
+        r = subprocess.run([sys.executable, str(ROOT / "examples" / script), "--out-dir", str(out)],
+                           capture_output=True, text=True, timeout=120)
+        lines = r.stderr.splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+        assert lines[0].startswith(f"{script}: error: --out-dir {out}: cannot write there: "), lines
+    assert not (tmp_path / "no").exists()

@@ -71,3 +71,24 @@ def test_a_plot_that_fails_to_write_comes_after_the_runs_json(tmp_path):
     line = _one_line(r.stderr)
     assert line.startswith(f"softctl: error: --plot {plot}: could not be written (File too large)"), line
     assert not plot.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_a_trajectory_in_millimetres_is_refused_one_far_away_is_a_warning(capsys, tmp_path):
+    """Far outside: a warning, the run tracks as close as it can. More than ten times the arm's
+    size from anything reachable (a file in mm read as m, a broken value): refused before the run."""
+    mm = tmp_path / "mm.csv"
+    mm.write_text("t,x,y,z\n0,0,0,250\n1,0,0,300\n")
+    code, out, err = run(capsys, "track", "extensa", "--trajectory", str(mm), "--json")
+    assert code == 2 and out == ""
+    line = _one_line(err)
+    assert "target [0.0, 0.0, 300.0] m at t = 1.000 s is 299.5 m from the nearest reachable tip" in line
+    assert "more than 10 times the arm's size (0.5 m): is the trajectory in metres (not mm)?" in line
+    huge = tmp_path / "huge.csv"
+    huge.write_text("t,x,y,z\n0,0,0,0.25\n1,0,0,1e300\n")
+    code, out, err = run(capsys, "track", "extensa", "--trajectory", str(huge), "--json")
+    assert code == 2 and out == "" and "is inf m from the nearest reachable tip" in _one_line(err)
+    far = tmp_path / "far.csv"
+    far.write_text("t,x,y,z\n0,0,0,0.25\n1,0,0,5\n")
+    code, out, err = run(capsys, "track", "extensa", "--trajectory", str(far), "--json")
+    assert code == 0 and json.loads(out)["steps"] == 50
+    assert _one_line(err).startswith("softctl: warning: trajectory leaves the workspace")

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 from typing import Any, Literal
 
@@ -276,6 +277,24 @@ class ExampleParser:
         sys.stderr.write(f"{self.parser.prog}: error: {' '.join(str(message).split())}\n")
         sys.stderr.flush()
         sys.exit(2)
+
+    def out_dir(self, value, option: str = "--out-dir"):
+        """The output folder ``value`` as a Path: created when missing (its parent must exist:
+        a mistyped path never grows a tree of folders), and checked writable by creating a file
+        in it; else one error line naming ``option`` (exit 2)."""
+        import tempfile
+        from pathlib import Path
+
+        out = Path(value)
+        try:
+            out.mkdir(exist_ok=True)
+            fd, probe = tempfile.mkstemp(dir=out, prefix=".softctl-probe-")
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as e:
+            hint = " (its parent folder must exist)" if isinstance(e, FileNotFoundError) else ""
+            self.fail(f"{option} {value}: cannot write there: {e.strerror or e}{hint}")
+        return out
 
     def parse(self, argv=None, ranges: dict | None = None):
         """Parsed arguments; every option in ``ranges`` (``{"--seed": dict(lo=0)}``, the

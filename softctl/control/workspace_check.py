@@ -4,12 +4,24 @@ Every sample of the trajectory goes through the static inverse (warm-started alo
 the path); samples whose nearest reachable tip is farther than ``tol`` are outside.
 The report says how many, where the worst one is (time, target, nearest reachable
 tip, distance) and what limits it (pressure bounds, length or bending limits).
+
+A target that is outside is a warning: the controller tracks as close as the limits
+allow. A target farther from the nearest reachable tip than :data:`ABSURD_FACTOR` times
+the arm's size (the largest distance of a reachable tip from the base along the
+trajectory) is an error instead (:class:`~softctl.errors.UnreachableError`): no arm
+tracks that, and it is almost always a trajectory in the wrong unit (mm read as m) or a
+broken file; tracking it would only report fallbacks and a meaningless error figure.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..errors import UnreachableError
+
+#: a target this many times the arm's size away from anything reachable is refused
+ABSURD_FACTOR = 10.0
 
 
 @dataclass(frozen=True)
@@ -75,6 +87,12 @@ def check_trajectory(model, trajectory, payload: float | None = 0.0, dt: float |
     out = np.array([not r.reachable for r in res])
     P = np.array([r.pressures for r in res])
     i = int(np.argmax(np.where(out, d, -1.0))) if out.any() else int(np.argmax(d))
+    size = max(float(np.linalg.norm(r.tip)) for r in res)
+    if out.any() and not (d[i] <= ABSURD_FACTOR * size):
+        t = np.asarray(traj.tip[i], float).tolist()
+        raise UnreachableError(f"trajectory target {t} m at t = {traj.t[i]:.3f} s is {d[i]:.6g} m from the nearest "
+                               f"reachable tip, more than {ABSURD_FACTOR:g} times the arm's size ({size:.3g} m): "
+                               "is the trajectory in metres (not mm)?")
     times = traj.t[out]
     return WorkspaceReport(
         inside=not out.any(), n_outside=int(out.sum()), n_samples=int(d.size),

@@ -896,6 +896,9 @@ class SafeController:
             self.vents += 1
             self._vent_pending = None
             self._reconnects = self._reconnect_count()   # the vent's own reconnects need no second vent
+            # after the vent, never before it (a blocked stderr must not delay venting); routine
+            # vents (open, close) at debug level (-vv), the faults' own message is info (-v)
+            _log.debug("safety layer: vented every channel (%s)", reason)
             return
         failure = VentFailure(self._wall(), reason, VENT_TRIES, f"{type(err).__name__}: {err}")
         self.vent_failures.append(failure)
