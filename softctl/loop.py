@@ -358,6 +358,30 @@ def _json_default(o):
     return str(o)
 
 
+def _read_parquet(path: Path):
+    """The pyarrow table of a Parquet log, with unique column names; a file pyarrow cannot read
+    (not Parquet, empty, cut short: no footer) is :class:`FileFormatError` naming it."""
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise ParameterError(f"{path}: reading a Parquet log needs pyarrow (pip install "
+                             "'softctl[parquet]')") from None
+    try:
+        t = pq.read_table(str(path))
+    except (pa.ArrowException, OSError, EOFError) as e:
+        why = " ".join(str(e).split())
+        why = why.split("': ", 1)[1] if why.startswith("Could not open Parquet input source '") else why
+        raise FileFormatError(f"{path}: not a readable Parquet file (file size {path.stat().st_size} bytes: "
+                              f"{why}): not Parquet, or cut short, e.g. written when the disk was full") from None
+    seen: dict[str, int] = {}
+    for j, h in enumerate(t.column_names):
+        if h in seen:
+            raise FileFormatError(f"{path}: column name {h!r} appears twice (columns {seen[h] + 1} and {j + 1})")
+        seen[h] = j
+    return t
+
+
 def read_log(path) -> dict[str, np.ndarray]:
     """Columns of a run log (CSV, Parquet or MCAP) as arrays: numbers as float (empty -> nan), text as str.
 
@@ -374,9 +398,7 @@ def read_log(path) -> dict[str, np.ndarray]:
 
         return read_mcap(path)
     if suffix in (".parquet", ".pq"):
-        import pyarrow.parquet as pq
-
-        t = pq.read_table(str(path))
+        t = _read_parquet(path)
         out = {}
         for name in t.column_names:
             col = t.column(name).to_pylist()

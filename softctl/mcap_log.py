@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 import time
 from pathlib import Path
 
@@ -331,10 +332,11 @@ def read_mcap(path) -> dict[str, np.ndarray]:
                         rows.append(current)
                         last_step = current.get("step")
                         current = {}
-        except McapError as e:
+        except (McapError, struct.error) as e:   # struct.error: the mcap package on a header cut short
             size = path.stat().st_size
             done = f"the last complete step is {last_step}" if rows else "no complete step"
-            what = "cut" if isinstance(e, EndOfFile) else f"unreadable ({e})"
+            # a struct.error is a record header or the summary cut short
+            what = "cut" if isinstance(e, (EndOfFile, struct.error)) else f"unreadable ({e})"
             # a file without its summary that ends on a record boundary is whole (killed process)
             if what == "cut" and not current and _ends_on_record(path, size):
                 pass

@@ -69,6 +69,10 @@ def test_sensor_options_routed_by_name_and_by_key(capsys):
     got = sensor_options(["sim-length", "sim-imu"], ["noise=0.01", "sim-length.resolution=0.002", "seed=4"])
     assert got == [("sim-length", {"noise": "0.01", "resolution": "0.002", "seed": "4"}),
                    ("sim-imu", {"noise": "0.01", "seed": "4"})]
+    # the named option wins for its sensor, in either order on the command line
+    for items in (["noise=0.05", "sim-length.noise=0"], ["sim-length.noise=0", "noise=0.05"]):
+        assert sensor_options(["sim-length", "sim-imu"], items) == [("sim-length", {"noise": "0"}),
+                                                                    ("sim-imu", {"noise": "0.05"})]
     with pytest.raises(ParameterError, match="no sensor given accepts it"):
         sensor_options(["sim-imu"], ["resolution=0.002"])
     with pytest.raises(ParameterError, match="no --sensor 'sim-tip'"):

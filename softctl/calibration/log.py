@@ -34,6 +34,14 @@ So a log of :func:`softctl.loop.run_loop` is read as it is. Any other column (ti
 text columns such as ``fault``) is ignored. Pressures: ``pressures="auto"`` uses the
 measured ones if the log has all N, else the commanded ones.
 
+The file itself (a :class:`~softctl.errors.FileFormatError` naming the file and, for CSV, the
+line): a CSV log is UTF-8 text; every row has as many cells as the header (a row with fewer
+or more, e.g. the last row cut part-way by a full disk, is refused: "line N: 5 values,
+expected 60"; blank lines are no rows); a run loop's log (header ``step`` .. ``extra``) also
+ends its last row with a line end, else that row is cut; no column name appears twice (CSV
+and Parquet). A Parquet file that pyarrow cannot read (not Parquet, empty, cut short) and an
+MCAP file cut short are refused naming the file.
+
 Cells of the used columns (decision for issue 12, "nothing silently ignored"):
 
 * an **empty** cell is a missing value (the run loop leaves a sensor's cell empty when
@@ -218,29 +226,66 @@ class _Table:
 
     def _read_csv(self):
         import csv
+        import io
 
         try:
-            text = self.path.read_text()
+            raw = self.path.read_bytes()
         except OSError as e:
             raise FileFormatError(f"cannot read {self.path}: {e.strerror}") from None
-        rows = [(i + 1, r) for i, r in enumerate(csv.reader(text.splitlines())) if any(c.strip() for c in r)]
+        try:
+            text = raw.decode("utf-8-sig")
+        except UnicodeDecodeError as e:
+            line = raw[:e.start].count(b"\n") + 1
+            raise FileFormatError(f"{self.path} line {line}: not UTF-8 text (byte 0x{raw[e.start]:02x}); "
+                                  "a log is UTF-8 CSV") from None
+        reader = csv.reader(io.StringIO(text, newline=""))
+        rows = []
+        try:
+            while True:
+                start = reader.line_num + 1
+                try:
+                    r = next(reader)
+                except StopIteration:
+                    break
+                if len(r) > 1 or (r and r[0].strip()):       # a blank line is no row
+                    rows.append((start, r))
+        except csv.Error as e:
+            raise FileFormatError(f"{self.path} line {reader.line_num}: {e}") from None
         if not rows:
             raise FileFormatError(f"{self.path}: no data rows")
         self.header = [c.strip() for c in rows[0][1]]
         if any(_is_number(c) for c in self.header):
             raise FileFormatError(f"{self.path} line 1: the log needs a header row naming its columns")
+        seen = {}
+        for j, h in enumerate(self.header):
+            if h and h in seen:
+                raise FileFormatError(f"{self.path} line {rows[0][0]}: column name {h!r} appears twice "
+                                      f"(columns {seen[h] + 1} and {j + 1})")
+            seen[h] = j
         body = rows[1:]
         if not body:
             raise FileFormatError(f"{self.path}: no data rows after the header")
+        width = len(self.header)
+        whole = text.endswith(("\n", "\r"))
+        for k, (line, r) in enumerate(body):
+            last = k == len(body) - 1 and not whole
+            if len(r) != width:
+                cut = (": the last row is cut (no line end), e.g. written when the disk was full; the rows "
+                       "before it are whole") if last else ""
+                raise FileFormatError(f"{self.path} line {line}: {len(r)} values, expected {width}{cut}")
+            if last and self.header[0] == "step" and self.header[-1] == "extra":
+                raise FileFormatError(f"{self.path} line {line}: the last row is cut (no line end; the run "
+                                      "loop ends every row with one), e.g. written when the disk was full; "
+                                      "the rows before it are whole")
         self.lines = np.array([ln for ln, _ in body])
-        self._cells = {h: [r[j].strip() if j < len(r) else "" for _, r in body] for j, h in enumerate(self.header)}
+        self._cells = {h: [r[j].strip() for _, r in body] for j, h in enumerate(self.header)}
         self._col = {h: j + 1 for j, h in enumerate(self.header)}
         self.csv = True
 
     def _read_other(self):
         from ..loop import read_log
 
-        data = read_log(self.path)
+        data = read_log(self.path)          # names a Parquet or MCAP file it cannot read whole
         self.header = list(data)
         n = len(next(iter(data.values()))) if data else 0
         if n == 0:

@@ -225,6 +225,8 @@ def plan_cmd(
         lo, hi = m.pressure_limits()
         _within_model(m, cfg.limits, lo, hi, parse_kv(safety, "--safety"))
         limits = (np.maximum(lo, cfg.limits[0]), np.minimum(hi, cfg.limits[1]))
+    if loaded_duration is not None and known_payload == 0.0:
+        no_effect("--loaded-duration", "the plan has no loaded segment (--known-payload 0)")
     plan = make_plan(m, duration=duration, known_payload=known_payload, loaded_duration=loaded_duration,
                      rate=rate, hold=hold, seed=seed, limits=limits, slew_rate=cfg.slew_rate)
     plan.save(out_path)
@@ -340,6 +342,12 @@ def run_cmd(
     the_plan.check(lo, hi, slew)
     segs = the_plan.segments()
     loaded = [s for s in segs if s.payload > 0]
+    if not loaded:
+        why = f"the plan {plan} has no loaded segment" if plan else "the plan has no loaded segment (--known-payload 0)"
+        for name, given in (("--loaded-opt", bool(loaded_opt)),
+                            ("--loaded-duration", loaded_duration is not None and not plan)):
+            if given:
+                no_effect(name, why)
     tty = sys.stdin.isatty() and sys.stderr.isatty()
     if loaded and not loaded_opt and not tty:
         raise InputError(f"the plan has a loaded segment ({loaded[0].payload:g} kg): hang the weight when asked "

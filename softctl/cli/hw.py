@@ -47,7 +47,8 @@ def list_cmd(
 def sensor_options(names: list[str], items: list[str] | None) -> list[tuple[str, dict]]:
     """``--sensor`` names with their ``--sensor-opt`` items: ``NAME.KEY=VALUE`` goes to
     sensor NAME only; ``KEY=VALUE`` to every listed sensor that accepts KEY (an
-    error if none does, so a misspelt key is not silently dropped)."""
+    error if none does, so a misspelt key is not silently dropped). The named form wins
+    over the plain one for its sensor, whatever their order on the command line."""
     import inspect
 
     from ..errors import ParameterError
@@ -61,12 +62,13 @@ def sensor_options(names: list[str], items: list[str] | None) -> list[tuple[str,
             accepts[n] = (set(params), any(p.kind == p.VAR_KEYWORD for p in params.values()))
         except (TypeError, ValueError):
             accepts[n] = (set(), True)
+    named: dict[str, dict] = {n: {} for n in names}
     for key, value in parse_kv(items, "--sensor-opt").items():
         name, _, sub = key.rpartition(".")
         if name:
             if name not in opts:
                 raise ParameterError(f"--sensor-opt {key}: no --sensor {name!r} given")
-            opts[name][sub] = value
+            named[name][sub] = value
             continue
         takers = [n for n in names if key in accepts[n][0] or accepts[n][1]]
         if not takers:
@@ -74,7 +76,7 @@ def sensor_options(names: list[str], items: list[str] | None) -> list[tuple[str,
                                  f"({', '.join(names) if names else 'no --sensor'})")
         for n in takers:
             opts[n][key] = value
-    return [(n, opts[n]) for n in names]
+    return [(n, {**opts[n], **named[n]}) for n in names]
 
 
 SAFETY_HELP = ("safety option KEY=VALUE, repeatable: slew_rate (Pa/s, 1e3..1e8), slew_window (s, 0.001..1: "
