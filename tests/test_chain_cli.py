@@ -61,7 +61,7 @@ def test_export_c_of_a_chain_writes_the_mpc_step_over_every_pressure(capsys, tmp
     segs = tomllib.loads(Path(TWO).read_text())["segment"]
     channels = sum(s.get("params", {}).get("n_bellows", 6) for s in segs)
     code, out, err = run(capsys, "export", "c", "chain", "--chain", TWO, "--out", str(tmp_path / "c"),
-                         "--horizon", "6", "--json")
+                         "--horizon", "6", "--rate", "200", "--json")    # dead time 10 ms: 2 steps < 6
     assert code == 0, err
     info = json.loads(out)
     assert info["channels"] == channels == 12

@@ -92,3 +92,29 @@ def test_a_trajectory_in_millimetres_is_refused_one_far_away_is_a_warning(capsys
     code, out, err = run(capsys, "track", "extensa", "--trajectory", str(far), "--json")
     assert code == 0 and json.loads(out)["steps"] == 50
     assert _one_line(err).startswith("softctl: warning: trajectory leaves the workspace")
+
+
+def test_messages_name_the_value_that_broke_the_rule(capsys):
+    code, _, err = run(capsys, "pose", "extensa", "--pressures", "200.0000001,0,0,0,0,0", "--unit", "kPa")
+    assert code == 2 and _one_line(err) == ("softctl: error: pressure of channel 1 = 200000.0001 Pa is outside "
+                                            "the limits [-100000, 200000] Pa")
+    code, _, err = run(capsys, "hw", "check", "--opt", "pressure_gain=1:nan")
+    assert code == 2 and _one_line(err) == "softctl: error: sim: pressure_gain of channel 1 = nan must be finite"
+    code, _, err = run(capsys, "track", "extensa", "--trajectory", "")
+    assert code == 2 and _one_line(err).startswith("softctl: error: trajectory '' is empty: give a built-in")
+
+
+def test_a_chain_orientation_with_nan_names_the_cell():
+    from softctl.errors import GeometryError
+    from softctl.models.chain.params import _rotation
+
+    q = [[1.0, 0.0, 0.0], [0.0, float("nan"), 0.0], [0.0, 0.0, 1.0]]
+    with pytest.raises(GeometryError, match=r"finite numbers; row 2, column 2 is nan$"):
+        _rotation(q)
+
+
+def test_a_module_with_too_many_channels_is_one_short_line(capsys):
+    code, _, err = run(capsys, "pose", "module", "--pressures", "0", "--param", "n_channels=100000")
+    line = _one_line(err)
+    assert code == 2 and len(line) < 200
+    assert line == "softctl: error: n_channels = 100000 is above the limit 64 of the model (the published module has 4 channels)"

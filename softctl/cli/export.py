@@ -26,10 +26,37 @@ def _knots(text: str, horizon: int):
     if t == "all":
         return None
     try:
-        return [int(v) for v in t.split(",")]
+        k = [int(v) for v in t.split(",")]
     except ValueError:
         raise InputError(f"--knots {text!r}: give step indices like 0,1,2,4,7,12,19 "
                          f"(first 0, last horizon - 1 = {horizon - 1}), 'default' or 'all'") from None
+    # the knots are taken as given: a list out of order or with a repeat is refused, not sorted
+    for i in range(1, len(k)):
+        if k[i] <= k[i - 1]:
+            raise InputError(f"--knots {text}: knots must be strictly increasing step indices "
+                             f"(0, .., horizon - 1 = {horizon - 1}), but {k[i]} follows {k[i - 1]}")
+    return k
+
+
+def _check_dead_time(dead_time: float, rate: float, horizon: int) -> int:
+    """The whole steps ``d`` of ``--dead-time`` at ``--rate``, checked against ``--horizon``.
+
+    The prediction (:func:`softctl.control.prediction.discretise_lag`) takes ``d =
+    floor(dead_time / dt)`` whole steps plus a fraction: the first command of the plan reaches
+    the predicted pressures at step ``d + 1`` at the earliest, and the horizon predicts steps
+    1 .. horizon, so the model needs ``d < horizon`` (``dead_time < horizon / rate``); beyond,
+    no command the controller chooses changes anything it predicts (and the C tree's command
+    history and EKF queue grow with ``d``)."""
+    from ..control.prediction import discretise_lag
+    from ..errors import LimitError
+
+    d = discretise_lag(1.0, 1.0 / rate, dead_time).delay_steps       # the prediction's own count
+    if d >= horizon:
+        raise LimitError(f"--dead-time {dead_time:g} s is {d} steps at {rate:g} Hz, not below --horizon "
+                         f"{horizon}: the prediction needs dead steps < horizon (a command reaches the predicted "
+                         f"pressures {d + 1} steps later, after the horizon), so --dead-time must be below "
+                         f"horizon / rate = {horizon / rate:g} s")
+    return d
 
 
 @export_app.command("c")
@@ -42,12 +69,14 @@ def export_c_cmd(
                                "(the tree's files are replaced, others left alone)"),
     horizon: int = typer.Option(20, "--horizon", help="MPC horizon, steps (2-2000)"),
     knots: str = typer.Option("default", "--knots",
-                              help="input knots: step indices 0,..,horizon-1 (e.g. 0,1,2,4,7,12,19), "
+                              help="input knots: strictly increasing step indices 0,..,horizon-1 "
+                                   "(e.g. 0,1,2,4,7,12,19), "
                                    "'default' (Fibonacci-spaced) or 'all'"),
     rate: float = typer.Option(1000.0, "--rate", help="controller rate, Hz (dt = 1/rate; up to 100 kHz)"),
     rate_limit: float = typer.Option(1000.0, "--rate-limit", help="command rate bound, kPa/s"),
     tau: float = typer.Option(0.1, "--tau", help="pressure time constant of the prediction, s"),
-    dead_time: float = typer.Option(0.01, "--dead-time", help="valve dead time of the prediction, s"),
+    dead_time: float = typer.Option(0.01, "--dead-time", help="valve dead time of the prediction, s "
+                                    "(below horizon / rate)"),
     ekf: Optional[bool] = typer.Option(None, "--ekf/--no-ekf", help="include the payload EKF step (default: "
                                        "yes for extensa, for a chain only with --ekf: every segment's length "
                                        "encoder; the other models have no payload)"),
@@ -77,6 +106,7 @@ def export_c_cmd(
     rate_limit = number("--rate-limit", rate_limit, lo=0.0, lo_open=True, unit="kPa/s")
     tau = number("--tau", tau, lo=0.0, lo_open=True, unit="s")
     dead_time = number("--dead-time", dead_time, lo=0.0, unit="s")
+    _check_dead_time(dead_time, rate, horizon)
     out_dir = _check_out_dir(out, force)
     kn = _knots(knots, horizon)
     if isinstance(kn, list):

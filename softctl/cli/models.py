@@ -62,7 +62,8 @@ def _chain_format(doc: str, json: bool) -> None:
     for line in FILE_FORMAT.splitlines():
         typer.echo(f"      {line}")
     typer.echo(f"    segment models: {', '.join(KINDS)} (their parameters as listed here)")
-    typer.echo("    --chain FILE also in: workspace, track, export c (the MPC step; the EKF stays in Python), "
+    typer.echo("    --chain FILE also in: workspace, track, export c (the MPC step over every pressure; with --ekf "
+               "also the payload EKF step in C, every segment's length encoder), "
                "calibrate plan, fit and run; design studies: model = \"chain\" (identical foldable modules)")
     typer.echo("    parameter names (--param, calibrate --fit), segment k from 1 at the base: gravity, "
                "s<k>.<parameter> (e.g. s2.stiffness), s<k>.mass, s<k>.rigid.mass")

@@ -8,6 +8,9 @@ import typer
 
 from ..errors import InputError
 from ..io import PLOT_SUFFIXES
+
+#: valve dead time of the tracking controller's prediction, s
+DEAD_TIME = 0.01
 from .common import (check_outputs, choice, emit_json, load_arm, no_duplicates, no_effect, number,
                      option_files, parse_kv, warn)
 from .hw import SAFETY_HELP, SENSOR_HEALTH_HELP
@@ -124,7 +127,14 @@ def track_cmd(
     if sensor_health and not sensor:
         no_effect("--sensor-health", "no --sensor is given")
     dt = 1.0 / rate
-    settings = MPCSettings(dt=dt, horizon=horizon, tau=0.1, dead_time=0.01, rate_max=1e6 * dt)
+    from ..control.prediction import discretise_lag
+
+    dead_steps = discretise_lag(1.0, dt, DEAD_TIME).delay_steps          # as the prediction counts them
+    if dead_steps >= horizon:
+        raise InputError(f"--horizon {horizon} at --rate {rate:g} Hz does not reach past the valves' dead time "
+                         f"({DEAD_TIME * 1e3:g} ms = {dead_steps} steps): no command would change what it "
+                         f"predicts; give --horizon {dead_steps + 1} or more")
+    settings = MPCSettings(dt=dt, horizon=horizon, tau=0.1, dead_time=DEAD_TIME, rate_max=1e6 * dt)
     if trajectory in BUILTINS:                       # before its samples are built
         check_request(m, rate, duration if duration is not None else 10.0, settings)
     traj = load(trajectory, m, duration=duration, dt=dt)

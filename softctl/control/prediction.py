@@ -107,7 +107,11 @@ def knot_matrix(n_steps: int, knots) -> tuple[np.ndarray, np.ndarray]:
     if knots is None:
         k = np.arange(n_steps)
     else:
-        k = np.asarray(sorted(set(int(v) for v in knots)), int)
+        k = np.asarray([int(v) for v in knots], int)
+        if k.size > 1 and np.any(np.diff(k) <= 0):            # taken as given: never sorted
+            j = int(np.flatnonzero(np.diff(k) <= 0)[0]) + 1
+            raise InputError(f"knots {list(knots)} must be strictly increasing step indices; {k[j]} follows "
+                             f"{k[j - 1]}")
         if k.size < 1 or k[0] != 0 or k[-1] != n_steps - 1:
             raise InputError(f"knots {list(knots)} must start at 0 and end at horizon - 1 = {n_steps - 1}")
     B = np.zeros((n_steps, k.size))

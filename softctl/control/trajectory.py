@@ -325,6 +325,12 @@ def load(spec: str, model, duration: float | None = None, dt: float = 0.02,
         return builtin(spec, model, duration if duration is not None else 10.0, dt, period)
     from pathlib import Path
 
+    if not str(spec).strip():
+        raise UnknownNameError(f"trajectory {spec!r} is empty: give a built-in ({', '.join(BUILTINS)}) or a CSV "
+                               "file (t, x, y, z)")
+    if Path(spec).is_dir():
+        raise UnknownNameError(f"trajectory {spec} is a folder: give a built-in ({', '.join(BUILTINS)}) or a CSV "
+                               "file (t, x, y, z)")
     if not Path(spec).exists():
         raise UnknownNameError(f"unknown trajectory {spec!r}: not a built-in "
                                f"({', '.join(BUILTINS)}) and no such file")

@@ -495,8 +495,8 @@ def _parse_channel_values(name: str, text, n: int, default: float, lo=None, hi=N
             raise ParameterError(f"sim: {name} names channel {ch}; the rig has channels 1..{n}")
         if not math.isfinite(val) or (lo is not None and val < lo) or (
                 hi is not None and (val >= hi if hi_open else val > hi)):
-            rng = f"[{lo}, {hi}{')' if hi_open else ']'}" if lo is not None else "finite"
-            raise ParameterError(f"sim: {name} of channel {ch} = {val!r} must be in {rng}")
+            rng = f"in [{lo}, {hi}{')' if hi_open else ']'}" if lo is not None else "finite"
+            raise ParameterError(f"sim: {name} of channel {ch} = {val!r} must be {rng}")
         out[ch - 1] = val
     return out
 

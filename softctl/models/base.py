@@ -168,8 +168,12 @@ def check_pressure_limits(p: np.ndarray, lo, hi, what="pressure") -> None:
     if bad.any():
         r, c = np.argwhere(np.atleast_2d(bad))[0]
         v = np.atleast_2d(p)[r, c]
+        # digits enough to tell the value from the limit it broke (200000.1 is not 200000)
+        shown = f"{v:.6g}"
+        if float(shown) in (lo[c], hi[c]):
+            shown = repr(float(v))
         raise LimitError(
-            f"{what} of channel {c + 1} = {v:.6g} Pa is outside the limits "
+            f"{what} of channel {c + 1} = {shown} Pa is outside the limits "
             f"[{lo[c]:.6g}, {hi[c]:.6g}] Pa")
 
 

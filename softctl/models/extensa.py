@@ -60,13 +60,21 @@ from .base import (ArmModel, Params, as_batch, check_payload, check_pressure_lim
 GRAVITY = 9.81
 PAYLOAD_MODELS = ("exact", "approx", "none")
 _NEWTON_STEPS = 6
+#: most bellows the model takes. The published arms have 6 (ExtenSA, paper 003); the design
+#: studies enumerate 3 to 8 (design/studies/*.toml; the design problem's own bound on
+#: n_bellows is only ">= 3", and it lets this model refuse what it does not cover), the MPC
+#: scaling benchmark runs 12. 64 leaves room above every one of them while keeping what
+#: scales with the count bounded: a model with N bellows has N pressure channels, so N sizes
+#: every pressure vector, the MPC's QP (N per knot), the C export and every message that
+#: names the channels (P1 .. PN). Evenly spaced, 64 bellows are 5.6 deg apart on the circle.
+MAX_BELLOWS = 64
 
 
 @dataclass(frozen=True)
 class BellowsArmParams(Params):
     """Parameters of a bellows arm (defaults: ExtenSA, MODELS.md). SI units."""
 
-    n_bellows: int = param(6, "-", "number of bellows, evenly spaced on a circle (>= 3)")
+    n_bellows: int = param(6, "-", f"number of bellows, evenly spaced on a circle (3..{MAX_BELLOWS})")
     radius: float = param(0.11, "m", "installation radius R of the bellows axes")
     area: float = param(2.8e-3, "m^2", "effective area A of one bellows")
     stiffness: float = param(1900.0, "N/m", "axial spring rate k of one bellows")
@@ -87,11 +95,15 @@ class BellowsArmParams(Params):
 
     def __post_init__(self):
         if isinstance(self.n_bellows, bool) or not isinstance(self.n_bellows, int):
-            raise GeometryError(f"n_bellows = {self.n_bellows!r} must be an integer >= 3")
+            raise GeometryError(f"n_bellows = {self.n_bellows!r} must be an integer in 3..{MAX_BELLOWS}")
         if self.n_bellows < 3:
             raise GeometryError(
                 f"n_bellows = {self.n_bellows} is below 3: the force-balance model needs N >= 3 "
                 "evenly spaced bellows (the identities sum cos = 0, sum cos^2 = N/2 fail otherwise)")
+        if self.n_bellows > MAX_BELLOWS:
+            raise GeometryError(
+                f"n_bellows = {self.n_bellows} is above the limit {MAX_BELLOWS} of the model (the published "
+                f"arms have 6, the design studies 3 to 8)")
         for name, unit in (("radius", "m"), ("area", "m^2"), ("stiffness", "N/m"),
                            ("rest_length", "m"), ("alpha_max", "rad"), ("gravity", "m/s^2")):
             require_positive(name, getattr(self, name), unit)

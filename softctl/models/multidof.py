@@ -474,18 +474,27 @@ def _check_limits(p_min, p_max):
             "fitted law is only defined for non-negative gauge pressures")
 
 
+#: most channels a module takes: the published module has 4 (paper 001); the bound keeps what
+#: scales with the count (pressure vectors, the MPC's QP, every message naming Ch1 .. ChN)
+#: bounded, as :data:`softctl.models.extensa.MAX_BELLOWS` does for the bellows arm
+MAX_CHANNELS = 64
+
+
 def _check_channels(name, n):
     if isinstance(n, bool) or not isinstance(n, int) or n < 3:
         raise GeometryError(
             f"{name} = {n!r} must be an integer >= 3 (the least-squares CC map needs at "
             "least three evenly spaced channels)")
+    if n > MAX_CHANNELS:
+        raise GeometryError(f"{name} = {n} is above the limit {MAX_CHANNELS} of the model (the published module "
+                            "has 4 channels)")
 
 
 @dataclass(frozen=True)
 class ModuleParams(Params):
     """One multi-DOF module (defaults: the 150 mm characterisation module of 001). SI units."""
 
-    n_channels: int = param(4, "-", "channels, evenly spaced, Ch1 on +x (>= 3)")
+    n_channels: int = param(4, "-", f"channels, evenly spaced, Ch1 on +x (3..{MAX_CHANNELS})")
     length: float = param(0.150, "m", "bending arc length at zero pressure")
     offset: float = param(DEFAULT_OFFSET, "m", "channel distance b from the axis (centroid)")
     elong_gain: float = param(FIT_GAIN, "-", "law: strain slope a at zero pressure (per u = P/10 kPa)")

@@ -5,7 +5,7 @@ import math
 from dataclasses import dataclass
 
 from ...errors import ParameterError
-from ..prediction import default_knots
+from ..prediction import default_knots, discretise_lag
 
 #: QP solvers of the RTI controller (``MPCSettings.qp_solver``)
 QP_SOLVERS = ("auto", "daqp", "osqp")
@@ -89,6 +89,14 @@ class MPCSettings:
                 raise ParameterError(f"{name} = {v!r} must be a finite number >= 0")
         if isinstance(self.horizon, bool) or int(self.horizon) != self.horizon or self.horizon < 2:
             raise ParameterError(f"horizon = {self.horizon!r} must be an integer >= 2")
+        # the first command reaches the predicted pressures after the dead steps (as the prediction
+        # counts them): at or beyond the horizon no command changes anything the controller predicts
+        d = discretise_lag(1.0, float(self.dt), float(self.dead_time)).delay_steps
+        if d >= self.horizon:
+            raise ParameterError(f"dead_time = {self.dead_time:g} s is {d} steps of dt = {self.dt:g} s, not below "
+                                 f"horizon = {self.horizon}: no command would change what the horizon predicts; "
+                                 f"give a longer horizon or a dead time below horizon * dt = "
+                                 f"{self.horizon * self.dt:g} s")
         if isinstance(self.max_iter, bool) or int(self.max_iter) != self.max_iter or self.max_iter < 1:
             raise ParameterError(f"max_iter = {self.max_iter!r} must be an integer >= 1")
         if not 0 <= self.disturbance_gain <= 1:

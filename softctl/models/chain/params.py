@@ -114,8 +114,12 @@ def _rotation(orientation) -> np.ndarray:
         q = np.array(orientation, dtype=float)
     except (TypeError, ValueError):
         raise GeometryError(f"orientation = {orientation!r} must be a name or a 3x3 matrix") from None
-    if q.shape != (3, 3) or not np.all(np.isfinite(q)):
+    if q.shape != (3, 3):
         raise GeometryError(f"orientation must be a 3x3 matrix of finite numbers; got shape {q.shape}")
+    if not np.all(np.isfinite(q)):
+        r, c = (int(i) for i in np.argwhere(~np.isfinite(q))[0])
+        raise GeometryError(f"orientation must be a 3x3 matrix of finite numbers; row {r + 1}, column {c + 1} "
+                            f"is {q[r, c]}")
     err = float(np.max(np.abs(q @ q.T - np.eye(3))))
     if err > 1e-9 or np.linalg.det(q) < 0:
         raise GeometryError(f"orientation is not a rotation (|Q Q^T - I| = {err:.3g}, det = "
