@@ -73,6 +73,22 @@ def test_identify_with_a_tip_tracker_instead_of_an_imu():
     assert res.sensors == ["x", "y", "z"]
 
 
+def test_a_hold_too_short_for_the_valves_is_refused_not_misread():
+    """0.2 s holds on valves with a 0.1 s lag end in the transient (a healthy channel would read as
+    leaking or dead): an error naming the channel and --settle, before any result exists."""
+    from softctl.errors import InputError
+
+    plant = build_plant("sim", {}, ["sim-imu"], rate=50, safety=SafetyConfig(thread=False))
+    with pytest.raises(InputError, match=r"^channel 1's pressure reading was still changing at the end of its "
+                                         r"0.2 s hold \(\+\d+ Pa over its last quarter, \d+\.\d % of the 10000 Pa "
+                                         r"test pressure\).*give a longer --settle"):
+        identify(plant, get_model("extensa"), settle=0.2)
+    assert not plant.safe.is_open
+    res = identify(build_plant("sim", {}, ["sim-imu"], rate=50, safety=SafetyConfig(thread=False)),
+                   get_model("extensa"), settle=0.6)
+    assert res.channels_with("ok") == [0, 1, 2, 3, 4, 5]                  # 0-based driver channels
+
+
 def test_a_length_encoder_alone_finds_faults_but_no_map():
     plant = build_plant("sim", BENCH, ["sim-length"], rate=50, safety=SafetyConfig(thread=False))
     res = identify(plant, get_model("extensa"))

@@ -5,7 +5,11 @@ driver channel ``c`` in turn, hold everything vented for ``settle`` s (the
 baseline), then hold channel ``c`` alone at a small test pressure for ``settle`` s
 (10 % of its upper limit, at most 10 kPa, unless given; a vacuum-only channel gets
 the mirror image), and vent again. Values are averaged over the second half of
-each hold, so the valve lag and the arm's settling are over. What changes between
+each hold, so the valve lag and the arm's settling are over; a hold whose channel
+reading still moves between the third and the last quarter by more than
+:data:`SETTLED_SHARE` (2 %) of the test pressure, beyond three standard errors of its
+noise, means ``settle`` is too short for the valves, and identification stops with
+an error rather than report (or write) what a transient says. What changes between
 the baseline and the hold:
 
 * the **pressure reading** of channel ``c`` (``reading``, Pa);
@@ -213,15 +217,38 @@ def _features(samples: list, bend_source: str | None) -> tuple[np.ndarray | None
     return feat, (float(np.mean(lengths)) if lengths else math.nan), se
 
 
+#: a hold has settled when the driven channel's mean reading moves between the third and the
+#: last quarter of the hold by at most this share of the test pressure (beyond its noise)
+SETTLED_SHARE = 0.02
+
+
 def _hold(plant, target: np.ndarray, steps: int):
-    """Hold ``target`` for ``steps`` steps; mean pressures and the sensor readings of the second half."""
+    """Hold ``target`` for ``steps`` steps: the mean pressures and the sensor readings of the
+    second half, and the pressures' drift over it ``(mean of the last quarter - mean of the
+    third, its standard error)`` per channel (the settle check)."""
     pressures, sensors = [], []
     for k in range(steps):
         y = plant.make_step(target)
         if k >= steps // 2:
             pressures.append(np.asarray(y.pressures, float))
             sensors.append(dict(y.sensors))
-    return np.mean(pressures, axis=0), sensors
+    P = np.array(pressures)
+    h = max(1, P.shape[0] // 2)
+    a, b = P[:h], P[h:] if P.shape[0] > h else P[:h]
+    drift = b.mean(axis=0) - a.mean(axis=0)
+    se = np.sqrt(a.var(axis=0) / a.shape[0] + b.var(axis=0) / b.shape[0])
+    return P.mean(axis=0), sensors, (drift, se)
+
+
+def _check_settled(c: int, drift, p_test: float, settle: float) -> None:
+    """Refuse a hold whose driven channel was still moving at its end: the averages would be
+    those of a transient, and the wiring and gains that come out of them wrong."""
+    d, se = float(drift[0][c]), float(drift[1][c])
+    if abs(d) > SETTLED_SHARE * abs(p_test) + 3.0 * se:
+        raise InputError(f"channel {c + 1}'s pressure reading was still changing at the end of its "
+                         f"{settle:g} s hold ({d:+.4g} Pa over its last quarter, {100 * abs(d / p_test):.1f} % of "
+                         f"the {p_test:g} Pa test pressure): the hold is too short for these valves; "
+                         f"give a longer --settle (nothing was written)")
 
 
 def _model_state(model, P: np.ndarray) -> dict:
@@ -331,13 +358,14 @@ def identify(plant, model, pressure: float | None = None, settle: float = 1.0,
         for c in range(n_drv):
             if progress is not None:
                 progress(c, n_drv)
-            p0, s0 = _hold(plant, zero, steps)
+            p0, s0, _ = _hold(plant, zero, steps)
             if p_test[c] == 0:
                 measured.append(None)
                 continue
             target = zero.copy()
             target[c] = p_test[c]
-            p1, s1 = _hold(plant, target, steps)
+            p1, s1, drift = _hold(plant, target, steps)
+            _check_settled(c, drift, float(p_test[c]), settle)
             f0, l0, se0 = _features(s0, source)
             f1, l1, se1 = _features(s1, source)
             motion = None if f0 is None or f1 is None else f1 - f0
