@@ -72,6 +72,13 @@ def test_angle_offset_and_explicit_balanced_layout():
     np.testing.assert_allclose(e["bend"], arm.evaluate(q).bend, rtol=1e-10)
     with pytest.raises(GeometryError, match="not balanced"):
         P.replace(angles=(0.0, 1.0, 2.0, 3.0, 4.0, 5.0))
+    # an evenly spaced layout typed to 7 decimals (rad) is balanced to within the tolerance, and
+    # its closed form agrees with the full per-bellows balance; 1e-4 rad off is refused
+    typed = (0.0, 1.0471976, 2.0943951, 3.1415927, 4.1887902, 5.2359878)
+    arm7 = BellowsArm(P.replace(angles=typed))
+    np.testing.assert_allclose(arm7.evaluate(q).bend, equilibrium(arm7.params, q)["bend"], rtol=1e-7)
+    with pytest.raises(GeometryError, match=r"not balanced.*to within 2e-07 n = 1.2e-06"):
+        P.replace(angles=(1e-4,) + typed[1:])
     with pytest.raises(GeometryError, match="needs 6"):
         P.replace(angles=(0.0, 2.0, 4.0))
 

@@ -115,12 +115,19 @@ class BellowsArmParams(Params):
             check_layout(self.angles, self.n_bellows)
 
 
+#: balance tolerance of explicit bellows angles, per bellows (:func:`check_layout`)
+BALANCE_TOL = 2e-7
+
+
 def check_layout(angles, n: int) -> None:
     """Refuse explicit bellows angles the closed-form model cannot represent.
 
     ``angles``: (n,) rad. They must be finite, distinct (mod 2 pi), and balanced:
-    ``sum exp(1j theta) = 0`` and ``sum exp(2j theta) = 0`` (to 1e-9 n), the identities
-    eqs. 15-18 use (module docstring).
+    ``sum exp(1j theta) = 0`` and ``sum exp(2j theta) = 0``, the identities eqs. 15-18 use
+    (module docstring), to within ``2e-7 n``: angles typed to 7 decimals (rad) of a balanced
+    layout always pass (each sum then errs by at most ``2 n 5e-8``), and the closed form's
+    error from so small an imbalance is of the same relative order, far below anything a
+    bellows arm is built or measured to (decision: MODELS.md is silent on a tolerance).
     """
     th = np.asarray(angles, dtype=float)
     if th.shape != (n,):
@@ -135,13 +142,13 @@ def check_layout(angles, n: int) -> None:
         raise GeometryError(f"angles: bellows {i + 1} and {j + 1} are at the same angle "
                             f"{math.degrees(w[i]):.6g} deg")
     h1, h2 = np.exp(1j * th).sum(), np.exp(2j * th).sum()
-    tol = 1e-9 * n
+    tol = BALANCE_TOL * n
     if abs(h1) > tol or abs(h2) > tol:
         raise GeometryError(
             "angles: the layout is not balanced, so the closed-form force balance (eqs. 15-18) does not "
             f"hold: sum cos = {h1.real:.3g}, sum sin = {h1.imag:.3g}, sum cos 2theta = {h2.real:.3g}, "
-            f"sum sin 2theta = {h2.imag:.3g} (all must be 0; evenly spaced layouts and interleaved "
-            "regular polygons are balanced)")
+            f"sum sin 2theta = {h2.imag:.3g} (all must be 0, to within {BALANCE_TOL:g} n = {tol:.2g}; evenly "
+            "spaced layouts and interleaved regular polygons are balanced, typed to 7 decimals in rad)")
 
 
 def bellows_angles(p) -> np.ndarray:
