@@ -125,6 +125,8 @@ def test_one_segment_chain_pose_is_the_single_model_pose(tmp_path, capsys):
                        "--json")
     _, single, _ = run(capsys, "pose", "extensa", "--pressures", "100,0,0,0,0,50", "--unit", "kPa", "--json")
     seg, ref = json.loads(out)["segments"][0], json.loads(single)
+    # a chain names broken limits once, at the top ("segment 1: ..."), the single model in its record
+    assert ref.pop("violations") == [] and json.loads(out)["violations"] == []
     assert {k: seg[k] for k in ref} == ref
 
 

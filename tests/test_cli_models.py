@@ -62,9 +62,15 @@ def test_pose_json_matches_model(capsys):
     assert code == 0
     rec = json.loads(out)
     ref = BellowsArm().evaluate(np.array([100e3, 0, 0, 0, 0, 50e3]))
-    assert set(rec) == {"alpha", "beta", "length", "tip", "within_limits"}
+    assert set(rec) == {"alpha", "beta", "length", "tip", "within_limits", "violations"}
     assert rec["alpha"] == pytest.approx(ref.alpha, rel=1e-12)
     assert rec["tip"] == pytest.approx(list(ref.tip), rel=1e-12)
+    assert rec["within_limits"] is True and rec["violations"] == []
+    # beyond a mechanical limit: reported, never clipped, and the broken limit named
+    code, out, _ = run(capsys, "pose", "extensa", "--pressures", "200,200,200,200,200,200", "--unit", "kPa", "--json")
+    rec = json.loads(out)
+    assert code == 0 and rec["within_limits"] is False and rec["length"] == pytest.approx(0.5447368421052632)
+    assert rec["violations"] == ["length 0.5447 m > length_max 0.5 m"]
 
 
 def test_pose_payload_and_param(capsys):

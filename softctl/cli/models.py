@@ -222,7 +222,10 @@ def _human(rec: dict) -> str:
     for k, v in rec.items():
         unit = _UNITS.get(k, "")
         tail = f" {unit}" if unit else ""
-        if k == "backbone":
+        if k == "violations":
+            if v:
+                parts.append("breaks " + "; ".join(v))
+        elif k == "backbone":
             parts.append(f"backbone={len(v)} points")
         elif k == "segments":
             parts.append("segments=[" + "; ".join(

@@ -364,9 +364,12 @@ class BellowsArm(ArmModel):
                 SensorOutput("tip", ("x", "y", "z"), "tip")]
 
     def pose_records(self, pressures, payload: float = 0.0, payload_model: str = "exact"):
-        """JSON-ready dicts, one per pressure row: alpha, beta, length, tip, within_limits."""
+        """JSON-ready dicts, one per pressure row: alpha, beta, length, tip, within_limits and
+        ``violations``, the length and bending limits the pose breaks (empty when within)."""
         arr, _ = as_batch(pressures, self.n_inputs)
-        return self.evaluate(arr, payload, payload_model).as_dicts()
+        recs = self.evaluate(arr, payload, payload_model).as_dicts()
+        viol = pose_violations(self.params, [r["alpha"] for r in recs], [r["length"] for r in recs])
+        return [{**r, "violations": v} for r, v in zip(recs, viol)]
 
     def defaults_note(self) -> str:
         """How these parameters relate to Table I of paper 003 (``softctl models`` prints it).
