@@ -17,6 +17,37 @@ class FakeClock:
         self.t += float(dt)
 
 
+class ProtocolOnly:
+    """A driver with exactly the documented PressureController Protocol and nothing more (no
+    ``clock``, ``advance`` or ``reconnects``): what a third-party plug-in may be. ``sent`` holds
+    every write's set-points, ``calls`` the calls in order ("open", "write", "vent", "close")."""
+
+    def __init__(self, n: int = 3, p_max: float = 200e3):
+        self.n_channels = n
+        self.limits = (np.zeros(n), np.full(n, p_max))
+        self.setpoint = np.zeros(n)
+        self.sent: list[np.ndarray] = []
+        self.calls: list[str] = []
+
+    def open(self):
+        self.calls.append("open")
+
+    def close(self):
+        self.calls.append("close")
+
+    def write(self, p):
+        self.setpoint = np.array(p, float)
+        self.sent.append(self.setpoint.copy())
+        self.calls.append("write")
+
+    def read(self):
+        return self.setpoint.copy()
+
+    def vent(self):
+        self.setpoint = np.zeros(self.n_channels)
+        self.calls.append("vent")
+
+
 class RecordingController:
     """A PressureController that records every call with the time of its clock.
 

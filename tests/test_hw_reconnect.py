@@ -13,7 +13,7 @@ import logging
 import numpy as np
 import pytest
 
-from _hw_doubles import FakeClock
+from _hw_doubles import FakeClock, ProtocolOnly
 from _modbus_peer import started
 from softctl.hardware import SafeController, SafetyConfig
 from softctl.hardware.modbus import ModbusController
@@ -79,34 +79,20 @@ def test_a_write_that_reconnects_sends_zero_not_the_old_set_point(restartable):
     safe.close()
 
 
-class Counting:
+class Counting(ProtocolOnly):
     """Protocol-only valves plus ``reconnects`` (bumped by ``read`` when told to)."""
 
     def __init__(self, with_count=True):
-        self.n_channels = 2
-        self.limits = (np.zeros(2), np.full(2, 200e3))
+        super().__init__(2)
         if with_count:
             self.reconnects = 0
         self.bump = False
-        self.calls = []
-
-    def open(self):
-        pass
-
-    def close(self):
-        pass
-
-    def write(self, p):
-        self.calls.append(("write", list(p)))
 
     def read(self):
         if self.bump:
             self.reconnects += 1
             self.bump = False
-        return np.zeros(2)
-
-    def vent(self):
-        self.calls.append(("vent", None))
+        return super().read()
 
 
 def test_layer_vents_on_a_changed_count_and_a_driver_without_one_is_unaffected():
@@ -120,7 +106,7 @@ def test_layer_vents_on_a_changed_count_and_a_driver_without_one_is_unaffected()
     assert safe.reconnect_vents == 0
     drv.bump = True
     safe.read()
-    assert safe.reconnect_vents == 1 and drv.calls[-1] == ("vent", None)
+    assert safe.reconnect_vents == 1 and drv.calls[-1] == "vent"
     safe.read()                                      # the count did not change again: no vent
     assert safe.reconnect_vents == 1
     plain = Counting(with_count=False)
@@ -130,4 +116,4 @@ def test_layer_vents_on_a_changed_count_and_a_driver_without_one_is_unaffected()
     clock.advance(0.01)
     np.testing.assert_allclose(s2.write([100e3, 100e3]), 2e6 * 0.01)
     s2.read()
-    assert s2.reconnect_vents == 0 and plain.calls[-1][0] == "write"
+    assert s2.reconnect_vents == 0 and plain.calls[-1] == "write"

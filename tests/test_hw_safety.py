@@ -21,7 +21,7 @@ from softctl.hardware.safety import DEFAULT_SLEW_WINDOW, SLEW_RATE_RANGE
 
 FAST = SLEW_RATE_RANGE[1]     # the loosest slew limit there is (it cannot be switched off)
 
-from _hw_doubles import FakeClock, RecordingController
+from _hw_doubles import FakeClock, ProtocolOnly, RecordingController
 
 SETTINGS = dict(derandomize=True, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -180,27 +180,6 @@ def test_first_command_of_a_real_time_run_after_a_slow_first_step_ramps(tmp_path
     from softctl.hardware.plant import HardwarePlant
     from softctl.loop import run_loop
 
-    class Valves:                                        # exactly the documented Protocol
-        def __init__(self):
-            self.n_channels = 3
-            self.limits = (np.zeros(3), np.full(3, 200e3))
-            self.sent = []
-
-        def open(self):
-            pass
-
-        def close(self):
-            pass
-
-        def write(self, p):
-            self.sent.append(np.array(p, float))
-
-        def read(self):
-            return self.sent[-1].copy() if self.sent else np.zeros(3)
-
-        def vent(self):
-            self.sent.append(np.zeros(3))
-
     class SlowFirst:
         def __init__(self):
             self.k = 0
@@ -211,7 +190,7 @@ def test_first_command_of_a_real_time_run_after_a_slow_first_step_ramps(tmp_path
                 time.sleep(0.1)
             return np.full(3, 200e3)
 
-    drv = Valves()
+    drv = ProtocolOnly(3)                                # exactly the documented Protocol
     plant = HardwarePlant(drv, rate=100.0, wait="sleep")
     run_loop(plant, SlowFirst(), steps=4, log=tmp_path / "run.csv")
     writes = [p for p in drv.sent if p.any()]

@@ -12,40 +12,24 @@ import signal
 import numpy as np
 import pytest
 
+from _hw_doubles import ProtocolOnly
 from softctl.hardware import SafeController, SafetyConfig
 from softctl.hardware.plant import HardwarePlant
 from softctl.hardware.protocols import VentOnExit
 
 
-class SignalInVent:
+class SignalInVent(ProtocolOnly):
     """Protocol-only valves whose ``vent`` is hit by ``signum`` before the zeros land."""
 
     def __init__(self, signum=signal.SIGINT, n=3):
-        self.n_channels = n
-        self.limits = (np.zeros(n), np.full(n, 200e3))
-        self.setpoint = np.zeros(n)
-        self.calls: list[str] = []
+        super().__init__(n)
         self.signum = signum
         self.armed = False
-
-    def open(self):
-        self.calls.append("open")
-
-    def close(self):
-        self.calls.append("close")
-
-    def write(self, p):
-        self.setpoint = np.array(p, float)
-        self.calls.append("write")
-
-    def read(self):
-        return self.setpoint.copy()
 
     def vent(self):
         if self.armed:
             signal.raise_signal(self.signum)   # the handler runs here, before the zeros land
-        self.setpoint = np.zeros(self.n_channels)
-        self.calls.append("vent")
+        super().vent()
 
 
 def _pressurise(safe, drv):
