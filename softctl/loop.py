@@ -84,9 +84,10 @@ with :class:`~softctl.errors.SafetyError`.
 ``progress(done, total)``, if given, is called after every step (steps done, steps in
 all): a progress bar's hook (:class:`softctl.progress.Progress` throttles it).
 
-``before_start(plant)``, if given, is called after the plant is open (vented,
-sensor keys probed) and before the first command: a place to refuse a run whose
-sensors cannot serve its estimator, before anything is pressurised.
+An estimator with a ``check_sensor_keys(keys)`` method (the payload EKF) is given the
+sensors' keys once the plant is open (vented, sensor keys probed) and before the first
+command, and refuses sensors that cannot serve it before anything is pressurised.
+``before_start(plant)``, if given, is called next: a place for further such checks.
 
 Any exception vents and closes the plant; the rows already written stay in the
 log. A stop request (SIGINT/Ctrl-C, SIGTERM, SIGHUP, when the loop runs in the
@@ -678,6 +679,11 @@ class _Run:
             raise
         try:
             self.blank = self._blank_row()
+            # an estimator that can say whether these sensors serve it (the payload EKF) does so
+            # now, vented, before the first command: never a run whose estimate stays its prior
+            check = getattr(self.estimator, "check_sensor_keys", None)
+            if callable(check):
+                check(plant.sensor_keys())
             if self.before_start is not None:
                 self.before_start(plant)
             self._check_stop("before the first step")

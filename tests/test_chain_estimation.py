@@ -81,8 +81,8 @@ def test_ekf_finds_an_unknown_payload_on_the_chain_rig(two):
                                 "rest_length_offset": "0"}, ["sim-length", "sim-imu"], rate=50,
                         safety=SafetyConfig(thread=False))
     ekf = PayloadEKF.for_plant(two, plant, payload=0.0)
-    assert "tip" not in ekf.config.sensors                   # no tip tracker declared
     run_loop(plant, Sweep(12), ekf, steps=250, before_start=lambda p: ekf.check_sensor_keys(p.sensor_keys()))
+    assert ekf.stats.used["tip"] == 0                        # no tip tracker: its rows are skipped
     assert set(plant.sensor_keys()) == {"s1.length", "s2.length", "s1.alpha", "s1.beta", "s2.alpha", "s2.beta"}
     e = ekf.estimate()
     assert e.payload == pytest.approx(1.2, abs=0.05)

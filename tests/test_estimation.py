@@ -355,11 +355,15 @@ def test_tip_tracker_rows_and_a_payload_from_the_tip_alone():
         PayloadEKF(BellowsArm()).check_sensor_keys(["x", "y", "z"])     # not configured: not used
 
 
-def test_for_plant_uses_a_tip_tracker_only_when_one_declares_its_keys():
+def test_for_plant_uses_a_tip_tracker_declared_or_not():
+    """The tip rows are always there (skipped while no x, y, z come, like any measurement): a
+    tracker that declares no keys is used as soon as it reports; a declared one's noise counts."""
     from softctl.hardware import SafetyConfig, build_plant
 
     plant = build_plant("sim", {"payload": "0.5"}, ["sim-length"], rate=50, safety=SafetyConfig(thread=False))
-    assert set(PayloadEKF.for_plant(BellowsArm(), plant).config.sensors) == {"pressures", "length", "imu"}
+    ekf = PayloadEKF.for_plant(BellowsArm(), plant)
+    assert ekf.config.sensors == ("pressures", "length", "imu", "tip")
+    assert ekf.config.tip_noise == EKFConfig().tip_noise
     plant = build_plant("sim", {"payload": "0.5"}, ["sim-length", ("sim-tip", {"noise": "0.002"})], rate=50,
                         safety=SafetyConfig(thread=False))
     ekf = PayloadEKF.for_plant(BellowsArm(), plant)

@@ -78,7 +78,7 @@ def test_ekf_for_plant_reads_the_rig_configuration():
                           rate=100.0, safety=SafetyConfig(thread=False))
     ekf = PayloadEKF.for_plant(BellowsArm(), plant)
     c = ekf.config
-    assert c.dt == 0.01 and c.sensors == ("pressures", "length", "imu")
+    assert c.dt == 0.01 and c.sensors == ("pressures", "length", "imu", "tip")
     assert c.dead_time == pytest.approx(0.02) and c.tau == pytest.approx(0.1) and c.length_noise == 0.5e-3
     assert c.alpha_noise == pytest.approx(math.radians(0.5)) and c.beta_noise == 0.0
     assert c.pressure_noise == pytest.approx(math.sqrt(50 ** 2 + 100 ** 2 / 12))

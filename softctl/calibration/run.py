@@ -97,13 +97,25 @@ def calibration_run(model, plan, make_plant: Callable, logs, *, fit=None, correc
     logs = [Path(p) for p in logs]
     if len(logs) != len(segs):
         raise InputError(f"{len(logs)} log paths for {len(segs)} plan segments")
+    outputs = {k: o for o in model.sensor_outputs() for k in o.keys}
+
+    def sensors_serve_the_fit(plant):
+        """Before the first command (vented): the sensors must measure one of the model's pose
+        outputs, else the plan would pressurise the arm for a log that cannot be fitted."""
+        keys = plant.sensor_keys()
+        if not any(all(k in keys for k in outputs[key].keys) for key in keys if key in outputs):
+            kinds = sorted({f"{o.kind} ({', '.join(o.keys)})" for o in outputs.values()})
+            raise InputError(f"calibration needs a pose sensor the model predicts: {'; '.join(kinds)}; the sensors "
+                             f"report {', '.join(keys) if keys else 'nothing'} (nothing was pressurised)")
+
     runs = []
     for seg, path in zip(segs, logs):
         if before_segment is not None:
             before_segment(seg)
         plant = make_plant(seg)
         steps = int(round(seg.duration * plant.rate)) + 1
-        runs.append(run_loop(plant, plan.controller(seg), None, steps=steps, log=path, observer=observer))
+        runs.append(run_loop(plant, plan.controller(seg), None, steps=steps, log=path, observer=observer,
+                             before_start=sensors_serve_the_fit))
     _check_known_payloads(logs, segs, tool_payload(model))
     log = read_logs(logs, model)
     if fit is None:

@@ -366,7 +366,7 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
         keys = p.sensor_keys()
         check = getattr(est, "check_sensor_keys", None)
         if callable(check):
-            check(keys, silent=p.silent_at_open)
+            check(keys)
         name_unused(p)
 
     def name_unused(p):

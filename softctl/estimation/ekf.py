@@ -55,7 +55,10 @@ absent, or ``pressures`` empty) is skipped, never fed as zero. A value that is s
 ``max_age``; for an IMU pair and the tip tracker the first key's, ``alpha_t``, ``x_t``)
 is skipped and counted. NaN/inf and out-of-range values (outside ``pressure_range``,
 ``length_range``, ``0 <= alpha <= pi``) are rejected and counted in
-:attr:`PayloadEKF.rejected`.
+:attr:`PayloadEKF.rejected`; a sensor key whose first :data:`RANGE_REFUSE_AFTER` readings
+are all out of range is an :class:`~softctl.errors.InputError` instead (a length encoder
+in mm, an IMU in degrees: every reading would be dropped and the estimate would stay at
+its start without a word).
 
 Constraint ``m >= 0``: after each update a negative payload mean is projected onto
 ``m = 0`` in the metric of ``P^-1`` (estimate projection, Simon & Chia 2002):
@@ -79,6 +82,9 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from ..errors import InputError, ParameterError, ShapeError
+
+#: readings of a sensor key, all out of range and none accepted, after which the EKF refuses it
+RANGE_REFUSE_AFTER = 20
 from ..interfaces import Estimate, Measurement
 from . import functional as fn
 
@@ -334,6 +340,7 @@ class PayloadEKF(ExtendedKalmanFilter):
         self._queue: deque = deque()
         self._last_stamp: dict[str, float] = {}
         self.stats = EKFStats()
+        self._range_only: dict[str, int] = {}   # keys with only out-of-range readings so far: their count
         self._Rl = np.full(len(self._length_rows), cfg.length_variance)
         self._Rt = np.full(3, cfg.tip_noise ** 2)
         self._build_measurement_model(compile)
@@ -373,11 +380,11 @@ class PayloadEKF(ExtendedKalmanFilter):
         :meth:`~softctl.models.base.ArmModel.sensor_outputs`), whatever the sensors declare:
         a measurement that never comes is skipped, so a sensor without a ``keys`` attribute
         is used as soon as it reports (check what the sensors report with
-        :meth:`check_sensor_keys` once the plant is open); a tip tracker only when a sensor
-        declares its keys (``x, y, z``), with that sensor's ``noise``. For the simulated rig its
-        documented pressure noise and quantisation, valve lag and dead time; a sensor that
-        declares ``length`` (``alpha``) and has ``resolution``/``noise`` attributes sets the
-        encoder's (IMU's) noise, others get the :class:`EKFConfig` defaults. The command
+        :meth:`check_sensor_keys` once the plant is open), a tip tracker (``x, y, z``) too. For
+        the simulated rig its documented pressure noise and quantisation, valve lag and dead
+        time; a sensor that declares ``length`` (``alpha``, ``x, y, z``) and has
+        ``resolution`` and/or ``noise`` attributes sets the encoder's (IMU's, tracker's)
+        noise, each attribute on its own; others get the :class:`EKFConfig` defaults. The command
         comes from the plant's last sent command (model side, after the safety layer and
         the channel map). ``payload`` (kg) is the initial estimate; ``config`` overrides
         :class:`EKFConfig` fields. ``compile`` defaults to ``"auto"`` for a plant on the wall
@@ -392,19 +399,21 @@ class PayloadEKF(ExtendedKalmanFilter):
                       tau=float(np.mean(rig.tau)), dead_time=float(np.mean(rig.dead_time)))
         outs = list(model.sensor_outputs())
         kind_of = {k: o.kind for o in outs for k in o.keys}
+        tip = next((o.keys for o in outs if o.kind == "tip"), None)
+        if tip is not None:          # used as soon as a tracker reports x, y, z, declared or not
+            sensors.append("tip")
         for _, s in getattr(plant, "sensors", ()):
             keys_s = getattr(s, "keys", ())
             keys_s = () if callable(keys_s) else keys_s or ()
             kinds = {kind_of.get(k) for k in keys_s}
             if "length" in kinds and hasattr(s, "resolution"):
-                kw.update(length_resolution=max(float(s.resolution), 1e-6), length_noise=float(s.noise))
+                kw["length_resolution"] = max(float(s.resolution), 1e-6)
+            if "length" in kinds and hasattr(s, "noise"):
+                kw["length_noise"] = float(s.noise)
             if "imu" in kinds and hasattr(s, "noise"):
                 kw.update(alpha_noise=max(float(s.noise), 1e-6), beta_noise=0.0)   # noise on the tilt vector
-            tip = next((o.keys for o in outs if o.kind == "tip"), None)
-            if tip is not None and set(tip) <= set(keys_s):
-                sensors.append("tip")
-                if hasattr(s, "noise"):
-                    kw.update(tip_noise=max(float(s.noise), 1e-6))
+            if tip is not None and set(tip) <= set(keys_s) and hasattr(s, "noise"):
+                kw.update(tip_noise=max(float(s.noise), 1e-6))
         kw["sensors"] = tuple(dict.fromkeys(sensors))
         kw.update(config)
         if compile is None:
@@ -413,12 +422,12 @@ class PayloadEKF(ExtendedKalmanFilter):
         source = (lambda: plant.last_command) if last is not None else (lambda: plant.safe.last_command)
         return cls(model, EKFConfig(**kw), compile=compile, correction=correction, command_source=source)
 
-    def check_sensor_keys(self, keys, silent=()) -> None:
+    def check_sensor_keys(self, keys) -> None:
         """Refuse a set of sensor keys that leaves the payload unobservable.
 
-        ``keys``: what the sensors report (a plant's ``sensor_keys()`` once it is open);
-        ``silent``: names of sensors that reported nothing yet (their keys are unknown, so
-        nothing is refused). The payload moves the lengths, the bends and the tip, never the
+        ``keys``: what the sensors report (a plant's ``sensor_keys()`` once it is open: a
+        sensor without ``keys`` has reported by then, else the plant refused it; the run loop
+        calls this before the first command). The payload moves the lengths, the bends and the
         pressures: it needs a length encoder the model predicts (``length``; a chain's
         ``s<i>.length``, with ``"length"`` in :attr:`EKFConfig.sensors`), or an IMU pair
         together (``alpha`` and ``beta``; useful only while the arm bends), or a tip tracker
@@ -429,8 +438,6 @@ class PayloadEKF(ExtendedKalmanFilter):
         if (self._use_length and any(k in keys for k, _ in self._length_rows)) or (
                 self._use_imu and any(set(pair) <= keys for pair, _ in self._imu_rows)) or (
                 self._tip_keys is not None and set(self._tip_keys) <= keys):
-            return
-        if silent:
             return
         have = ", ".join(sorted(keys)) if keys else "no sensor values"
         half = ""
@@ -740,6 +747,16 @@ class PayloadEKF(ExtendedKalmanFilter):
         return np.array([[sr2 * c * c + st2 * s * s, (sr2 - st2) * c * s],
                          [(sr2 - st2) * c * s, sr2 * s * s + st2 * c * c]])
 
+    def _out_of_range(self, key: str, value: float, rng: str, hint: str) -> None:
+        """Count an out-of-range reading of ``key``; refuse a key that never gave anything else."""
+        n = self._range_only.get(key, 0)
+        if n < 0:                    # it has given good readings: a glitch, counted and dropped
+            return
+        self._range_only[key] = n + 1
+        if n + 1 >= RANGE_REFUSE_AFTER:
+            raise InputError(f"sensor value {key!r} = {value:g} is outside the payload EKF's range {rng} in each "
+                             f"of its first {n + 1} readings: {hint}")
+
     def _collect(self, y: Measurement):
         cfg, N, st = self.config, self.n_pressures, self.stats
         zs, hs, Hs, Rs, groups = [], [], [], [], []
@@ -776,7 +793,10 @@ class PayloadEKF(ExtendedKalmanFilter):
                     st.rejected["length:nan"] += 1
                 elif not lo <= v <= hi:
                     st.rejected["length:range"] += 1
+                    self._out_of_range(key, v, f"[{lo:g}, {hi:g}] m (EKFConfig.length_range)",
+                                       "is the encoder reporting metres (not mm)?")
                 else:
+                    self._range_only[key] = -1          # a good reading: later ones out of range are glitches
                     lengths.append((row, v))
         if self._use_imu:
             nl = len(self._length_rows)
@@ -789,7 +809,9 @@ class PayloadEKF(ExtendedKalmanFilter):
                     st.rejected["imu:nan"] += 1
                 elif not 0.0 <= a <= math.pi:
                     st.rejected["imu:range"] += 1
+                    self._out_of_range(ka, a, "[0, pi] rad", "is the IMU reporting radians (not degrees)?")
                 else:
+                    self._range_only[ka] = -1
                     imus.append((nl + 2 * j, a, b))
         tip = None
         keys = self._tip_keys

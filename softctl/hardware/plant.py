@@ -100,6 +100,11 @@ VENT_PAUSES = (0.0, 0.05, 0.2)
 WAITS = ("auto", "sleep", "spin")
 #: ``wait="auto"`` spins when the period is at most this, s
 SPIN_PERIOD = 0.002
+#: a sensor without ``keys`` is read at open until it reports (its names are learned from that
+#: reading): at most this many reads, and against the wall clock for at most PROBE_TIME s (one
+#: read per loop period), since a slower sensor may have nothing new at the first read
+PROBE_READS = 50
+PROBE_TIME = 1.0
 
 
 def _sched_yield() -> Callable[[], Any] | None:
@@ -318,7 +323,6 @@ class HardwarePlant:
         # keys learned from what each sensor returned, in first-seen order
         self._learned: dict[str, list[str]] = {name: [] for name, _ in self.sensors}
         self._probe: dict[str, Mapping] = {}
-        self.silent_at_open: list[str] = []
 
     @property
     def n_channels(self) -> int:
@@ -370,19 +374,16 @@ class HardwarePlant:
         """Open the controller (vented) and the sensors; start the clock."""
         self.safe.open()
         self._probe.clear()
-        self.silent_at_open = []
         try:
             for _, s in self.sensors:
                 s.open()
                 self._opened_sensors.append(s)
             for name, s in self.sensors:
                 if not self.declared_keys(s):
-                    # nothing declared: learn the keys from a first reading (the arm is vented)
-                    r = self._read_sensor(name, s)
+                    # nothing declared: learn the keys from its first reading (the arm is vented)
+                    r = self._probe_sensor(name, s)
                     self._probe[name] = r
                     self._learn(name, r)
-                    if not r:
-                        self.silent_at_open.append(name)
         except BaseException:
             self.close(failing=True)
             raise
@@ -517,6 +518,25 @@ class HardwarePlant:
                              f"({self.channel_map.describe()}), shape ({self.n_channels},); "
                              "holding the last safe command")
         return self.channel_map.pick(self.safe.write(self.channel_map.expand(cmd)))
+
+    def _probe_sensor(self, name: str, s) -> Mapping:
+        """The first reading of a sensor that declares no ``keys``: read until it reports
+        (:data:`PROBE_READS`, :data:`PROBE_TIME`). One that never does is an error: its names
+        would be unknown to the log's header and to the estimator's checks, and its values
+        would land where nothing reads them."""
+        start = self._wall()
+        for i in range(PROBE_READS):
+            r = self._read_sensor(name, s)
+            if r:
+                return r
+            if self.realtime:
+                if self._wall() - start + self.dt > PROBE_TIME:
+                    break
+                self._sleep(self.dt)
+        raise HardwareError(f"sensor {name} declares no keys and reported nothing in {i + 1} readings at open "
+                            f"({self._wall() - start:.2f} s): softctl cannot know what it measures (the log's "
+                            "columns, the estimator's checks); give its class a `keys` attribute naming the "
+                            "values it reports, or check that it is connected")
 
     def _read_sensor(self, name: str, s) -> Mapping:
         r = s.read()

@@ -51,8 +51,10 @@ class Sensor(Protocol):
     ``read()`` returns only fresh values: a sensor with nothing new (a slower sample
     rate, a dropped frame) leaves the key out, so estimators skip it. Optional
     attributes the run loop uses: ``keys`` (the names it reports; without it the
-    plant reads the sensor once when it opens and learns the names from what it
-    returns, so the log has their columns from the first row either way) and
+    plant reads the sensor when it opens, again until it reports (``PROBE_READS``,
+    ``PROBE_TIME`` in :mod:`softctl.hardware.plant`; one that never does is an error),
+    and learns the names from what it returns, so the log has their columns from the
+    first row either way) and
     ``stuck_after`` (identical readings in a row after which the sensor counts as
     stuck; set it for noisy sensors only). Nothing else depends on ``keys``.
     """
