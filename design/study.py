@@ -419,6 +419,9 @@ def _parse_variables(src, table, cls, optimiser) -> dict[str, Variable]:
                 if not isinstance(vals, list) or not vals:
                     raise _err(src, f"{key}.values = {vals!r} must be a non-empty list of integers")
                 ivals = [_number(src, f"{key}.values", v, True) for v in vals]
+                dup = next((v for i, v in enumerate(ivals) if v in ivals[:i]), None)
+                if dup is not None:
+                    raise _err(src, f"{key}.values = {vals!r} names {dup} twice; give each value once")
             else:
                 if "min" not in spec or "max" not in spec:
                     raise _err(src, f"{key} needs values = [...] or both min and max")

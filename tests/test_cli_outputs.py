@@ -118,3 +118,39 @@ def test_a_module_with_too_many_channels_is_one_short_line(capsys):
     line = _one_line(err)
     assert code == 2 and len(line) < 200
     assert line == "softctl: error: n_channels = 100000 is above the limit 64 of the model (the published module has 4 channels)"
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["hw", "check", "--tolerance", "1e9"],
+     "--tolerance 1e+09 kPa is not below the test pressure 10 kPa: a channel that reads 0 would pass"),
+    (["track", "extensa", "--duration", "0.3", "--opt", "payload_steps=nan:1"], "payload_steps time = nan s"),
+    (["track", "extensa", "--duration", "0.3", "--opt", "payload_steps=-1:1"], "payload_steps time = -1.0 s"),
+    (["track", "extensa", "--duration", "0.3", "--sensor", "sim-length", "--sensor-opt", "freeze_at=-1"],
+     "sim-length: freeze_at = -1.0 s must be finite and >= 0"),
+])
+def test_values_that_would_switch_a_check_off_or_mean_nothing_are_refused(capsys, args, msg):
+    code, out, err = run(capsys, *args)
+    assert code == 2 and msg in _one_line(err)
+
+
+def test_a_trajectory_file_is_read_whole_and_its_end_is_named(capsys, tmp_path):
+    extra = tmp_path / "extra.csv"
+    extra.write_text("t,x,y,z,alpha\n0,0,0,0.25,0\n1,0,0,0.3,0\n")
+    code, _, err = run(capsys, "track", "extensa", "--trajectory", str(extra))
+    assert code == 2 and "line 1: column 'alpha' is not a trajectory column" in _one_line(err)
+    short = tmp_path / "short.csv"
+    short.write_text("t,x,y,z\n0,0,0,0.25\n1,0,0,0.3\n")
+    code, out, err = run(capsys, "track", "extensa", "--trajectory", str(short), "--duration", "2", "--json")
+    assert code == 0 and json.loads(out)["steps"] == 100
+    assert _one_line(err) == (f"softctl: warning: --duration 2 s runs past the end of {short} (t = 1 s): its last "
+                              "point is held for the last 1 s")
+
+
+def test_a_study_that_names_a_value_twice_is_refused(capsys, tmp_path):
+    from pathlib import Path
+
+    src = (Path(__file__).resolve().parents[1] / "design" / "studies" / "lab_six_or_eight.toml").read_text()
+    study = tmp_path / "twice.toml"
+    study.write_text(src.replace("n_bellows = { values = [6, 8] }", "n_bellows = { values = [6, 6] }"))
+    code, _, err = run(capsys, "design", "run", str(study))
+    assert code == 2 and "[variables].n_bellows.values = [6, 6] names 6 twice; give each value once" in _one_line(err)

@@ -223,6 +223,10 @@ def check_cmd(
                              f"[{lo[c] / scale:g}, {hi[c] / scale:g}] {unit}")
     tol_pa = (max(0.25 * float(np.max(np.abs(target))), 2e3) if tolerance is None
               else float(tolerance) * scale)
+    if tolerance is not None and tol_pa >= float(np.max(np.abs(target))):
+        raise LimitError(f"--tolerance {tolerance:g} {unit} is not below the test pressure "
+                         f"{float(np.max(np.abs(target))) / scale:g} {unit}: a channel that reads 0 would pass; give "
+                         "a smaller tolerance")
     steps = max(1, int(math.ceil(settle * plant.rate)))
     report = {"controller": controller, "n_channels": n, "limits_pa": {"min": lo, "max": hi},
               "simulated_time": plant.simulated, "target_pa": target, "tolerance_pa": tol_pa,

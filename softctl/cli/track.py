@@ -138,6 +138,9 @@ def track_cmd(
     if trajectory in BUILTINS:                       # before its samples are built
         check_request(m, rate, duration if duration is not None else 10.0, settings)
     traj = load(trajectory, m, duration=duration, dt=dt)
+    if trajectory not in BUILTINS and duration is not None and duration > traj.t[-1] + dt:
+        warn(f"--duration {duration:g} s runs past the end of {trajectory} (t = {traj.t[-1]:g} s): its last point "
+             f"is held for the last {duration - traj.t[-1]:g} s")
     steps = check_request(m, rate, duration if duration is not None else max(traj.duration, dt), settings)
     check_dt = max(dt, traj.duration / WORKSPACE_CHECK_SAMPLES)
     report = check_trajectory(m, traj, payload=payload, dt=check_dt)

@@ -301,6 +301,12 @@ def from_csv(path, model=None) -> Trajectory:
         cols = ["t", "alpha", "beta", "length"]
     else:
         cols = ["t", "x", "y", "z"]
+    extra = [c for c in header if c not in cols]
+    if extra:
+        both = " (both a tip and a pose: give one)" if {"x", "y", "z"} <= set(header) and cols[1] == "x" \
+            and extra and set(extra) & {"alpha", "beta", "length"} else ""
+        raise FileFormatError(f"{path} line 1: column {extra[0]!r} is not a trajectory column{both}; the header is "
+                              "t,x,y,z or t,alpha,beta,length (nothing else is read, so nothing is ignored)")
     data, _ = read_numeric_csv(path, required=cols)
     t = data[:, 0]
     bad = np.nonzero(np.diff(t) <= 0)[0]

@@ -129,7 +129,8 @@ def _pairs(option: str, text, form: str, kinds=(float, float), error=InputError)
 def _parse_schedule(text: str | None) -> list[tuple[float, float]]:
     if not text:
         return []
-    return sorted((t, _nonneg(m, "payload_steps payload", "kg")) for t, m in _pairs("payload_steps", text, "TIME:KG"))
+    return sorted((_nonneg(t, "payload_steps time", "s"), _nonneg(m, "payload_steps payload", "kg"))
+                  for t, m in _pairs("payload_steps", text, "TIME:KG"))
 
 
 class SimRig:
@@ -719,7 +720,7 @@ class _SimSensor:
         if rate is not None and not (math.isfinite(float(rate)) and float(rate) > 0):
             raise InputError(f"sensor rate = {rate!r} Hz must be finite and > 0")
         self.period = None if rate is None else 1.0 / float(rate)
-        self.freeze_at = None if freeze_at is None else float(freeze_at)
+        self.freeze_at = None if freeze_at is None else _nonneg(freeze_at, f"{self.plugin}: freeze_at", "s")
         self._next = -math.inf
         self._last: dict[str, float] | None = None
         self._open = False
