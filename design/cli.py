@@ -278,5 +278,6 @@ def _no_feasible(result):
         if not e["violated"]:
             continue
         metric = e["limit"].split(" ")[0]
-        best = _fmt_value("best", e["best"], s.unit_of(metric)) if e["best"] == e["best"] else "best -"
+        best = (_fmt_value("best", e["best"], s.unit_of(metric)) if e["best"] == e["best"] else
+                "no design could be evaluated on it (no equilibrium: NaN)")
         typer.echo(f"  {e['text']}: rules out {e['violated']} ({e['only_this']} by it alone); {best}")

@@ -442,7 +442,11 @@ class _CombinationNLP:
                 # keep IPOPT near the start's basin instead of re-centring it (which, with
                 # the non-concave capacity and box maxima, can land on a poorer local optimum)
                 "ipopt.mu_init": 1e-3, "ipopt.bound_push": 1e-6, "ipopt.bound_frac": 1e-6,
-                "ipopt.max_iter": int(study.optimiser["max_iter"])}
+                "ipopt.max_iter": int(study.optimiser["max_iter"]),
+                # a design without an equilibrium evaluates to NaN, which IPOPT answers by a shorter
+                # step: CasADi's own warning per evaluation would be hundreds of stderr lines
+                "show_eval_warnings": False,
+                "calc_lam_p": False}         # not used; after a failed solve it warns on stderr too
         self.solver = ca.nlpsol("design_nlp", "ipopt", nlp, opts)
         self.lbg, self.ubg = lbg, ubg
         self.lbx = [0.0] * (nz + len(self.lifted) + len(self.box) * self.n_p)

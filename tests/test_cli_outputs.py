@@ -154,3 +154,21 @@ def test_a_study_that_names_a_value_twice_is_refused(capsys, tmp_path):
     study.write_text(src.replace("n_bellows = { values = [6, 8] }", "n_bellows = { values = [6, 6] }"))
     code, _, err = run(capsys, "design", "run", str(study))
     assert code == 2 and "[variables].n_bellows.values = [6, 6] names 6 twice; give each value once" in _one_line(err)
+
+
+def test_a_chain_study_without_equilibria_is_quiet_and_says_why(tmp_path):
+    """Five modules of the shipped chain study have no equilibrium in the sag pose: IPOPT meets NaN
+    (it shortens its steps), no CasADi warning line reaches stderr, and the report says the limit
+    could not be evaluated rather than showing a best value of '-'."""
+    from pathlib import Path
+
+    src = (Path(__file__).resolve().parents[1] / "design" / "studies" / "foldable_chain_reach_sag.toml").read_text()
+    study = tmp_path / "five.toml"
+    study.write_text(src.replace("n_segments = { values = [1, 2, 3] }", "n_segments = { values = [5] }"))
+    assert "values = [5]" in study.read_text()
+    r = subprocess.run([sys.executable, "-m", "softctl.cli.main", "design", "run", str(study)], capture_output=True,
+                       text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 1 and r.stderr == "", r.stderr[:500]
+    assert "no feasible design" in r.stdout
+    assert "validity_margin >= 0 (model validity D <= a^2): rules out" in r.stdout
+    assert "no design could be evaluated on it (no equilibrium: NaN)" in r.stdout
