@@ -262,7 +262,7 @@ def test_plant_with_both_sensors_gives_the_ekf_the_papers_measurements(tmp_path)
     frames = plant.sensors[0][1]._source                   # the driver's latest_frame, as the sensor reads it
     model = get_model("extensa")
     ekf = PayloadEKF.for_plant(model, plant)
-    assert set(ekf.config.sensors) == {"pressures", "length", "imu"}
+    assert set(ekf.config.sensors) == {"pressures", "length", "imu", "tip"}     # tip: used if x, y, z come
     assert ekf.config.length_resolution == pytest.approx(1e-3)
 
     class Hold:

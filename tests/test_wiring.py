@@ -232,7 +232,7 @@ def test_ekf_for_plant_uses_a_keyless_length_sensor():
     # 0.5 mm of noise dithers the 1 mm counts (the EKF's default encoder figures)
     plant = HardwarePlant(rig, [("enc", KeylessLength(rig, 0.5e-3))], rate=50, safety=SafetyConfig(thread=False))
     ekf = PayloadEKF.for_plant(get_model("extensa"), plant)
-    assert set(ekf.config.sensors) == {"pressures", "length", "imu"}
+    assert set(ekf.config.sensors) == {"pressures", "length", "imu", "tip"}     # tip: used if x, y, z come
     run_loop(plant, Const([60e3, 0, 0, 0, 0, 0]), ekf, duration=6.0, before_start=lambda p: ekf.check_sensor_keys(
         p.sensor_keys()))
     assert ekf.stats.used["length"] > 200
@@ -251,7 +251,10 @@ def test_ekf_refuses_sensor_keys_that_cannot_see_a_payload():
         PayloadEKF(get_model("extensa"), ekf.config.replace(sensors=("pressures", "imu"))).check_sensor_keys(
             ["alpha"])
     ekf.check_sensor_keys(["length"])
-    ekf.check_sensor_keys([], silent=["enc"])          # nothing reported yet: not refused
+    # a sensor without keys has reported by the time the plant is open (else the plant refused it),
+    # so no keys at all means no sensor: refused
+    with pytest.raises(InputError, match="pressures and no sensor values"):
+        ekf.check_sensor_keys([])
 
 
 def test_run_tracking_refuses_before_anything_is_sent_and_names_unused_keys():
