@@ -162,20 +162,31 @@ def run_cmd(
                             "(the chosen design's workspace is still written)")
     with Progress(f"design {s.name}", None, "tasks") as bar:
         result = run_study(s, executor=executor, workers=workers, scheduler=scheduler, progress=bar)
-    written = []
+    written, failed = [], []
+
+    def write(option, path, fn):
+        # an output that fails now (a full disk) must not cost the study its summary: that is
+        # printed first, the failure after it (one line, exit 2)
+        try:
+            fn(outputs[option])
+            written.append(path)
+        except OSError as e:
+            Path(outputs[option]).unlink(missing_ok=True)        # no half-written file left behind
+            failed.append(f"{option.split(' ')[0]} {path}: could not be written ({e.strerror or e}); the study "
+                          "ran and its summary is above")
+
     if out:
-        result.to_csv(outputs["--out"])
-        written.append(out)
+        write("--out", out, result.to_csv)
     if plot:
         if len(s.objectives) >= 2 and result.pareto:
-            result.plot(outputs["--plot"])
-            written.append(plot)
+            write("--plot", plot, result.plot)
         if result.chosen is not None:
-            result.plot_workspace(outputs["--plot (workspace)"])
-            written.append(wpath)
+            write("--plot (workspace)", wpath, result.plot_workspace)
     feasible = sum(r["feasible"] for r in result.rows)
     if json:
         emit_json(result.summary())
+        if failed:
+            raise InputError(failed[0])
         if not feasible:
             raise typer.Exit(1)
         return
@@ -189,6 +200,8 @@ def run_cmd(
         _closed_loop(result)
     for path in written:
         typer.echo(f"written: {path}")
+    if failed:
+        raise InputError(failed[0])
     if not feasible:
         raise typer.Exit(1)
 

@@ -172,3 +172,21 @@ def test_a_chain_study_without_equilibria_is_quiet_and_says_why(tmp_path):
     assert "no feasible design" in r.stdout
     assert "validity_margin >= 0 (model validity D <= a^2): rules out" in r.stdout
     assert "no design could be evaluated on it (no equilibrium: NaN)" in r.stdout
+
+
+def test_a_study_csv_that_fails_to_write_comes_after_the_summary_and_leaves_no_half_file(tmp_path):
+    from pathlib import Path
+
+    study = Path(__file__).resolve().parents[1] / "design" / "studies" / "lab_six_or_eight.toml"
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (2048, 2048))
+
+    out = tmp_path / "designs.csv"
+    r = subprocess.run([sys.executable, "-m", "softctl.cli.main", "design", "run", str(study), "--out", str(out),
+                        "--json"], capture_output=True, text=True, timeout=300, preexec_fn=limit, cwd=tmp_path)
+    assert r.returncode == 2, (r.stdout[-300:], r.stderr)
+    assert json.loads(r.stdout)["study"] == "lab_six_or_eight"
+    assert _one_line(r.stderr) == (f"softctl: error: --out {out}: could not be written (File too large); the study "
+                                   "ran and its summary is above")
+    assert not out.exists()
