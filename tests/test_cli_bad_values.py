@@ -47,7 +47,8 @@ def _refused(*args, names: tuple[str, ...]):
     (["track", "extensa", "--duration", "0.3", "--opt", "seed=1.5"], ("seed", "1.5")),
 ], ids=["track-seed", "track-offset-seed", "hw-check-seed", "sim-imu-seed", "sim-length-seed", "seed-fraction"])
 def test_negative_or_fractional_seed_is_one_line(args, names):
-    _refused(*args, names=names)
+    line = _refused(*args, names=names)
+    assert all(n in line for n in names)
 
 
 def test_seed_checks_in_python():
@@ -139,15 +140,17 @@ def test_header_in_order_as_before(tmp_path):
 def test_bad_header_is_one_line(tmp_path, header, names):
     f = tmp_path / "bad.csv"
     f.write_text(header + "\n" + ",".join(["0"] * len(header.split(","))) + "\n")
-    _refused("pose", "extensa", "--input", str(f),
-             names=(str(f), "line 1", *names, "P1, P2, P3, P4, P5, P6"))
+    line = _refused("pose", "extensa", "--input", str(f), names=(str(f), "line 1", *names))
+    assert line.endswith("expected the extensa pressure labels P1, P2, P3, P4, P5, P6 (in any order)"), line
 
 
 def test_out_of_range_cell_names_its_line_and_column(tmp_path):
     f = tmp_path / "range.csv"
     f.write_text("P6,P5,P4,P3,P2,P1\n0,0,0,0,0,0\n\n0,0,900,0,0,0\n")
-    _refused("pose", "extensa", "--input", str(f), "--unit", "kPa",
-             names=(str(f), "line 4, column 3", "P4", "900 kPa", "[-100000, 200000] Pa"))
+    line = _refused("pose", "extensa", "--input", str(f), "--unit", "kPa", names=(str(f),))
+    assert line == (f"softctl: error: {f} line 4, column 3: pressure P4 = 900 kPa (900000 Pa) is outside the "
+                    "limits [-100000, 200000] Pa"), line
     g = tmp_path / "range_plain.csv"
     g.write_text("0,0,0,0,0,0\n0,0,0,0,0,1e300\n")
-    _refused("pose", "extensa", "--input", str(g), names=(str(g), "line 2, column 6", "P6", "1e+300"))
+    line = _refused("pose", "extensa", "--input", str(g), names=(str(g),))
+    assert f"{g} line 2, column 6: pressure P6 = 1e+300 Pa is outside the limits" in line, line
