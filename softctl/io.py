@@ -83,15 +83,16 @@ def read_numeric_csv(path, n_cols: int | None = None, required: list[str] | None
 
 
 def read_text(path) -> str:
-    """A text file's contents (UTF-8); a file that cannot be read, or is not UTF-8 text (a binary
-    file, a spreadsheet export in Latin-1), is :class:`FileFormatError` naming it."""
+    """A text file's contents (UTF-8; a leading byte-order mark, as spreadsheets write it, is no
+    part of the text); a file that cannot be read, or is not UTF-8 text (a binary file, a
+    spreadsheet export in Latin-1), is :class:`FileFormatError` naming it."""
     path = Path(path)
     try:
         data = path.read_bytes()
     except OSError as e:
         raise FileFormatError(f"cannot read {path}: {e.strerror}") from None
     try:
-        return data.decode("utf-8")
+        return data.decode("utf-8-sig")
     except UnicodeDecodeError as e:
         line = data.count(b"\n", 0, e.start) + 1
         raise FileFormatError(f"{path} line {line}: not UTF-8 text (byte 0x{data[e.start]:02x}); "

@@ -408,11 +408,9 @@ def read_log(path) -> dict[str, np.ndarray]:
             except (TypeError, ValueError):
                 out[name] = np.array(["" if v is None else str(v) for v in col])
         return out
-    try:
-        with path.open(newline="") as f:
-            text = f.read()
-    except (OSError, UnicodeDecodeError) as e:
-        raise FileFormatError(f"cannot read {path}: {getattr(e, 'strerror', None) or e}") from None
+    from .io import read_text
+
+    text = read_text(path)              # names a file that is not UTF-8 text and its line
     if not text:
         raise FileFormatError(f"{path}: empty log")
     reader = csv.reader(io.StringIO(text))

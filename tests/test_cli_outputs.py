@@ -190,3 +190,12 @@ def test_a_study_csv_that_fails_to_write_comes_after_the_summary_and_leaves_no_h
     assert _one_line(r.stderr) == (f"softctl: error: --out {out}: could not be written (File too large); the study "
                                    "ran and its summary is above")
     assert not out.exists()
+
+
+def test_a_utf8_byte_order_mark_is_no_part_of_the_header(capsys, tmp_path):
+    """Spreadsheets save UTF-8 CSV with a byte-order mark: the first column is still P6."""
+    f = tmp_path / "bom.csv"
+    f.write_bytes(b"\xef\xbb\xbfP6,P5,P4,P3,P2,P1\n150,0,0,0,0,0\n")
+    code, out, err = run(capsys, "pose", "extensa", "--input", str(f), "--unit", "kPa", "--json")
+    _, ref, _ = run(capsys, "pose", "extensa", "--pressures", "0,0,0,0,0,150", "--unit", "kPa", "--json")
+    assert code == 0 and err == "" and json.loads(out) == json.loads(ref)

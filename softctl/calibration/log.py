@@ -228,16 +228,9 @@ class _Table:
         import csv
         import io
 
-        try:
-            raw = self.path.read_bytes()
-        except OSError as e:
-            raise FileFormatError(f"cannot read {self.path}: {e.strerror}") from None
-        try:
-            text = raw.decode("utf-8-sig")
-        except UnicodeDecodeError as e:
-            line = raw[:e.start].count(b"\n") + 1
-            raise FileFormatError(f"{self.path} line {line}: not UTF-8 text (byte 0x{raw[e.start]:02x}); "
-                                  "a log is UTF-8 CSV") from None
+        from ..io import read_text
+
+        text = read_text(self.path)
         reader = csv.reader(io.StringIO(text, newline=""))
         rows = []
         try:

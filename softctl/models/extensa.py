@@ -298,8 +298,9 @@ class BellowsArmPose:
         a, b, l, t, w = (np.atleast_1d(self.alpha), np.atleast_1d(self.beta),
                          np.atleast_1d(self.length), np.atleast_2d(self.tip),
                          np.atleast_1d(self.within_limits))
+        v = [self.violations] if np.ndim(self.alpha) == 0 else self.violations
         return [{"alpha": float(a[i]), "beta": float(b[i]), "length": float(l[i]),
-                 "tip": [float(x) for x in t[i]], "within_limits": bool(w[i])}
+                 "tip": [float(x) for x in t[i]], "within_limits": bool(w[i]), "violations": list(v[i])}
                 for i in range(a.shape[0])]
 
 
@@ -367,9 +368,7 @@ class BellowsArm(ArmModel):
         """JSON-ready dicts, one per pressure row: alpha, beta, length, tip, within_limits and
         ``violations``, the length and bending limits the pose breaks (empty when within)."""
         arr, _ = as_batch(pressures, self.n_inputs)
-        recs = self.evaluate(arr, payload, payload_model).as_dicts()
-        viol = pose_violations(self.params, [r["alpha"] for r in recs], [r["length"] for r in recs])
-        return [{**r, "violations": v} for r, v in zip(recs, viol)]
+        return self.evaluate(arr, payload, payload_model).as_dicts()
 
     def defaults_note(self) -> str:
         """How these parameters relate to Table I of paper 003 (``softctl models`` prints it).
