@@ -32,7 +32,9 @@ Signal names (python-control signal names cannot contain ``.``, so the manipulat
   ``u_<channel>_d<j>``, the command sent ``j`` steps before (Pa);
 * outputs: the chosen model outputs, ``tip`` as ``tip_x, tip_y, tip_z`` (m) (also
   ``grasp_point``, ``normal``), a two-component ``bend`` as ``bx, by`` (rad), scalars by
-  name (``length``, m), other vectors ``<name>_1 ..``; the pseudo-output ``"state"``
+  name (``length``, m), other vectors ``<name>_1 ..``; a chain's segment outputs after their
+  segment (``s1.tip`` as ``s1_tip_x, s1_tip_y, s1_tip_z``, ``s1.bend`` as ``s1_bx, s1_by``,
+  ``s1.length`` as ``s1_length``); the pseudo-output ``"state"``
   repeats the states under their own names (what a state-feedback controller such as
   ``create_mpc_iosystem`` reads).
 
@@ -43,12 +45,15 @@ with finite-difference gradients of absolute step ~1.5e-8) stall on variables of
 conversion happens here, at the edge to python-control.
 
 The payload (kg) is a python-control parameter, ``params={"payload": m}`` (default: the
-``payload`` given here), unless it is an input. No pressure-limit checks happen inside the
-system functions (python-control's solvers probe freely); give the model's
-:meth:`pressure_limits` to a controller as input constraints, and send commands to hardware
-through the safety layer. A state where the model is not defined (the foldable module's
+``payload`` given here, else the model's own: a chain's ``payload``, the tool it carries), unless
+it is an input. No pressure-limit checks happen inside the system functions (python-control's
+solvers probe freely); give the model's :meth:`pressure_limits` to a controller as input
+constraints, and send commands to hardware through the safety layer. A state where the model is not defined (the foldable module's
 ``D > a^2``) gives a :class:`~softctl.errors.GeometryError` from the output function.
-``alpha``/``beta`` are not differentiable at a straight arm: linearise ``bend`` there.
+``alpha``/``beta`` are not differentiable at a straight arm: linearise ``bend`` there
+(:meth:`ArmIO.linearize` refuses a Jacobian that is not finite with a
+:class:`~softctl.errors.GeometryError` naming the outputs). A payload given as a parameter or to
+:meth:`ArmIO.linearize` must be finite and >= 0 (:class:`~softctl.errors.InputError`).
 
 ``import control`` happens only in :meth:`ArmIO.nonlinear_system` and :meth:`ArmIO.linearize`.
 """
@@ -61,6 +66,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import GeometryError, InputError, ParameterError, ShapeError, UnknownNameError
+from ..models.base import check_payload
 
 _XYZ = ("tip", "grasp_point", "normal")
 
@@ -69,14 +75,32 @@ def _label(name: str) -> str:
     return re.sub(r"[^0-9A-Za-z_]", "_", name)
 
 
+def _output_labels(output: str, size: int) -> list[str]:
+    """Signal names of a model output of ``size`` components (module docstring). A chain's
+    segment output ``s1.tip`` is named as the single module's ``tip``, after its segment:
+    ``s1_tip_x``, ``s1_bx``, ``s1_length``."""
+    seg, _, leaf = output.rpartition(".")
+    pre = f"{_label(seg)}_" if seg else ""
+    if size == 1:
+        names = [leaf]
+    elif leaf in _XYZ and size == 3:
+        names = [f"{leaf}_x", f"{leaf}_y", f"{leaf}_z"]
+    elif leaf == "bend" and size == 2:
+        names = ["bx", "by"]
+    else:
+        names = [f"{leaf}_{i}" for i in range(1, size + 1)]
+    return [pre + _label(n) for n in names]
+
+
 @dataclass(frozen=True)
 class OperatingPoint:
     """An equilibrium of the arm system: constant command ``u``, every pressure at it.
 
     Attributes
     ----------
-    x : (n_states,) state, Pa (channel pressures, then the delayed commands)
-    u : (n_inputs,) input: commands, Pa (and the payload, kg, if it is an input)
+    x : (n_states,) state in the system's pressure unit (Pa by default): channel pressures, then
+        the delayed commands
+    u : (n_inputs,) input: commands in that unit (and the payload, kg, if it is an input)
     y : (n_outputs,) outputs there (SI units)
     """
 
@@ -95,7 +119,8 @@ class ArmIO:
     dt : None for continuous time, else the sampling period, s (the MPC's ``dt``)
     dead_time : valve dead time, s (discrete time only)
     outputs : model output names (see ``model.casadi_function().name_out()``) and/or ``"state"``
-    payload : default payload, kg (models with a payload; else must be 0)
+    payload : default payload, kg (models with a payload; else must be 0); None: the model's
+        own (a chain's ``payload``, the tool it carries; 0 for a single module)
     payload_model : ``"exact"`` (eq. 19) or ``"approx"`` for models with a payload
     payload_input : make the payload an input (kg) instead of a parameter
     unit : pressure unit of the command and state signals (Pa, kPa, bar, mbar, MPa)
@@ -110,7 +135,7 @@ class ArmIO:
     """
 
     def __init__(self, model, tau=0.1, dt: float | None = None, dead_time: float = 0.0,
-                 outputs=("tip",), payload: float = 0.0, payload_model: str = "exact",
+                 outputs=("tip",), payload: float | None = None, payload_model: str = "exact",
                  payload_input: bool = False, unit: str = "Pa", disc=None):
         from ..units import pressure_scale
         from .prediction import discretise_lag
@@ -119,9 +144,10 @@ class ArmIO:
         self.unit, self.scale = unit, pressure_scale(unit)
         self.n = n = int(model.n_inputs)
         self.has_payload = "payload" in tuple(getattr(model, "casadi_scalar_inputs", ()))
-        self.payload = float(payload)
-        if not (math.isfinite(self.payload) and self.payload >= 0):
-            raise InputError(f"payload = {payload!r} kg must be finite and >= 0")
+        if payload is None:
+            # the model's own: a chain's payload (its tool) is part of its parameters
+            payload = getattr(getattr(model, "params", None), "payload", 0.0) if self.has_payload else 0.0
+        self.payload = check_payload(payload, "payload")
         if (self.payload or payload_input) and not self.has_payload:
             raise ParameterError(f"model {model.name!r} has no payload term; payload must be 0 "
                                  "and payload_input False")
@@ -146,7 +172,7 @@ class ArmIO:
         self._build_functions(payload_model)
 
     @classmethod
-    def from_prediction(cls, prediction, outputs=("tip",), payload: float = 0.0,
+    def from_prediction(cls, prediction, outputs=("tip",), payload: float | None = None,
                         payload_model: str = "exact", payload_input: bool = False,
                         unit: str = "Pa") -> "ArmIO":
         """The plant of a :class:`~softctl.control.prediction.PredictionModel`: its model, its
@@ -187,14 +213,7 @@ class ArmIO:
             s = sizes[o]
             self._model_outputs.append(o)
             self._layout.append((o, s))
-            if s == 1:
-                names.append(o)
-            elif o in _XYZ and s == 3:
-                names += [f"{o}_x", f"{o}_y", f"{o}_z"]
-            elif o == "bend" and s == 2:
-                names += ["bx", "by"]
-            else:
-                names += [f"{o}_{i}" for i in range(1, s + 1)]
+            names += _output_labels(o, s)
         if len(set(names)) != len(names):
             raise InputError(f"outputs {outputs} name a signal twice")
         self.output_names = names
@@ -252,11 +271,11 @@ class ArmIO:
 
     def _payload_of(self, u, params):
         if self.payload_input:
-            return float(u[self.n])
+            return float(u[self.n])    # an input: python-control's solvers probe it freely
         if params and "payload" in params:
             if not self.has_payload and params["payload"]:
                 raise ParameterError(f"model {self.model.name!r} has no payload term")
-            return float(params["payload"])
+            return check_payload(params["payload"], "params['payload']")
         return self.payload
 
     def _model_part(self, p, payload):
@@ -324,7 +343,10 @@ class ArmIO:
             raise InputError(f"pressures {p.tolist()} must be finite (Pa)")
         p = p / self.scale
         x = np.tile(p, 1 + self.n_delay)
-        m = self.payload if payload is None else float(payload)
+        m = self.payload if payload is None else check_payload(payload, "payload")
+        if m and not self.has_payload:
+            raise ParameterError(f"model {self.model.name!r} has no payload term; payload = {payload!r} kg "
+                                 "must be 0")
         u = np.r_[p, m] if self.payload_input else p.copy()
         return OperatingPoint(x=x, u=u, y=self.output(0.0, x, u, {"payload": m} if self.has_payload else None))
 
@@ -350,6 +372,13 @@ class ArmIO:
         op = self.operating_point(pressures, payload)
         params = {"payload": float(payload)} if payload is not None and self.has_payload else None
         A, B, C, D = self.jacobians(op.x, op.u, params)
+        bad = [self.output_names[i] for i in range(C.shape[0])
+               if not (np.all(np.isfinite(C[i])) and np.all(np.isfinite(D[i])))]
+        if bad:
+            raise GeometryError(f"{self.model.name}: the outputs {', '.join(bad)} have no finite derivative "
+                                f"at pressures {np.asarray(pressures, float).tolist()} {self.unit} (bending angles and "
+                                "their plane, e.g. alpha, beta, theta, phi, kappa, are not differentiable at a "
+                                "straight arm: linearise 'bend' there)")
         return control.ss(A, B, C, D, dt=0 if self.dt is None else self.dt, inputs=list(self.input_names),
                           outputs=list(self.output_names), states=list(self.state_names), name=name)
 

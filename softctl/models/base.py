@@ -149,14 +149,14 @@ def as_batch(values, n: int, what: str = "pressures") -> tuple[np.ndarray, bool]
     return arr, single
 
 
-def check_payload(payload) -> float:
-    """A payload in kg as a float; :class:`InputError` unless finite and >= 0."""
+def check_payload(payload, what: str = "payload") -> float:
+    """A payload in kg as a float; :class:`InputError` (naming it ``what``) unless finite and >= 0."""
     try:
         m = float(payload)
     except (TypeError, ValueError):
-        raise InputError(f"payload = {payload!r} must be a number (kg)") from None
+        raise InputError(f"{what} = {payload!r} must be a number (kg)") from None
     if not math.isfinite(m) or m < 0:
-        raise InputError(f"payload = {payload!r} kg must be finite and >= 0")
+        raise InputError(f"{what} = {payload!r} kg must be finite and >= 0")
     return m
 
 
