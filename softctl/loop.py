@@ -61,7 +61,9 @@ the keys of the reading the plant takes when it opens
 so a key first reported later goes to ``extra``. CSV by default; Parquet (``log_format="parquet"`` or a ``.parquet``
 path, needs pyarrow) is written from a CSV journal (``<path>.journal.csv``)
 when the run ends, so the flush guarantee holds for Parquet too; the journal is
-removed once the Parquet file is written. MCAP (``.mcap``, needs ``mcap``;
+removed once the Parquet file is written. The Parquet file carries the columns' SI units
+(:func:`column_units`) as field metadata ``unit``, as the file's ``softctl.units`` and as
+pandas' ``attrs["units"]``. MCAP (``.mcap``, needs ``mcap``;
 :mod:`softctl.mcap_log`) writes the same rows as typed channels for Foxglove and
 ROS 2 tools, under the same rules. The log file is never written through a
 symbolic link, no folder is created for it, and an existing file is replaced only
@@ -150,6 +152,35 @@ def _cell(v):
     if isinstance(v, (np.floating, np.integer)):
         return v.item()
     return str(v)
+
+
+#: units of the run log's own columns (README, "The run loop"); see :func:`column_units`
+_UNIT_OF = {"t": "s", "wall": "s", "est_time": "s", "ctrl_time": "s", "plant_time": "s", "compute_time": "s",
+            "lateness": "s", "ctrl_solve_time": "s", "est_payload": "kg", "est_payload_std": "kg"}
+_UNIT_PREFIXES = (("drv_sent_", "Pa"), ("drv_meas_", "Pa"), ("est_p_", "Pa"), ("cmd_", "Pa"), ("sent_", "Pa"),
+                  ("meas_", "Pa"), ("true_p_", "Pa"))
+#: units of sensor and truth keys, by the key's last dotted part (a chain's ``s1.length``)
+_KEY_UNITS = {"length": "m", "x": "m", "y": "m", "z": "m", "alpha": "rad", "beta": "rad", "payload": "kg"}
+
+
+def column_units(columns) -> dict[str, str]:
+    """``{column: SI unit}`` of the log columns whose unit the log knows: pressures (Pa), times
+    (s), the payload estimate (kg), and the sensor and truth keys ``length``, ``x``, ``y``, ``z``
+    (m), ``alpha``, ``beta`` (rad), ``payload`` (kg). Counts, flags, text, references (their
+    meaning depends on the trajectory) and keys a plug-in chose are left out."""
+    out = {}
+    for c in columns:
+        unit = _UNIT_OF.get(c)
+        if unit is None:
+            for prefix, u in _UNIT_PREFIXES:
+                if c.startswith(prefix) and c[len(prefix):].isdigit():
+                    unit = u
+                    break
+        if unit is None and c.startswith(("sens_", "true_")):
+            unit = _KEY_UNITS.get(c.split("_", 1)[1].rsplit(".", 1)[-1])
+        if unit is not None:
+            out[c] = unit
+    return out
 
 
 def log_format(path, fmt: str | None = None) -> str:
@@ -306,6 +337,7 @@ class StepLog:
             if self.rows == 0 and self.columns is None:
                 self.journal.write_text("step\n")
             table = pacsv.read_csv(str(self.journal))
+            table = _with_units(table)
             from .io import write_bytes_atomic
 
             sink = io.BytesIO()
@@ -313,6 +345,21 @@ class StepLog:
             write_bytes_atomic(self.path, sink.getvalue())
             self.journal.unlink()
         return self.path
+
+
+def _with_units(table):
+    """The Parquet table with its columns' units (:func:`column_units`): per field as metadata
+    ``unit``, and for the whole file as ``softctl.units`` and as pandas' ``attrs`` (so
+    ``pandas.read_parquet(path).attrs["units"]["meas_1"] == "Pa"``)."""
+    import pyarrow as pa
+
+    units = column_units(table.column_names)
+    fields = [f.with_metadata({**(f.metadata or {}), b"unit": units[f.name].encode()}) if f.name in units else f
+              for f in table.schema]
+    text = json.dumps(units).encode()
+    meta = {**(table.schema.metadata or {}), b"softctl.units": text,
+            b"PANDAS_ATTRS": json.dumps({"units": units}).encode()}
+    return table.cast(pa.schema(fields, metadata=meta))
 
 
 class _CsvRows:

@@ -62,12 +62,13 @@ def test_mcap_log_is_read_by_the_mcap_reader_with_typed_schemas(tmp_path):
         schemas = {s.id: s for s in summary.schemas.values()}
         assert {s.encoding for s in schemas.values()} == {"jsonschema"}
         sens = json.loads(schemas[topics["/sensors"].schema_id].data)
-        assert sens["properties"]["length"] == {"type": ["number", "null"]}
-        assert set(sens["properties"]) == {"step", "t", "length", "alpha", "beta", "x", "y", "z"}
+        assert sens["properties"]["length"] == {"type": "number"} and sens["required"] == ["step", "t"]
+        assert set(sens["properties"]) == {"step", "t", "length", "alpha", "beta", "x", "y", "z", "_cells"}
         cmd = json.loads(schemas[topics["/pressure/command"].schema_id].data)["properties"]["pressure"]
-        assert (cmd["minItems"], cmd["maxItems"], cmd["type"]) == (6, 6, "array")
+        assert (cmd["minItems"], cmd["maxItems"], cmd["type"], cmd["items"]) == (6, 6, "array", {"type": "number"})
         ctrl = json.loads(schemas[topics["/controller"].schema_id].data)["properties"]
-        assert ctrl["status"] == {"type": ["string", "null"]} and ctrl["fallback"] == {"type": ["boolean", "null"]}
+        assert ctrl["status"] == {"type": "string"} and ctrl["fallback"] == {"type": "boolean"}
+        assert ctrl["iterations"] == {"type": "number"}         # Foxglove reads an integer as uint32
         assert summary.statistics.message_count == 25 * len(topics)
         by_topic: dict[str, list] = {}
         for _, ch, msg in reader.iter_messages():
