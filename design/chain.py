@@ -36,7 +36,13 @@ Metrics (SI):
 
 Margins: ``validity_margin`` (m^2): the smallest foldable validity margin (``a^2 - D``)
 of every module at the loaded sag pose and at the reach pose (the chain's ``limits``
-rows); ``fit_margin`` (m): the single module's bellows clearance.
+rows), and of the module over its whole pressure box (weightless, the corners: the foldable
+problem's ``validity_margin``; a module that leaves the model's validity with one bellows at
+``p_max`` cannot be driven); ``slice_length_margin`` (m): the shortest bellows slice ``L_i = L0 + dL_i`` of every
+module at the loaded sag pose, which the chain's weight compresses (the model needs
+``L_i > 0``: a wide, heavy module, e.g. ``radius = 80 m``, crushes its slices, and such a
+design gets NaN loaded-pose metrics, never a sag); ``fit_margin`` (m): the single module's
+bellows clearance.
 """
 from __future__ import annotations
 
@@ -47,7 +53,7 @@ import numpy as np
 
 from softctl.backend import CASADI, NUMPY
 
-from .metrics import DesignProblem, FoldableDesign, MetricSpec, VariableSpec, _reduce_min
+from .metrics import PROBLEMS, DesignProblem, FoldableDesign, MetricSpec, VariableSpec, _batch_ops, _reduce_min
 
 
 class ChainDesign(DesignProblem):
@@ -69,7 +75,7 @@ class ChainDesign(DesignProblem):
         "mass": MetricSpec("mass", "kg", "the chain's own mass estimate"),
         "valve_count": MetricSpec("valve_count", "-", "four valves per module"),
     }
-    margins = {"validity_margin": "m^2", "fit_margin": "m"}
+    margins = {"validity_margin": "m^2", "slice_length_margin": "m", "fit_margin": "m"}
     settings = {
         "payload": (0.0, "kg", "payload at the chain's tip in the sag pose"),
         "gravity": (9.81, "m/s^2", "gravitational acceleration of the sag pose"),
@@ -81,7 +87,14 @@ class ChainDesign(DesignProblem):
     paper_model_error: ClassVar[dict[str, dict[str, float]]] = {}
 
     def __init__(self, base_params, settings: dict[str, float] | None = None):
+        from softctl.errors import LimitError
+
         super().__init__(base_params, settings)
+        sp = float(self.opts["sag_pressure"])
+        lo, hi = float(base_params.p_min), float(base_params.p_max)
+        if not lo <= sp <= hi:      # the sag pose must be a pose the module can be driven to
+            raise LimitError(f"sag_pressure = {sp:.6g} Pa is outside the pressure limits "
+                             f"[p_min, p_max] = [{lo:.6g}, {hi:.6g}] Pa of the module")
         # the single module's view of the design variables (diameter, arm lengths, side)
         self._module = FoldableDesign(base_params, {k: self.opts[k] for k in
                                                     ("bellows_gap", "outer_diameter_ratio", "arm_fold_ratio")})
@@ -107,6 +120,15 @@ class ChainDesign(DesignProblem):
     def n_pressures(self, params) -> int:
         return 3
 
+    def bound_limits(self, ints, lower, upper):
+        """The module's bellows fit (``fit_margin``) and its validity over its pressure box
+        (``validity_margin``), as the foldable problem's; the crushing of slices under the
+        chain's weight (``slice_length_margin``) is not monotone in the radius (bellows
+        mass ~ 1/R, plate mass ~ R), so it is checked per design, not on the bounds."""
+        module_ints = {k: v for k, v in ints.items() if k != "n_segments"}
+        self.arm_params(ints)
+        return self._module._fit_limit(lower) + self._module._validity_limit(module_ints, lower, upper)
+
     def chain_params(self, ints, module=None):
         """:class:`~softctl.models.chain.ChainParams` of the sag pose: ``n_segments`` modules
         ``module`` (default :meth:`arm_params`), horizontal, with the settings' gravity and
@@ -130,6 +152,7 @@ class ChainDesign(DesignProblem):
 
     def _common(self, ops, ints, values):
         from softctl.models.chain.equilibrium import chain_equations
+        from softctl.models.foldable import foldable_equations
 
         self.check_names(ints, values)
         cp, pv, one = self._chain_view(ops, ints, values)
@@ -157,12 +180,26 @@ class ChainDesign(DesignProblem):
         masses = [sum(s.masses.values()) for s in pv.segments]
         out["mass"] = sum(masses)
         rows = list(loaded.get("limits", [])) + list(straight.get("limits", []))
-        out["validity_margin"] = _reduce_min(ops)(rows)
+        # the module driven over its whole pressure box (weightless, as the foldable problem:
+        # D is convex in the pressures, so the corners bound it): a chain of modules that
+        # leave the model's validity at one bellows at p_max cannot be driven
+        eq_ops = _batch_ops() if numeric else ops
+        box = [foldable_equations(eq_ops, P, one)["margin"] for P in self._module._corners(p)]
+        out["validity_margin"] = _reduce_min(ops)(rows + box)
+        out["slice_length_margin"] = _reduce_min(ops)(
+            [x for i in range(n) for x in loaded[f"s{i + 1}.slice_lengths"]])
+        if numeric and rows:
+            # a crushed loaded pose has NaN rows (chain_equations): the slice margin says why,
+            # the validity is that of the reach pose (not "no equilibrium")
+            crushed = np.asarray(out["slice_length_margin"]) <= 0
+            out["validity_margin"] = np.where(crushed, _reduce_min(ops)(list(straight["limits"]) + box),
+                                              out["validity_margin"])
         out["fit_margin"] = one.side - (one.d_out + self.opts["bellows_gap"])
         return out
 
     def _numeric(self, ints, vals, batch):
-        """Designs without an equilibrium (or outside the module's validity) get NaN."""
+        """Designs without an equilibrium (or outside the module's validity: ``D > a^2``, a
+        slice crushed) get NaN loaded-pose metrics and a failing margin."""
         return self._common(NUMPY, ints, vals)
 
     def symbolic(self, ints, values):
@@ -178,6 +215,9 @@ class ChainDesign(DesignProblem):
 
     def workspace(self, ints, values, samples=None, seed=0):
         return self.model(ints, values).sample_workspace(samples=int(samples or 600), seed=seed)
+
+
+PROBLEMS["chain"] = ChainDesign
 
 
 def _weightless(pv):

@@ -182,6 +182,9 @@ def run_cmd(
             write("--plot", plot, result.plot)
         if result.chosen is not None:
             write("--plot (workspace)", wpath, result.plot_workspace)
+        elif len(s.objectives) >= 2:
+            no_effect("--plot", "no design is feasible: there is no front and no chosen design to plot "
+                                "(what rules the designs out is listed)")
     feasible = sum(r["feasible"] for r in result.rows)
     if json:
         emit_json(result.summary())

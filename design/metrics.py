@@ -207,6 +207,14 @@ class DesignProblem:
             raise ParameterError(f"unknown setting {bad[0]!r} of {type(self).__name__}; "
                                  f"allowed: {', '.join(self.settings)}")
         self.opts.update(settings or {})
+        for name, (lo, hi, why) in self.setting_ranges.items():
+            v = float(self.opts[name])
+            if not (lo[0] < v if lo[1] else lo[0] <= v) or not (v < hi[0] if hi[1] else v <= hi[0]):
+                left, right = "(" if lo[1] else "[", ")" if hi[1] else "]"
+                raise ParameterError(f"{name} = {v:.6g} is outside {left}{lo[0]:g}, {hi[0]:g}{right}: {why}")
+
+    #: settings restricted by the geometry: name -> ((low, open?), (high, open?), why)
+    setting_ranges: ClassVar[dict[str, tuple[tuple[float, bool], tuple[float, bool], str]]] = {}
 
     def check_names(self, ints: dict, values: dict) -> None:
         """Refuse misspelt variable names (a typo must not silently fall back to a default)."""
@@ -299,6 +307,20 @@ class DesignProblem:
     def n_pressures(self, params) -> int:
         raise TypeError(f"{type(self).__name__} must define n_pressures()")
 
+    def bound_limits(self, ints: dict[str, int], lower: dict[str, float],
+                     upper: dict[str, float]) -> list[tuple[str, float, str]]:
+        """Geometric validity limits a study's bounds must leave room for.
+
+        ``lower`` / ``upper``: every continuous variable's smallest / largest value in the
+        study (a fixed one's value twice), SI. Returns ``(variable, minimum, why)``: no
+        design of this integer combination is valid unless ``variable`` reaches ``minimum``
+        (SI), even with the other variables at their most favourable bounds; a study whose
+        largest value of ``variable`` is below it is refused (:mod:`design.study`). Only
+        limits monotone in every variable are listed, so the check is exact; a range that
+        merely starts outside them is sampled, and its invalid designs are infeasible.
+        """
+        return []
+
 
 # --------------------------------------------------------------------------------------
 # ExtenSA-type bellows arm
@@ -369,6 +391,10 @@ class ExtensaDesign(DesignProblem):
         "stroke_time": (1.0, "s", "time of one full stroke, for stroke_flow"),
         "dead_volume": (0.0, "m^3", "tubing and fittings volume per bellows"),
     }
+    setting_ranges = {
+        "outer_diameter_ratio": ((1.0, False), (math.inf, True),
+                                 "a bellows is at least as wide outside as its effective diameter"),
+    }
     # paper 003, section IV: length max 38 mm / std 15 mm, bending max 17 deg / std 10 deg
     paper_model_error = {
         "paper": {"max_bending": math.radians(10.0), "alpha_margin": math.radians(10.0),
@@ -404,6 +430,24 @@ class ExtensaDesign(DesignProblem):
         if "diameter" in values:
             over["area"] = math.pi * values["diameter"] * values["diameter"] / 4
         return params.view(**over)
+
+    def bound_limits(self, ints, lower, upper):
+        """Bellows fit round the circle (``fit_margin``): the radius for the smallest bellows."""
+        n = self.arm_params(ints).n_bellows
+        if "diameter" in lower:
+            d = lower["diameter"]
+        else:
+            d = math.sqrt(4 * lower.get("area", self.base.area) / math.pi)
+        d_out = self.opts["outer_diameter_ratio"] * d
+        gap = self.opts["bellows_gap"]
+        need = (d_out + gap) / (2 * math.sin(math.pi / n))
+        chord = (d_out + gap) / (2 * upper["radius"])
+        n_fit = math.floor(math.pi / math.asin(chord) + 1e-9) if chord <= 1 else 0
+        fewer = (f"; at radius {upper['radius']:.4g} m at most {n_fit} fit" if n_fit >= 3 else
+                 f"; at radius {upper['radius']:.4g} m not even 3 fit")
+        return [("radius", need, f"{n} bellows of outer diameter {d_out:.4g} m (the smallest the bounds "
+                                 f"allow) and gap {gap:.4g} m fit round the circle only if "
+                                 f"2 R sin(pi/{n}) >= d_out + gap{fewer}")]
 
     def _corner_pressures(self, params) -> list[list[float]]:
         n = params.n_bellows
@@ -687,6 +731,12 @@ class FoldableDesign(DesignProblem):
         "stroke_time": (1.0, "s", "time of one full stroke, for stroke_flow"),
         "dead_volume": (0.0, "m^3", "tubing and fittings volume per bellows"),
     }
+    setting_ranges = {
+        "outer_diameter_ratio": ((1.0, True), (math.inf, True),
+                                 "the outer bellows diameter d_out must exceed the inner one d_in"),
+        "arm_fold_ratio": ((0.0, True), (1.0, False),
+                           "the folded straight arm is shorter than the deployed one, and longer than 0"),
+    }
     # paper 000 publishes tip errors only (23-33 mm with one bellows, < 16 mm with two), and
     # the reach metrics are maxima over the box, which have no robust variant: no preset
     paper_model_error: ClassVar[dict[str, dict[str, float]]] = {}
@@ -732,6 +782,38 @@ class FoldableDesign(DesignProblem):
         over.update(arm_length_full=full, arm_length=full,
                     arm_length_empty=self.opts["arm_fold_ratio"] * full)
         return params.view(**over)
+
+    def bound_limits(self, ints, lower, upper):
+        """The bellows fit (``fit_margin``) and the paper's validity ``D <= a^2`` at the
+        pressure corners (``validity_margin``), each for the most favourable bounds."""
+        return self._fit_limit(lower) + self._validity_limit(ints, lower, upper)
+
+    def _smallest_diameter(self, lower):
+        if "diameter" in lower:
+            return lower["diameter"]
+        if "area" in lower:
+            return math.sqrt(4 * lower["area"] / math.pi)
+        return self.base.d_in
+
+    def _fit_limit(self, lower):
+        d_out = self.opts["outer_diameter_ratio"] * self._smallest_diameter(lower)
+        gap = self.opts["bellows_gap"]
+        need = (d_out + gap) / math.sqrt(3)
+        return [("radius", need, f"three bellows of outer diameter {d_out:.4g} m (the smallest the "
+                                 f"bounds allow) and gap {gap:.4g} m fit in the triangle of side "
+                                 f"a = sqrt(3) R only if a >= d_out + gap")]
+
+    def _validity_limit(self, ints, lower, upper):
+        params = self.arm_params(ints)
+        d = self._smallest_diameter(lower)
+        k = upper.get("stiffness", params.stiffness)
+        # one bellows at p_max, the others at p_min: D = 4/3 dL^2 (MODELS.md), the largest D
+        dl = (params.p_max - params.p_min) * (math.pi * d * d / 4) / k
+        need = 2 * dl / 3
+        return [("radius", need, f"one bellows at p_max = {params.p_max:.4g} Pa elongates a slice by "
+                                 f"dL = {dl:.4g} m (inner diameter {d:.4g} m, stiffness {k:.4g} N/m: "
+                                 f"the most favourable bounds); the model is valid only for "
+                                 f"dL/a <= sqrt(3)/2 (paper 000, D <= a^2), a = sqrt(3) R")]
 
     def _corners(self, params):
         lo, hi = params.p_min, params.p_max
@@ -856,7 +938,6 @@ def problem_class(model: str) -> type[DesignProblem]:
                                f"allowed: {', '.join(PROBLEMS)}") from None
 
 
-# the chain of identical modules builds on the foldable problem above
-from .chain import ChainDesign  # noqa: E402
-
-PROBLEMS["chain"] = ChainDesign
+# the chain of identical modules builds on the foldable problem above and registers itself
+# in PROBLEMS; importing the module (not a name from it) works whichever is imported first
+from . import chain  # noqa: E402,F401

@@ -59,12 +59,16 @@ def plot_pareto(result, path=None):
     if par:
         ax.plot([r[mx] * fx for r in par], [r[my] * fy for r in par], "r-", lw=1.5, zorder=5,
                 label=f"Pareto front ({len(par)})")
-        step = max(1, len(par) // 12)          # label at most about a dozen front designs
-        for r in par[::step]:
-            text = ", ".join(f"{n}={r[n]}" for n in names)
-            if text:
-                ax.annotate(text, (r[mx] * fx, r[my] * fy), textcoords="offset points", xytext=(4, 4),
-                            fontsize=6, color="darkred")
+        # label each run of the front that shares an integer combination once, at its first
+        # design: the same text at every design piles up where front designs are close
+        last = None
+        for r in par:
+            combo = tuple(r[n] for n in names)
+            if not names or combo == last:
+                continue
+            last = combo
+            ax.annotate(", ".join(f"{n}={v}" for n, v in zip(names, combo)), (r[mx] * fx, r[my] * fy),
+                        textcoords="offset points", xytext=(4, 4), fontsize=7, color="darkred")
     if result.chosen is not None:
         ch = rows[result.chosen]
         desc = ", ".join([f"{n}={ch[n]}" for n in names] + [f"{n}={ch[n]:.4g}" for n in study.free_names])
@@ -103,5 +107,10 @@ def plot_design_workspace(result, index, path=None):
     if hasattr(model, "workspace_overlay"):     # foldable: the hexagon's vertex poses
         overlay, _ = model.workspace_overlay()
         label = "tips at the Table 2 vertex pressure sets (p_min / p_max)"
-    return ws.plot(path, overlay_xy=overlay, overlay_label=label,
-                   title=f"{study.name}: chosen design ({desc})")
+    title = f"{study.name}: chosen design ({desc})"
+    cp = getattr(model, "params", None)
+    if getattr(cp, "segments", None) is not None:     # a chain: say under which load the tips are
+        orient = cp.orientation if isinstance(cp.orientation, str) else "rotated"
+        title += (f"\nmounted {orient}, gravity {cp.gravity:.4g} m/s^2, payload {cp.payload:.4g} kg; "
+                  "tips in the base frame (z along the first module)")
+    return ws.plot(path, overlay_xy=overlay, overlay_label=label, title=title)

@@ -73,7 +73,8 @@ def _margin_meaning(problem) -> dict[str, str]:
     b = problem.base
     out = {"fit_margin": "bellows touch their neighbours",
            "curl_margin": "half a turn of bending",
-           "validity_margin": "model validity D <= a^2"}
+           "validity_margin": "model validity D <= a^2",
+           "slice_length_margin": "a bellows slice crushed to L_i <= 0 by the chain's weight"}
     if hasattr(b, "alpha_max"):
         out["alpha_margin"] = f"bending limit alpha_max = {math.degrees(b.alpha_max):.4g} deg"
         out["bellows_length_min_margin"] = f"a bellows at length_min = {b.length_min:.4g} m"

@@ -155,7 +155,10 @@ class Study:
             base = base.replace(**self.params)
         except SoftctlError as e:
             raise FileFormatError(f"{self.source}: [params]: {e}") from None
-        return cls(base, self.metric_settings)
+        try:
+            return cls(base, self.metric_settings)
+        except SoftctlError as e:
+            raise FileFormatError(f"{self.source}: [metrics]: {e}") from None
 
     @property
     def integer_names(self) -> list[str]:
@@ -349,7 +352,7 @@ def parse_study(data: dict, source: str = "<study>") -> Study:
                                 f"instead; give the tolerance on it")
     if closed_loop is not None:
         study = dataclasses.replace(study, closed_loop=_resolve_trajectory(closed_loop, source))
-    _validate_design_space(study, problem)
+    _validate_design_space(study, problem, set(variables))
     return study
 
 
@@ -446,7 +449,9 @@ def _parse_variables(src, table, cls, optimiser) -> dict[str, Variable]:
             if lo <= vs.minimum:
                 raise _err(src, f"{key}.min = {spec['min']!r} must be > {vs.minimum:g} {vs.unit}")
             if not lo < hi:
-                raise _err(src, f"{key}: min = {spec['min']!r} must be smaller than max = {spec['max']!r}")
+                fix = (f" (to fix {name} at one value, write {name} = {spec['min']!r})"
+                       if lo == hi else "")
+                raise _err(src, f"{key}: min = {spec['min']!r} must be smaller than max = {spec['max']!r}{fix}")
             if "grid" in spec and optimiser["sampling"] != "grid":
                 raise _err(src, f"{key}.grid applies to sampling = \"grid\" only; this study samples "
                                 f"with {optimiser['sampling']!r} ([optimiser].samples points)")
@@ -650,10 +655,33 @@ def _resolve_trajectory(task, source):
     return dataclasses.replace(task, trajectory=str(p))
 
 
-def _validate_design_space(study: Study, problem) -> None:
-    """Let the model reject integer values it does not cover (e.g. n_bellows < 3)."""
+def _validate_design_space(study: Study, problem, given=()) -> None:
+    """Let the model reject integer values it does not cover (e.g. n_bellows < 3), and
+    refuse bounds that leave no room for a valid geometry (:meth:`DesignProblem.bound_limits`:
+    e.g. bellows that cannot fit at the largest radius). ``given``: the variables the study
+    names (the others are the model's defaults)."""
+    lower, upper = {}, {}
+    for v in study.variables.values():
+        if v.kind == "float":
+            lower[v.name] = v.lower if v.free else float(v.fixed_value)
+            upper[v.name] = v.upper if v.free else float(v.fixed_value)
     for combo in study.integer_combinations():
         try:
             problem.arm_params(combo)
+            limits = problem.bound_limits(combo, lower, upper)
         except SoftctlError as e:
             raise _err(study.source, f"[variables]: {e}") from None
+        for name, need, why in limits:
+            if upper[name] >= need * (1 - 1e-12):
+                continue
+            var = study.variables[name]
+            unit = problem.variables[name].unit
+            if var.free:
+                key = f"[variables].{name}.max = {upper[name]:.6g} {unit}"
+            elif name in given:
+                key = f"[variables].{name} = {upper[name]:.6g} {unit}"
+            else:
+                key = f"[variables].{name} = {upper[name]:.6g} {unit} (not set: the model's default)"
+            combo_text = ", ".join(f"{k} = {v}" for k, v in combo.items())
+            raise _err(study.source, f"{key} is below the limit {need:.6g} {unit} of a valid design"
+                                     f"{' with ' + combo_text if combo_text else ''}: {why}")

@@ -91,6 +91,10 @@ from .base import (ArmModel, Params, as_batch, check_pressure_limits, param, req
                    require_positive)
 
 SQRT3 = math.sqrt(3.0)
+#: most slices the model takes. Table 1 has 16, the shipped design study 6 to 24. Every slice is
+#: one rigid transform in every expression (numbers, CasADi, the MPC, the design NLP), so N sizes
+#: them all; 128 slices of Table 1's 20 mm are a 2.6 m actuator, eight times the paper's.
+MAX_SLICES = 128
 
 #: Table 2 of the paper: the pressures (MPa) of the six vertices V-1 .. V-6 of the
 #: hexagonal x-y workspace, rows = vertices, columns = bellows 1, 2, 3.
@@ -114,7 +118,7 @@ class FoldableParams(Params):
     int; not available as a CasADi symbol); every float field is.
     """
 
-    n_slices: int = param(16, "-", "number N of identical stacked slices (>= 1)")
+    n_slices: int = param(16, "-", f"number N of identical stacked slices (1..{MAX_SLICES})")
     rest_length: float = param(0.02, "m", "rest length L0 of one bellows slice")
     side: float = param(0.1, "m", "side a of the bellows triangle (distance between bellows axes)")
     d_out: float = param(0.05, "m", "outer diameter of a bellows slice (wall area, eq. 7)")
@@ -139,6 +143,9 @@ class FoldableParams(Params):
         n = self.n_slices
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise GeometryError(f"n_slices = {n!r} must be an integer >= 1")
+        if n > MAX_SLICES:
+            raise GeometryError(f"n_slices = {n} is above the limit {MAX_SLICES} of the model (Table 1 of "
+                                "the paper has 16, the design studies 6 to 24)")
         for name, unit in (("rest_length", "m"), ("side", "m"), ("d_out", "m"), ("d_in", "m"),
                            ("slice_height", "m"), ("arm_length_empty", "m"),
                            ("arm_length_full", "m"), ("stiffness", "N/m")):
@@ -276,6 +283,8 @@ def foldable_equations(ops, pressures, p) -> dict:
     * ``margin``: a^2 - D (m^2), >= 0 where the model is valid;
     * ``limits`` [margin]: the row of :meth:`FoldableModule.limits`;
     * ``elongations`` [dL1, dL2, dL3] (m) of one slice;
+    * ``slice_lengths`` [L1, L2, L3] (m): ``L_i = L0 + dL_i`` of one slice, > 0 where the model
+      is valid (a chain's weight can compress a slice, :mod:`softctl.models.chain`);
     * ``lateral_force`` [R1, R2, R3] (N): the plate's lateral forces on the bellows of one
       slice, ``R_i = W / L_i`` with ``W = u / M``, ``M = S' / (3 k I)`` (eqs. 6, 7, 12; I is
       eq. 7 as printed, see MODELS.md).
@@ -342,6 +351,7 @@ def foldable_equations(ops, pressures, p) -> dict:
         "margin": margin,
         "limits": [margin],
         "elongations": dl,
+        "slice_lengths": lengths,
         "lateral_force": [w_moment / length for length in lengths],
     }
 

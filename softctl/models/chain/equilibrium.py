@@ -61,7 +61,11 @@ def _forward(ops, pv, groups, w, payload):
     segs, joints = [], []
     for j, seg in enumerate(pv.segments):
         load = None if w is None else w[3 * j:3 * j + 3]
-        rot, end, top, arm, out = seg.kind.pose(ops, groups[j], seg.p, load)
+        try:
+            rot, end, top, arm, out = seg.kind.pose(ops, groups[j], seg.p, load)
+        except GeometryError as e:      # numpy only: name the segment, and the load
+            what = " under the weight it carries" if load is not None else ""
+            raise GeometryError(f"chain segment {j + 1} ({seg.kind.name}){what}: {e}") from None
         r0, o = frame
         end_frame = kin.compose(frame, (rot, end))
         st = SimpleNamespace(origin=o, base_rot=r0, rot=end_frame[0], end=end_frame[1], out=out,
@@ -270,7 +274,8 @@ def chain_equations(ops, pressures, pv, payload=None, payload_model="exact", new
         see :func:`_solve_casadi`
     unconverged : numpy only: ``"raise"`` (:class:`~softctl.errors.GeometryError` naming the
         first sample without an equilibrium or outside a foldable's validity) or ``"nan"``
-        (such samples get NaN outputs; used to sample workspaces)
+        (such samples get NaN outputs, a foldable slice crushed to ``L_i <= 0`` included:
+        only its ``s<i>.slice_lengths`` are kept; used to sample workspaces)
 
     Returns
     -------
@@ -282,7 +287,7 @@ def chain_equations(ops, pressures, pv, payload=None, payload_model="exact", new
     ``s<i>.tip`` (m), ``s<i>.rotation`` (end frame), ``s<i>.base`` (m) and the module's
     own outputs under the same prefix (ExtenSA: bend, alpha, beta, length,
     bellows_lengths; foldable: bend, tilt, slice_tilt, bend_direction, deflection, margin,
-    elongations, lateral_force, backbone (m, chain frame); module: length, bend, theta,
+    elongations, slice_lengths, lateral_force, backbone (m, chain frame); module: length, bend, theta,
     kappa, phi, channel_lengths).
     """
     if payload_model not in PAYLOAD_MODELS:
@@ -328,4 +333,27 @@ def chain_equations(ops, pressures, pv, payload=None, payload_model="exact", new
             limits.append(s.out["margin"])
     if limits:
         out["limits"] = limits          # rows: Chain.limits()
+    if ops.name == "numpy" and unconverged == "nan":
+        out = _mask_crushed(out, pv)
     return out
+
+
+def _mask_crushed(out, pv):
+    """``unconverged="nan"``: NaN for every sample in which the chain's weight compresses a
+    foldable slice to a length ``L_i <= 0`` (outside the model's validity; the raising
+    numpy path refuses it, see :func:`softctl.models.foldable.foldable_equations`). The
+    ``s<i>.slice_lengths`` are kept, to say by how much."""
+    keep = [f"s{i + 1}.slice_lengths" for i, s in enumerate(pv.segments) if s.kind.name == "foldable"]
+    if not keep:
+        return out
+    with np.errstate(invalid="ignore"):
+        crushed = np.any([np.asarray(x, float) <= 0 for k in keep for x in out[k]], axis=0)
+    if not np.any(crushed):
+        return out
+
+    def mask(x):
+        if isinstance(x, (list, tuple)):
+            return [mask(y) for y in x]
+        return np.where(crushed, math.nan, np.asarray(x, float))
+
+    return {k: (v if k in keep else mask(v)) for k, v in out.items()}

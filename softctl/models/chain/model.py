@@ -88,7 +88,7 @@ class Chain(ArmModel):
         self.workspace_dropped = int((~ok).sum())
         if not ok.any():
             raise GeometryError("no sampled pressure gives the chain an equilibrium (it buckles under "
-                                "its weight everywhere)")
+                                "its weight, or its weight crushes a foldable slice, everywhere)")
         return Workspace(model=ws.model, pressures=ws.pressures[ok], tips=ws.tips[ok])
 
     _unconverged = "raise"

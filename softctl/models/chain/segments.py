@@ -77,7 +77,7 @@ class _Foldable(_Kind):
     params_class = FoldableParams
     model_class = FoldableModule
     outputs = ("bend", "tilt", "slice_tilt", "bend_direction", "deflection", "margin",
-               "elongations", "lateral_force")
+               "elongations", "slice_lengths", "lateral_force")
 
     def masses(self, p):
         return module_masses(p)
