@@ -527,11 +527,20 @@ def calibrate(model, log, fit=("area", "stiffness", "rest_length"),
     cands, _ = candidate_terms(model, train) if correction else ([], [])
     # tests: the parameters jointly (one test), each correction term (one test each)
     n_tests = (1 if names else 0) + len(cands) * len(corr_outs)
-    t_crit = stats.critical_t(n_tests)
     center = train.pressures.mean(axis=0)
     n, d = len(train), sum(output_dim(o) for o in outs)
     if n * d <= len(names) + (len(cands) if correction else 0):
         raise InputError(f"{n} samples x {d} measured values cannot determine {len(names)} parameters")
+    # the standard errors rest on the residuals the coefficients leave: one output's correction
+    # terms and the parameters are fitted to the same n samples (stats.critical_t)
+    coefficients = len(names) + (len(cands) if correction else 0)
+    if n <= coefficients:
+        raise InputError(f"{n} fitted samples cannot determine {coefficients} coefficients per output "
+                         f"({len(names)} parameters{f', {len(cands)} correction terms' if correction else ''}) "
+                         "with standard errors: log a longer run (or give fewer --fit parameters)")
+    resid_dof = n - coefficients
+    t_crit = stats.critical_t(n_tests, resid_dof=resid_dof)
+    wald_crit = stats.critical_chi2(len(names), n_tests, resid_dof=resid_dof) if names else math.nan
 
     theta0 = np.array([param_value(model.params, nm) for nm in names])
     est, se, tval = theta0.copy(), np.full(len(names), np.nan), np.full(len(names), np.nan)
@@ -552,7 +561,7 @@ def calibrate(model, log, fit=("area", "stiffness", "rest_length"),
         wald = stats.wald(x - theta0, cov)
         est = x
         fitted = dict(zip(names, x))
-        if select and wald < stats.critical_chi2(len(names), n_tests):
+        if select and wald < wald_crit:
             est, fitted = theta0.copy(), {}
     active = list(fitted)
     params = with_values(model.params, fitted)
@@ -579,8 +588,7 @@ def calibrate(model, log, fit=("area", "stiffness", "rest_length"),
                             units=units, rms_before={}, rms_after={}, samples=len(log), params=params,
                             pressure_source=log.pressure_source, correlation=corr_mat, correction=corr_map,
                             kept=list(active), dropped=[nm for nm in names if nm not in active], t=tval,
-                            t_crit=t_crit, wald=wald, wald_crit=stats.critical_chi2(len(names), n_tests)
-                            if names else math.nan, condition=condition, excitation=exc,
+                            t_crit=t_crit, wald=wald, wald_crit=wald_crit, condition=condition, excitation=exc,
                             fit_samples=len(train), skipped=dict(log.skipped))
     calibrated = res.calibrated_model()
     res.rms_before = output_rms(model, log, payload_model)

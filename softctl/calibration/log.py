@@ -247,6 +247,15 @@ class _Table:
         if not rows:
             raise FileFormatError(f"{self.path}: no data rows")
         self.header = [c.strip() for c in rows[0][1]]
+        sep = next((s for s in (";", "\t") if len(self.header) == 1 and s in self.header[0]), None)
+        if sep is not None:
+            # a spreadsheet's export in a locale with decimal commas: the columns would be read as
+            # one, and "P1" reported missing while the header plainly shows it
+            shown = {";": "';'", "\t": "tabs"}[sep]
+            raise FileFormatError(f"{self.path} line {rows[0][0]}: the header is one column "
+                                  f"{self.header[0][:60]!r}: the file is separated by {shown}, not commas (a "
+                                  "spreadsheet's export?); save it as CSV with ',' between the values and '.' "
+                                  "as the decimal point")
         if any(_is_number(c) for c in self.header):
             raise FileFormatError(f"{self.path} line 1: the log needs a header row naming its columns")
         seen = {}
@@ -422,11 +431,31 @@ def read_log(path, model, pressures: str = "auto", pressure_unit: str = "Pa",
     t = None
     if "t" in header:
         try:
-            t = tab.numbers("t")[0][keep]
+            t_all = tab.numbers("t")[0]
         except FileFormatError:            # a text column named t: not a time, and not used
-            t = None
+            t_all = None
+        if t_all is not None:
+            _check_time_order(tab, t_all, keep)
+            t = t_all[keep]
     return RunLog(pressures=P, pressure_source=use, payload=m, measured=measured, columns=used,
                   path=str(path), lines=tab.lines[keep], t=t, skipped=skipped)
+
+
+def _check_time_order(tab, t, keep) -> None:
+    """The used rows in time order, where the log has a time column ``t``: the fit holds out
+    time *blocks* and takes the residuals' correlation over consecutive rows, so a log whose
+    rows were sorted by another column (a spreadsheet) or that holds two runs one after the
+    other would validate on pressure ranges and misjudge the noise. Refused, never re-sorted."""
+    rows = np.flatnonzero(keep & np.isfinite(t))
+    back = np.flatnonzero(np.diff(t[rows]) < 0)
+    if back.size:
+        a, b = int(rows[back[0]]), int(rows[back[0] + 1])
+        kind = "line" if tab.csv else "row"
+        raise FileFormatError(f"{tab.where('t', b)}: t = {t[b]:g} s comes after t = {t[a]:g} s ({kind} "
+                              f"{tab.lines[a]}): "
+                              "the rows are not in time order (sorted by another column, or two runs in one "
+                              "file?); the fit holds out time blocks of consecutive rows: sort the rows by t, "
+                              "or give each run as its own log")
 
 
 def _check_ranges(tab, model, cols, scale, found, values) -> None:

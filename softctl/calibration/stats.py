@@ -26,13 +26,17 @@ Significance, at a family-wise level of 1 % over all the tests of one calibratio
 (Bonferroni: each of ``q`` tests at ``0.01 / q``):
 
 * correction terms, one test each: a term is kept when ``|estimate / standard error| >=
-  t_crit = Phi^-1(1 - 0.01 / (2 q))`` (3.29 for 3 tests, 3.52 for 22). Terms are dropped
+  t_crit``, the quantile ``1 - 0.01 / (2 q)`` of Student's t on the fit's residual degrees of
+  freedom (samples less coefficients of one output; for a long log the normal quantile
+  ``Phi^-1(1 - 0.01 / (2 q))``, 3.29 for 3 tests, 3.52 for 22: a short log's standard errors
+  rest on few residuals, and the normal quantile would let its noise pass). Terms are dropped
   by backward elimination (refit, drop the least significant term below ``t_crit``,
   repeat). The terms are coordinates of orthogonal pressure patterns, so testing them
   one by one is sound;
 * the model parameters, one joint test: their change from the start values ``d`` is
   kept when the Wald statistic ``d^T cov^-1 d`` reaches the chi-square quantile with
-  ``p`` degrees of freedom at ``0.01 / q``; otherwise every parameter keeps its start
+  ``p`` degrees of freedom at ``0.01 / q`` (in its small-sample form ``p F(p, residual
+  degrees of freedom)``, as for the terms); otherwise every parameter keeps its start
   value. Jointly, because the physical parameters are coupled (A and k enter the
   unloaded pose only as A/k): dropping one of them alone moves the others to
   compensate and leaves them with standard errors that are conditional on a wrong
@@ -53,19 +57,43 @@ import numpy as np
 LEVEL = 0.01
 
 
-def critical_t(candidates: int, level: float = LEVEL) -> float:
-    """Bonferroni two-sided normal quantile for ``candidates`` terms at family-wise ``level``."""
-    from scipy.stats import norm
+def critical_t(candidates: int, level: float = LEVEL, resid_dof: int | None = None) -> float:
+    """Bonferroni two-sided quantile for ``candidates`` terms at family-wise ``level``: the
+    normal one, or with ``resid_dof`` (samples less coefficients) Student's t on that many
+    degrees of freedom.
+
+    The normal quantile assumes the standard errors are known; they are estimated from the
+    residuals, which a short log has few of (8 samples for 7 coefficients leave one: a 1 mm
+    encoder then fits to micrometres, every term "significant" at t = 50 to 350). Student's t
+    accounts for that and is the normal quantile for a long log (3.51 against 3.49 at 660
+    degrees of freedom, 21 tests)."""
+    from scipy.stats import norm, t
 
     q = max(int(candidates), 1)
-    return float(norm.ppf(1.0 - level / (2.0 * q)))
+    if resid_dof is None:
+        return float(norm.ppf(1.0 - level / (2.0 * q)))
+    return float(t.ppf(1.0 - level / (2.0 * q), _dof(resid_dof)))
 
 
-def critical_chi2(dof: int, tests: int, level: float = LEVEL) -> float:
-    """Chi-square quantile with ``dof`` degrees of freedom at ``level / tests`` (upper tail)."""
-    from scipy.stats import chi2
+def critical_chi2(dof: int, tests: int, level: float = LEVEL, resid_dof: int | None = None) -> float:
+    """Chi-square quantile with ``dof`` degrees of freedom at ``level / tests`` (upper tail);
+    with ``resid_dof`` the small-sample form of the same test, ``dof x F(dof, resid_dof)``
+    (as :func:`critical_t`: the covariance is estimated from ``resid_dof`` residuals)."""
+    from scipy.stats import chi2, f
 
-    return float(chi2.ppf(1.0 - level / max(int(tests), 1), max(int(dof), 1)))
+    p, a = max(int(dof), 1), level / max(int(tests), 1)
+    if resid_dof is None:
+        return float(chi2.ppf(1.0 - a, p))
+    return float(p * f.ppf(1.0 - a, p, _dof(resid_dof)))
+
+
+def _dof(resid_dof) -> int:
+    from ..errors import InputError
+
+    if int(resid_dof) < 1:
+        raise InputError(f"{resid_dof} residual degrees of freedom: the samples cannot determine the "
+                         "coefficients and their standard errors")
+    return int(resid_dof)
 
 
 def wald(delta: np.ndarray, cov: np.ndarray) -> float:

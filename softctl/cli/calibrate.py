@@ -23,6 +23,7 @@ from typing import List, Optional
 import typer
 from typer.core import TyperGroup
 
+from ..errors import InputError
 from ..models import model_names
 from ..units import PRESSURE_UNITS
 from .common import check_outputs, choice, emit_json, load_arm, load_model, no_duplicates, no_effect, parse_kv, warn
@@ -160,14 +161,20 @@ def _models(model: str, param, params, chain, correction, fit):
 def _finish(res, out_path, force, params, json, extra: dict, chain=None) -> None:
     """Print the report, write --out if allowed (a chain's into a copy of its --chain file),
     exit 1 when refused."""
-    wrote = None
+    from .hw import write_after_work
+
+    wrote = failed = None
     if out_path is not None and (res.accepted or force):
-        wrote = res.save(out_path, force=True, wiring_text=wiring_table_text(params), source=chain)
+        wiring = wiring_table_text(params)
+        wrote, failed = write_after_work("--out", out_path,
+                                         lambda: res.save(out_path, force=True, wiring_text=wiring, source=chain),
+                                         "the calibration ran and its report is above")
     if json:
         d = dict(extra)
         d.update(res.as_dict())
         d["out"] = str(out_path) if out_path is not None else None
         d["written"] = str(wrote) if wrote else None
+        d["write_error"] = failed
         emit_json(_clean(d))
     else:
         for line in res.lines():
@@ -178,6 +185,8 @@ def _finish(res, out_path, force, params, json, extra: dict, chain=None) -> None
             typer.echo(f"  would be refused for --out: {'; '.join(res.refusals)}")
     if wrote and res.refusals:
         warn(f"{wrote} written despite: {'; '.join(res.refusals)}")
+    if failed:
+        raise InputError(failed)
     if out_path is not None and not wrote:
         typer.echo(f"softctl: error: calibration not written to {out_path}: {'; '.join(res.refusals)} "
                    "(--force writes it anyway)", err=True)
@@ -229,14 +238,21 @@ def plan_cmd(
         no_effect("--loaded-duration", "the plan has no loaded segment (--known-payload 0)")
     plan = make_plan(m, duration=duration, known_payload=known_payload, loaded_duration=loaded_duration,
                      rate=rate, hold=hold, seed=seed, limits=limits, slew_rate=cfg.slew_rate)
-    plan.save(out_path)
+    from .hw import write_after_work
+
     s = plan.summary(m)
+    _, failed = write_after_work("--out", out_path, lambda: plan.save(out_path), "the plan's summary is above")
     if json:
         s["out"] = str(out_path)
+        s["written"] = None if failed else str(out_path)
+        s["write_error"] = failed
         emit_json(s)
-        return
-    _echo_plan(s)
-    typer.echo(f"  plan written to {out_path}")
+    else:
+        _echo_plan(s)
+        if not failed:
+            typer.echo(f"  plan written to {out_path}")
+    if failed:
+        raise InputError(failed)
 
 
 def _echo_plan(s: dict) -> None:
@@ -358,8 +374,10 @@ def run_cmd(
     out_path = check_outputs([("--out", out, PARAMS_SUFFIXES)] + [("--log", str(p), LOG_SUFFIXES) for p in logs],
                              [params, plan, chain], force)["--out"]
     progress = _Progress(len(segs))
+    started = []
 
     def before(seg):
+        started.append(seg)
         progress.stop()
         if seg.payload > 0 and not loaded_opt:
             sys.stderr.write(f"segment {seg.index + 1}: hang the known {seg.payload:g} kg weight on the end plate "
@@ -372,6 +390,17 @@ def run_cmd(
         done = calibration_run(m, the_plan, lambda seg: plant_for(seg.payload > 0), logs, fit=fit.split(",") if fit else None,
                                correction=correction, baseline=baseline, before_segment=before,
                                observer=progress.row, length_std=length_std, angle_std=angle_std)
+    except BaseException as e:
+        if json and started:            # the rig was driven: what ran, and the logs it left
+            from .hw import stopped_report
+
+            run = getattr(e, "run_result", None)
+            emit_json(_clean(stopped_report({
+                "plan": the_plan.summary(m), "segments_started": len(started),
+                "logs": [str(p) for p in logs[:len(started)]],
+                "last_segment_steps": getattr(run, "steps", None), "out": str(out_path) if out_path else None,
+                "written": None}, e)))
+        raise
     finally:
         progress.stop()
     extra = {"plan": the_plan.summary(m), "logs": [str(p) for p in done.logs],

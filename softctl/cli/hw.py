@@ -134,6 +134,21 @@ def stopped_report(report: dict, e: BaseException) -> dict:
     return report
 
 
+def write_after_work(option: str, path, write, ran: str):
+    """Write an output file once the work is done: ``(write(), None)``, or ``(None, message)``
+    when writing fails now (a full disk, a folder that became unwritable after the check).
+
+    The command prints its report (or ``--json``) first and then raises
+    :class:`~softctl.errors.InputError` with ``message`` (one line naming the option and the
+    file, exit 2), so the work is never lost to the file. The writes go through
+    :func:`softctl.io.write_text_atomic`: a failed one leaves no half-written file, and a file
+    it was to replace (``--force``) as it was."""
+    try:
+        return write(), None
+    except OSError as e:
+        return None, f"{option} {path}: could not be written ({e.strerror or e}); {ran}"
+
+
 def wiring_from_cli(params_file: str | None):
     """The ``[wiring]`` table of ``--params FILE`` (None without a file or a table)."""
     if not params_file:
@@ -337,6 +352,7 @@ def identify_cmd(
     signal when stopped by SIGINT/SIGTERM/SIGHUP (vented first; ``--json`` prints
     ``stopped`` and the channels done).
     """
+    from ..errors import InputError
     from ..hardware.identify import identify
     from ..hardware.plant import check_rate
     from ..hardware.wiring import TABLE, resolve_map, split_options
@@ -378,10 +394,12 @@ def identify_cmd(
     report["controller"] = controller
     if current is not None:
         report["current_map"] = current.as_dict()
-    wrote = None
+    wrote = failed = None
     if out_path is not None and res.complete:
-        wrote = _write_wiring(out_path, res, controller, m.name)
+        wrote, failed = write_after_work("--out", out_path, lambda: _write_wiring(out_path, res, controller, m.name),
+                                         "the channels were identified and the report is above")
     report["written"] = str(wrote) if wrote else None
+    report["write_error"] = failed
     if json:
         emit_json(report)
     else:
@@ -390,6 +408,8 @@ def identify_cmd(
         typer.echo(res.table(unit, scale))
         if wrote:
             typer.echo(f"[wiring] written to {wrote}")
+    if failed:
+        raise InputError(failed)
     if out_path is not None and not res.complete:
         typer.echo(f"softctl: error: no complete channel map; {out_path} not written", err=True)
     if not res.complete:

@@ -49,6 +49,17 @@ others count as 1 (the estimate is only as good as the model, about 10 % before 
 calibration). A channel without motion has no
 delivered pressure: its gain is not known.
 
+What the gain's spread is made of: offsets of the arm's pose (a rest-length difference
+that tilts the vented arm) cancel, because motion and reading are both differences from
+the vented baseline just before, and the unloaded force balance is affine in the pressures.
+What remains is (a) the bellows' own differences in area and spring rate, which move the
+arm more or less per pascal than the model's one bellows does, and which a motion alone
+cannot tell from a sensor's scale, and (b) the pose sensor's noise over the holds
+(the simulated IMU's 0.5 deg on a 2.6 deg bend at 10 kPa: about 5 % per channel at
+``settle = 1``, less with a longer hold). On the simulated rig (5 % hidden differences)
+the gains of its exact pressure sensors come out 0.93-1.18 (seed 0); without the IMU's
+noise they equal the rig's own per-bellows response to 0.3 %.
+
 Limits: the arm is assumed unloaded (a payload scales the motion but keeps its
 direction: the map is still found, ``delivered`` reads low). A length encoder alone
 cannot tell the bellows apart (every one lengthens the arm alike): it finds dead,
