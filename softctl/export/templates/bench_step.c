@@ -4,7 +4,8 @@
  *
  * Closed loop on a simulated first-order pressure lag (tau 0.1 s) tracking the demo
  * reference from rest; prints median, p99 and max of the wall-clock time of each
- * softctl_mpc_step (and softctl_ekf_step) call, in microseconds.
+ * softctl_mpc_step (and softctl_ekf_step, with every sensor it was exported with) call,
+ * in microseconds.
  */
 #define _GNU_SOURCE
 #include <math.h>
@@ -19,6 +20,7 @@
 #include "softctl_mpc_data.h"
 #if SOFTCTL_WITH_EKF
 #include "softctl_ekf.h"
+#include "softctl_ekf_data.h"
 #endif
 
 
@@ -42,31 +44,69 @@ static void report(const char *name, double *t, long n) {
 
 int main(int argc, char **argv) {
     static softctl_mpc mpc;
-    long steps = argc > 1 ? atol(argv[1]) : 2000, k;
-    double *tm = calloc((size_t)steps, sizeof(double)), a = exp(-softctl_dt / 0.1), period = 10.0;
+    long steps = 2000, k;
+    double *tm, *te = NULL, a = exp(-softctl_dt / 0.1), period = 10.0;
     softctl_real x[SOFTCTL_NX], ref[SOFTCTL_N * 3], u[SOFTCTL_NX];
     int c, j, i;
-    memset(x, 0, sizeof(x));
-    if (softctl_mpc_init(&mpc, NULL) != SOFTCTL_OK) return 1;
+#if SOFTCTL_WITH_EKF
+    int ekf_rows = 0;
+#endif
+    if (argc > 1) {
+        char *end;
+        steps = strtol(argv[1], &end, 10);
+        if (end == argv[1] || *end != '\0' || steps < 1 || steps > 100000000L) {
+            fprintf(stderr, "%s: steps must be a whole number from 1 to 1e8\nusage: %s [steps]\n", argv[0], argv[0]);
+            return 2;
+        }
+    }
+    tm = calloc((size_t)steps, sizeof(double));
 #if SOFTCTL_WITH_EKF
     static softctl_ekf ekf;
-    double *te = calloc((size_t)steps, sizeof(double));
+    te = calloc((size_t)steps, sizeof(double));
     softctl_ekf_init(&ekf);
 #endif
+    if (tm == NULL || (SOFTCTL_WITH_EKF && te == NULL)) {
+        fprintf(stderr, "no memory for %ld step times\n", steps);
+        free(tm);
+        free(te);
+        return 1;
+    }
+    memset(x, 0, sizeof(x));
+    if (softctl_mpc_init(&mpc, NULL) != SOFTCTL_OK) {
+        fprintf(stderr, "softctl_mpc_init failed\n");
+        free(tm);
+        free(te);
+        return 1;
+    }
     for (k = 0; k < steps; k++) {
         double t0;
         softctl_real payload = 0, xe[SOFTCTL_NX];
         memcpy(xe, x, sizeof(x));
 #if SOFTCTL_WITH_EKF
         {
+            /* every sensor the EKF was exported with, so that its measurement model is
+               evaluated as on a rig: constant readings (mid-range lengths, a straight
+               bend, a tip on the axis), for its time, not its estimate; the MPC step
+               below gets no payload */
             softctl_ekf_meas y;
             softctl_ekf_estimate est;
+            const softctl_real l_mid = (softctl_ekf_l_lo + softctl_ekf_l_hi) / 2;
             memset(&y, 0, sizeof(y));
             y.pressures = x;
+#if SOFTCTL_EKF_GENERAL
+            for (i = 0; i < SOFTCTL_EKF_NL; i++) { y.has_length[i] = SOFTCTL_EKF_USE_LENGTH; y.length[i] = l_mid; }
+            for (i = 0; i < SOFTCTL_EKF_NI; i++) y.has_imu[i] = SOFTCTL_EKF_USE_IMU;
+            y.has_tip = SOFTCTL_EKF_TIP;
+            y.tip[2] = l_mid;
+#else
+            y.has_length = SOFTCTL_EKF_USE_LENGTH;
+            y.length = l_mid;
+            y.has_imu = SOFTCTL_EKF_USE_IMU;
+#endif
             t0 = now();
             softctl_ekf_step(&ekf, &y, &est);
             te[k] = now() - t0;
-            payload = est.payload;
+            ekf_rows = est.dim_z;
         }
 #endif
         for (j = 0; j < SOFTCTL_N; j++) {
@@ -86,8 +126,11 @@ int main(int argc, char **argv) {
     }
     report("mpc step", tm, steps);
 #if SOFTCTL_WITH_EKF
+    printf("ekf step: %d measurement rows (pressures and every sensor it was exported with)\n", ekf_rows);
     report("ekf step", te, steps);
 #endif
+    free(tm);
+    free(te);
     softctl_mpc_free(&mpc);
     return 0;
 }

@@ -58,6 +58,20 @@ static int cmp(const void *a, const void *b) {
     return (x > y) - (x < y);
 }
 
+/* a finite number above 0 in text, whole */
+static int positive(const char *text, double *v) {
+    char *end;
+    double x = strtod(text, &end);
+    if (end == text || *end != '\0' || !(x > 0) || !isfinite(x)) return 0;
+    *v = x;
+    return 1;
+}
+
+static int usage(const char *prog, const char *why) {
+    fprintf(stderr, "%s: %s\nusage: %s [seconds] [--rt] [--rate HZ]\n", prog, why, prog);
+    return 2;
+}
+
 
 
 int main(int argc, char **argv) {
@@ -70,10 +84,14 @@ int main(int argc, char **argv) {
     softctl_real x[SOFTCTL_NX], ref[SOFTCTL_N * 3], u[SOFTCTL_NX];
     for (i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--rt")) rt = 1;
-        else if (!strcmp(argv[i], "--rate") && i + 1 < argc) rate = atof(argv[++i]);
-        else seconds = atof(argv[i]);
+        else if (!strcmp(argv[i], "--rate") && i + 1 < argc) {
+            if (!positive(argv[++i], &rate)) return usage(argv[0], "--rate needs a rate in Hz above 0");
+        } else if (!positive(argv[i], &seconds)) return usage(argv[0], "the duration must be seconds above 0");
     }
     dt = 1.0 / rate;
+    steps = (long)(seconds * rate);
+    if (!(seconds * rate < 1e9) || steps < 2)   /* the period statistics need two periods */
+        return usage(argv[0], "seconds * rate must give 2 to 1e9 steps");
     if (fabs(dt - softctl_dt) > 1e-12)
         fprintf(stderr, "note: loop period %g s, the controller was exported for %g s\n", dt, (double)softctl_dt);
     if (rt) {
@@ -90,8 +108,12 @@ int main(int argc, char **argv) {
     static softctl_ekf ekf;
     softctl_ekf_init(&ekf);
 #endif
-    steps = (long)(seconds * rate);
     periods = calloc((size_t)steps, sizeof(double));
+    if (periods == NULL) {
+        fprintf(stderr, "no memory for %ld periods\n", steps);
+        softctl_mpc_free(&mpc);
+        return 1;
+    }
     clock_gettime(CLOCK_MONOTONIC, &next);
     prev = next;
     for (k = 0; k < steps; k++) {

@@ -17,6 +17,7 @@
 #define NI SOFTCTL_EKF_NI
 #define NH SOFTCTL_EKF_NH
 #define IM SOFTCTL_EKF_NP   /* index of the payload */
+#define IREST (SOFTCTL_EKF_NP + 1)   /* index of the rest-length drift (SOFTCTL_EKF_REST) */
 #define IPAR (SOFTCTL_EKF_NP + 1 + SOFTCTL_EKF_REST)   /* index of the first parameter state */
 
 /* the measurement's fields: arrays in the general layout, scalars in the single one */
@@ -36,6 +37,7 @@
 
 void softctl_ekf_init(softctl_ekf *e) {
     int i;
+    if (e == NULL) return;
     memset(e, 0, sizeof(*e));
     for (i = 0; i < NXS; i++) {
         e->x[i] = softctl_ekf_x0[i];
@@ -57,8 +59,9 @@ int softctl_ekf_sizeof(void) { return (int)sizeof(softctl_ekf); }
 int softctl_ekf_set_command(softctl_ekf *e, const softctl_real *u) {
     int c, d = SOFTCTL_EKF_DEAD, cap = SOFTCTL_EKF_DEAD + 2;
     const softctl_real *nw, *od;
+    if (e == NULL || u == NULL) return SOFTCTL_EKF_E_INPUT;
     for (c = 0; c < NP; c++)
-        if (!isfinite(u[c])) return -1;
+        if (!isfinite(u[c])) return SOFTCTL_EKF_E_INPUT;
     if (e->n_queue == cap) {   /* keep the commands sent d and d + 1 steps ago */
         memmove(e->queue, e->queue + NP, (size_t)(cap - 1) * NP * sizeof(softctl_real));
         e->n_queue -= 1;
@@ -71,7 +74,7 @@ int softctl_ekf_set_command(softctl_ekf *e, const softctl_real *u) {
         e->command[c] = softctl_ekf_w_old == 0 ? nw[c]
                         : softctl_ekf_w_old * od[c] + (1 - softctl_ekf_w_old) * nw[c];
     e->has_command = 1;
-    return 0;
+    return SOFTCTL_EKF_OK;
 }
 
 /* d x d inverse by Gauss-Jordan with partial pivoting (S is SPD and small) */
@@ -129,7 +132,10 @@ int softctl_ekf_step(softctl_ekf *e, const softctl_ekf_meas *y, softctl_ekf_esti
     int i, j, k, c, d = 0, nl_ok = 0, ni_ok = 0, has_t = 0;
     int lrow[NL + 1], brow[NI + 1];
     softctl_real lval[NL + 1], ba[NI + 1], bb[NI + 1], nis = NAN;
-    softctl_real *P = e->P, *x = e->x;
+    softctl_real *P, *x;
+    if (e == NULL || y == NULL) return SOFTCTL_EKF_E_INPUT;
+    P = e->P;
+    x = e->x;
     e->steps += 1;
     if (!e->initialised) {
         for (c = 0; c < NP; c++) x[c] = e->has_command ? e->command[c] : 0;
@@ -300,7 +306,7 @@ int softctl_ekf_step(softctl_ekf *e, const softctl_ekf_meas *y, softctl_ekf_esti
         for (c = 0; c < NP; c++) out->pressures[c] = x[c];
         out->payload = x[IM] > 0 ? x[IM] : 0;
         out->payload_std = (softctl_real)sqrt(P[IM * NXS + IM] > 0 ? P[IM * NXS + IM] : 0);
-        out->rest_length_offset = SOFTCTL_EKF_REST ? x[NXS - 1] : 0;
+        out->rest_length_offset = SOFTCTL_EKF_REST ? x[IREST] : 0;
         out->nis = nis;
         out->dim_z = d;
 #if SOFTCTL_EKF_GENERAL
@@ -311,5 +317,5 @@ int softctl_ekf_step(softctl_ekf *e, const softctl_ekf_meas *y, softctl_ekf_esti
         }
 #endif
     }
-    return 0;
+    return SOFTCTL_EKF_OK;
 }

@@ -9,9 +9,19 @@
  * (alpha, beta, rad, each used as a bend vector) and, with SOFTCTL_EKF_TIP, a tip
  * tracker (x, y, z, m), each only if the EKF was exported with it and the caller flags
  * a fresh value (a stale value is the caller's to flag absent). NaN/inf or
- * out-of-range values are rejected and counted per kind. After the update a negative
- * payload mean is projected onto m = 0 (estimate projection). Same equations and
- * numbers as the Python class's lean path; no heap allocation at all.
+ * out-of-range values are rejected, skipped and counted per kind (softctl_ekf_counters):
+ * a pressure outside softctl_ekf_p_lo .. softctl_ekf_p_hi (Pa), a length outside
+ * softctl_ekf_l_lo .. softctl_ekf_l_hi (m), an IMU pair with alpha outside 0 .. pi or a
+ * NaN/inf alpha or beta, a tip with a NaN/inf coordinate (the bounds are the exported
+ * EKFConfig's, in softctl_ekf_data.c). After the update a negative payload mean is
+ * projected onto m = 0 (estimate projection). Same equations and numbers as the Python
+ * class's lean path; no heap allocation at all.
+ *
+ * Use, every tick of softctl_ekf_dt seconds (softctl_ekf_data.h: the lag, dead time and
+ * process noise are discretised for it): softctl_ekf_step with this tick's measurements,
+ * then (with the estimate) the controller step, then softctl_ekf_set_command with the
+ * command sent.
+ * The struct is a few kB to tens of kB (softctl_ekf_sizeof()); static or global is safest.
  *
  * SOFTCTL_EKF_GENERAL 0 (one length encoder, one IMU, no tip tracker, no parameter
  * states): the measurement has scalar fields (length, alpha, beta). SOFTCTL_EKF_GENERAL 1
@@ -31,13 +41,18 @@
 extern "C" {
 #endif
 
+/* return codes of softctl_ekf_set_command and softctl_ekf_step */
+#define SOFTCTL_EKF_OK 0
+#define SOFTCTL_EKF_E_INPUT (-1)   /* a NULL argument, or a NaN/inf command: the filter is unchanged */
+
 #define SOFTCTL_EKF_NXS (SOFTCTL_EKF_NP + 1 + SOFTCTL_EKF_REST + SOFTCTL_EKF_NPAR)   /* state size */
 #define SOFTCTL_EKF_NH (SOFTCTL_EKF_NL + 2 * SOFTCTL_EKF_NI)      /* pose rows of the model */
 #define SOFTCTL_EKF_NZ (SOFTCTL_EKF_NP + SOFTCTL_EKF_NH + 3 * SOFTCTL_EKF_TIP)   /* largest measurement */
 
 #if SOFTCTL_EKF_GENERAL
 typedef struct {
-    const softctl_real *pressures;            /* SOFTCTL_EKF_NP measured pressures, Pa, or NULL */
+    const softctl_real *pressures;            /* SOFTCTL_EKF_NP measured pressures, Pa, or NULL (only
+                                                 the channels of softctl_ekf_channels are read) */
     int has_length[SOFTCTL_EKF_NL_1];         /* 1: length[i] is a fresh value */
     softctl_real length[SOFTCTL_EKF_NL_1];    /* m */
     int has_imu[SOFTCTL_EKF_NI_1];            /* 1: alpha[i], beta[i] are a fresh pair */
@@ -48,8 +63,9 @@ typedef struct {
 } softctl_ekf_meas;
 #else
 typedef struct {
-    const softctl_real *pressures; /* SOFTCTL_EKF_NP measured pressures, Pa, or NULL */
-    int has_length, has_imu;
+    const softctl_real *pressures; /* SOFTCTL_EKF_NP measured pressures, Pa, or NULL (only the
+                                      channels of softctl_ekf_channels are read) */
+    int has_length, has_imu;       /* 1: length, or the pair alpha, beta, is a fresh value */
     softctl_real length;           /* m */
     softctl_real alpha, beta;      /* rad */
 } softctl_ekf_meas;
@@ -89,19 +105,26 @@ typedef struct {
     casadi_real c_w[SOFTCTL_CASADI_W];
 } softctl_ekf;
 
-/* Start state: the exported initial state (payload, parameters) and covariances. */
+/* Start state: the exported initial state (payload, parameters) and covariances. The
+   first step takes its pressures from the command (if one was set) and the valid
+   measured pressures. */
 void softctl_ekf_init(softctl_ekf *e);
 
-/* The command (SOFTCTL_EKF_NP values, Pa) sent to the valves for the coming step. */
+/* The command (SOFTCTL_EKF_NP values, Pa) sent to the valves for the coming step.
+   Returns SOFTCTL_EKF_OK, or SOFTCTL_EKF_E_INPUT (e or u NULL, a NaN/inf value: the
+   command is not queued and the previous one stays in force). */
 int softctl_ekf_set_command(softctl_ekf *e, const softctl_real *u);
 
-/* Predict with the command, update with the flagged measurements; out may be NULL.
-   Returns 0, or -1 for a non-finite command given before. */
+/* Predict with the command (without one yet, the pressures are a random walk), update
+   with the flagged measurements of y (a value rejected is skipped and counted; with no
+   value left the step only predicts: out->dim_z 0, out->nis NaN); out may be NULL.
+   Returns SOFTCTL_EKF_OK, or SOFTCTL_EKF_E_INPUT (e or y NULL: nothing changed). */
 int softctl_ekf_step(softctl_ekf *e, const softctl_ekf_meas *y, softctl_ekf_estimate *out);
 
 /* Counters into c[6]: steps, updates, rejected pressure, length, IMU and tip values. */
 void softctl_ekf_counters(const softctl_ekf *e, long *c);
 
+/* bytes of softctl_ekf */
 int softctl_ekf_sizeof(void);
 
 #ifdef __cplusplus

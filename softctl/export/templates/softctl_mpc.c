@@ -15,9 +15,9 @@
 #include "softctl_mpc.h"
 #include "softctl_mpc_data.h"
 #include "softctl_model.h"
-#include "api.h"
-#include "constants.h"
-#include "utils.h"
+#include "daqp/include/api.h"
+#include "daqp/include/constants.h"
+#include "daqp/include/utils.h"
 
 #define NX SOFTCTL_NX
 #define NH SOFTCTL_N
@@ -79,8 +79,10 @@ static int qp_setup(softctl_mpc *m, int q) {
         A[r * nz + NX + r] = 1;
         A[r * nz + r] = -1;
     }
+#if SOFTCTL_NS > 0   /* no soft rows without soft limits (and no r % 0 to compile) */
     for (r = 0; r < nsoft_rows; r++)
         A[(m_rate + r) * nz + NU + r % NSD] = -softctl_side_sign[r % NSD];
+#endif
     for (i = 0; i < nz; i++) H[i * nz + i] = 1;
     for (i = 0; i < mm; i++) {
         m->qbu[q][i] = BIG;
@@ -118,6 +120,7 @@ static int ldp_setup(softctl_mpc *m, int q) {
 
 int softctl_mpc_init(softctl_mpc *m, const softctl_real *u_init) {
     int c, h, j;
+    if (m == NULL) return SOFTCTL_E_INPUT;
     memset(m, 0, sizeof(*m));
     for (c = 0; c < NX; c++) {
         softctl_real u = u_init ? u_init[c] : 0;
@@ -165,6 +168,7 @@ void softctl_mpc_free(softctl_mpc *m) {
 }
 
 int softctl_mpc_pin(softctl_mpc *m, int c, softctl_real value) {
+    if (m == NULL) return SOFTCTL_E_INPUT;
     if (c < 0 || c >= NX || !isfinite(value) || value < softctl_lo[c] || value > softctl_hi[c])
         return SOFTCTL_E_CHANNEL;
     m->pinned[c] = 1;
@@ -173,6 +177,7 @@ int softctl_mpc_pin(softctl_mpc *m, int c, softctl_real value) {
 }
 
 int softctl_mpc_unpin(softctl_mpc *m, int c) {
+    if (m == NULL) return SOFTCTL_E_INPUT;
     if (c < 0 || c >= NX) return SOFTCTL_E_CHANNEL;
     m->pinned[c] = 0;
     return SOFTCTL_OK;
@@ -382,7 +387,7 @@ static int ldp_solve(softctl_mpc *m, int q, int *exitflag, int *iters) {
     const softctl_real *bu = m->qbu[q], *bl = m->qbl[q], *z = m->zmin, *X = m->rinv;
     softctl_real *A = m->ldpA[q], *u = m->ldpu[q], *x = m->qx[q];
     softctl_real *lbu = m->ldpbu[q], *lbl = m->ldpbl[q];
-    softctl_real zs[NSD + 1], is[NSD + 1];   /* the slacks' minimiser and 1/sqrt(h_s) */
+    softctl_real zs[NSD + 1] = {0}, is[NSD + 1] = {0};   /* the slacks' minimiser and 1/sqrt(h_s) */
     DAQPResult res;
     int i, k, r, s;
     softctl_real hinv = 0, hm = 0;
@@ -490,7 +495,7 @@ static int qp_solve(softctl_mpc *m, int q, int *exitflag, int *iters) {
 /* RTIController.condense + _solve; returns 1 with the knot values (Pa) in U */
 static int solve(softctl_mpc *m, softctl_real payload, const softctl_real *ref,
                  softctl_real *U, int *exitflag, int *iters, int *soft_used) {
-    int k, j, c, i, v, w, r;
+    int k, j, c, i, v, w;
     softctl_real cs, f, up[NX], ok = 0;
     softctl_real *H = m->Hk, *g = m->g;
     const softctl_real *ub = m->Ubar;
@@ -592,7 +597,7 @@ static int solve(softctl_mpc *m, softctl_real payload, const softctl_real *ref,
     *soft_used = 0;
     *iters = 0;
     for (q = 0; q < m->n_qp; q++) {
-        int nz = m->qp[q].n, it = 0;
+        int nz = q ? SOFTCTL_NZS : NU, it = 0;   /* = m->qp[q].n, known to the compiler */
         softctl_real *qH = m->qH[q];
         if (q == 1) {
             /* linearised soft outputs at the limit-free solution, soft stages */
@@ -694,10 +699,12 @@ int softctl_mpc_step(softctl_mpc *m, const softctl_real *x0, softctl_real payloa
                      softctl_real *u_out, softctl_mpc_info *info) {
     int k, c, h, j, ok, exitflag = 0, iters = 0, soft_used = 0, fallback;
     softctl_real U[NU], u[NX];
-    if (!m->ready || !finite_all(x0, NX) || !finite_all(ref, 3 * NH) || !isfinite(payload) ||
-        payload < 0) {
-        for (c = 0; c < NX; c++) u_out[c] = m->u_last[c];
-        return SOFTCTL_E_INPUT;
+    if (m == NULL) return SOFTCTL_E_INPUT;
+    if (!m->ready || x0 == NULL || ref == NULL || u_out == NULL || !finite_all(x0, NX) ||
+        !finite_all(ref, 3 * NH) || !isfinite(payload) || payload < 0) {
+        if (u_out != NULL)
+            for (c = 0; c < NX; c++) u_out[c] = m->u_last[c];
+        return m->ready ? SOFTCTL_E_INPUT : SOFTCTL_E_SETUP;
     }
 #if !SOFTCTL_HAS_PAYLOAD
     payload = 0;

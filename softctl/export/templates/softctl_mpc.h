@@ -24,7 +24,16 @@
  *
  * Memory: everything lives in the softctl_mpc struct (fixed size, no pointers to
  * allocate); softctl_mpc_init allocates DAQP's workspaces on the heap, once;
- * softctl_mpc_step allocates nothing. Not thread-safe per struct; one struct per loop.
+ * softctl_mpc_step allocates nothing. The struct holds the QPs' dense matrices: hundreds
+ * of kB (softctl_mpc_sizeof() says how many bytes), so declare it static or global, not
+ * on a thread's stack. Not thread-safe per struct; one struct per loop.
+ *
+ * Use: softctl_mpc_init once (checking its return code), softctl_mpc_step every
+ * softctl_dt seconds (softctl_mpc_data.h: the prediction is discretised for it),
+ * softctl_mpc_free at the end. Every pointer argument points to the number of values
+ * its comment says; the step checks its arguments for NULL and its numbers for NaN/inf.
+ * A step whose QP fails still returns SOFTCTL_OK with a safe command (the last good
+ * plan's next input, clipped): info->fallback says so.
  *
  * Precision: double by default; compile with -DSOFTCTL_SINGLE (the Makefile's
  * PRECISION=single) for float everywhere (model, condensing, DAQP).
@@ -34,17 +43,21 @@
 
 #include "softctl_real.h"
 #include "softctl_mpc_config.h"
-#include "types.h"
+/* DAQP's types, by their place in the tree: an application needs only -I<tree>, and a
+   types.h of its own on the include path is not taken for DAQP's */
+#include "daqp/include/types.h"
 
 #ifdef __cplusplus
 extern "C" {
 #endif
 
-/* return codes of softctl_mpc_step / softctl_mpc_init */
+/* return codes of softctl_mpc_init, softctl_mpc_step, softctl_mpc_pin, softctl_mpc_unpin */
 #define SOFTCTL_OK 0
-#define SOFTCTL_E_INPUT (-1)   /* NaN/inf pressure, reference or payload < 0: nothing changed */
-#define SOFTCTL_E_SETUP (-2)   /* DAQP could not be set up */
-#define SOFTCTL_E_CHANNEL (-3) /* channel index or pin value out of range */
+#define SOFTCTL_E_INPUT (-1)   /* a NULL argument, a NaN/inf pressure or reference value, a NaN/inf
+                                  or negative payload: the controller state is unchanged */
+#define SOFTCTL_E_SETUP (-2)   /* init: DAQP could not be set up (nothing left allocated);
+                                  step: the struct is not set up (init failed, or after free) */
+#define SOFTCTL_E_CHANNEL (-3) /* pin/unpin: channel index, or pin value, out of range */
 
 /* pose sensors for the offset-free correction; a flag of 0 means "no fresh value".
    A tip tracker (has_tip) is used first, for every model; the pose (length, alpha, beta)
@@ -58,12 +71,15 @@ typedef struct {
     softctl_real tip[3]; /* m, measured tip (x, y, z), base frame */
 } softctl_sensors;
 
-/* what a step did */
+/* what a step did (written by a step that returns SOFTCTL_OK; left as it was otherwise) */
 typedef struct {
-    int fallback;       /* 1: the QP failed, the command is the last good plan's next input */
+    int fallback;       /* 1: the QP failed, the command is the last good plan's next input
+                           (or the last command once the plan is used up) */
     int soft_qp;        /* 1: the QP with the soft limits was solved */
-    int qp_exitflag;    /* DAQP's exit flag of the last QP (1: optimal) */
-    int qp_iterations;  /* DAQP iterations (both QPs) */
+    int qp_exitflag;    /* DAQP's exit flag of the last QP: 1 optimal, 4 optimal within the
+                           tolerance (both used); < 0 failed (-1 infeasible, -4 the
+                           iteration limit softctl_max_iter, ...: daqp/include/constants.h) */
+    int qp_iterations;  /* DAQP iterations (both QPs; bounded by max_iter each) */
     softctl_real disturbance[3]; /* m, output-disturbance estimate added to the model tip */
     softctl_real mu;    /* proximal weight used */
 } softctl_mpc_info;
@@ -128,10 +144,13 @@ typedef struct {
 } softctl_mpc;
 
 /* Set up: state at rest with the command u_init (SOFTCTL_NX values, Pa; NULL = zeros),
-   clipped to the pressure bounds. Allocates DAQP's workspaces (call once). */
+   clipped to the pressure bounds. Allocates DAQP's workspaces (call once; to start
+   again, softctl_mpc_free first). Returns SOFTCTL_OK, SOFTCTL_E_INPUT (m NULL, or a
+   NaN/inf in u_init) or SOFTCTL_E_SETUP; after an error nothing is allocated and the
+   step refuses to run (SOFTCTL_E_SETUP). */
 int softctl_mpc_init(softctl_mpc *m, const softctl_real *u_init);
 
-/* Free DAQP's workspaces. */
+/* Free DAQP's workspaces (a second call does nothing). */
 void softctl_mpc_free(softctl_mpc *m);
 
 /* One controller step.
@@ -139,9 +158,16 @@ void softctl_mpc_free(softctl_mpc *m);
    payload : estimated payload, kg (>= 0; ignored by models without a payload)
    ref     : tip reference at t + dt, ..., t + N dt: SOFTCTL_N rows of (x, y, z), m
    sensors : pose sensors for the offset-free correction, or NULL
-   u_out   : the command to send now, SOFTCTL_NX values, Pa
+   u_out   : the command to send now, SOFTCTL_NX values, Pa: within the pressure bounds
+             (softctl_mpc_bounds), at most softctl_rate_max (Pa, softctl_mpc_data.h)
+             from the last command
    info    : what the step did, or NULL
-   Returns SOFTCTL_OK, or SOFTCTL_E_INPUT (u_out is then the last command). */
+   Returns SOFTCTL_OK; SOFTCTL_E_INPUT (a NULL m, x0, ref or u_out, a NaN/inf in x0 or ref,
+   payload NaN/inf or < 0) or SOFTCTL_E_SETUP (not set up): then u_out (when not NULL) is
+   the last command sent, the controller state and info are unchanged, and the step does
+   not count. A reference out of reach is not an error: the step steers as close as the
+   bounds and soft limits let it (info->soft_qp). A NaN/inf sensor value is not used:
+   the correction from the tip tracker (or from the pose) skips this step. */
 int softctl_mpc_step(softctl_mpc *m, const softctl_real *x0, softctl_real payload,
                      const softctl_real *ref, const softctl_sensors *sensors,
                      softctl_real *u_out, softctl_mpc_info *info);
@@ -153,12 +179,16 @@ int softctl_mpc_step(softctl_mpc *m, const softctl_real *x0, softctl_real payloa
    the QP with the soft limits on the least-distance form, and by DAQP on the QP. */
 void softctl_mpc_routes(const softctl_mpc *m, long *counts);
 
-/* Command channel c to value (Pa, within its bounds) instead of optimising it
-   (ramps there at the rate bound); softctl_mpc_unpin releases it. */
+/* Command channel c (0 .. SOFTCTL_NX-1) to value (Pa, within its bounds) instead of
+   optimising it (ramps there at the rate bound); softctl_mpc_unpin releases it.
+   Return SOFTCTL_OK, SOFTCTL_E_CHANNEL or SOFTCTL_E_INPUT (m NULL); nothing changed on
+   an error. */
 int softctl_mpc_pin(softctl_mpc *m, int c, softctl_real value);
 int softctl_mpc_unpin(softctl_mpc *m, int c);
 
-/* sizes for bindings */
+/* sizes for bindings: bytes of softctl_mpc; bytes of softctl_real (8, or 4 with
+   SOFTCTL_SINGLE); channels SOFTCTL_NX, horizon SOFTCTL_N and knots SOFTCTL_K; the
+   pressure bounds lo[c] <= u[c] <= hi[c] of each channel (SOFTCTL_NX values each, Pa) */
 int softctl_mpc_sizeof(void);
 int softctl_real_size(void);
 void softctl_mpc_dims(int *nx, int *n, int *k);
