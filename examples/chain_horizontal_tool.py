@@ -20,14 +20,15 @@ offsets where only the encoders and IMUs see it). Errors are measured against th
 hidden truth. Before the runs the path is checked against the workspace under gravity (the static
 inverse through the chain's equilibrium).
 
-Run:  .venv/bin/python examples/chain_horizontal_tool.py   (writes out/chain_horizontal_tool.png
-and out/chain_horizontal_tool_tracker.png: the EKF runs)
+Run:  .venv/bin/python examples/chain_horizontal_tool.py [OUT]   (writes OUT, default
+out/chain_horizontal_tool.png, and OUT with _tracker before its extension: the EKF runs)
 """
 import math
 from pathlib import Path
 
 import numpy as np
 
+from softctl.cli.common import ExampleParser
 from softctl.control.mpc import MPCSettings
 from softctl.control.tracking import run_tracking
 from softctl.control.trajectory import Trajectory
@@ -75,11 +76,11 @@ def main(out="out/chain_horizontal_tool.png"):
                 results[sname, ename] = run_tracking(
                     chain, traj, settings=settings, options=sim_options(chain, payload=TOOL), sensors=sensors,
                     rate=1 / DT, estimator=est, check_workspace=False, notify=lambda msg: None,
-                    label=f"2 x ExtenSA horizontal, 0.5 kg tool, {sname}: {ename}",
+                    label=f"2 x ExtenSA horizontal, 0.5 kg tool\n{sname}, {ename}",
                     progress=lambda k, n, done=done: bar(done + k))
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     results["encoders + IMUs", "tool unknown, payload EKF"].plot(out)
-    tracker_plot = str(Path(out).with_name(Path(out).stem + "_tracker.png"))
+    tracker_plot = str(Path(out).with_name(Path(out).stem + "_tracker" + Path(out).suffix))
     results["+ tip tracker", "tool unknown, payload EKF"].plot(tracker_plot)
     print(f"{'sensors':<17} {'controller':<27} {'RMS after 1 s':>14} {'max after 1 s':>14} {'solve median':>13} "
           f"{'payload est.':>13}")
@@ -94,4 +95,6 @@ def main(out="out/chain_horizontal_tool.png"):
 
 
 if __name__ == "__main__":
-    main()
+    ap = ExampleParser(__doc__.splitlines()[0])
+    ap.add_argument("out", nargs="?", default="out/chain_horizontal_tool.png", help="the plot (.png, .pdf or .svg; default out/chain_horizontal_tool.png)")
+    main(ap.plot_path(ap.parse().out))

@@ -9,8 +9,10 @@ import math
 
 import numpy as np
 
+from softctl.cli.common import ExampleParser
 from softctl.models.extensa import BellowsArm
 
+ExampleParser(__doc__.strip().splitlines()[0]).parse()     # no options: --help, or an error for any
 arm = BellowsArm()
 sets_kpa = {
     "all vented": [0, 0, 0, 0, 0, 0],

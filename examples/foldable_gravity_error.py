@@ -10,6 +10,7 @@ Run:  .venv/bin/python examples/foldable_gravity_error.py
 """
 import numpy as np
 
+from softctl.cli.common import ExampleParser
 from softctl.models.chain import Chain, ChainParams, Segment
 
 PRESSURES = (0.02e6, 0.04e6, 0.06e6, 0.08e6, 0.1e6)      # Pa, bellows 1 alone
@@ -44,4 +45,5 @@ def main():
 
 
 if __name__ == "__main__":
+    ExampleParser(__doc__.splitlines()[0]).parse()         # no options: --help, or an error for any
     main()

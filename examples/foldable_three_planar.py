@@ -17,14 +17,15 @@ its slice rest length, valve lag and dead time, sensor noise) it runs twice:
 The tip errors come from the rig's hidden truth; the y error shows how far the path leaves
 the plane (the controller is free to use every bellows).
 
-Run:  .venv/bin/python examples/foldable_three_planar.py   (writes out/foldable_three_planar.png
-and out/foldable_three_planar_xz.png)
+Run:  .venv/bin/python examples/foldable_three_planar.py [OUT]   (writes OUT, default
+out/foldable_three_planar.png, and OUT with _xz before its extension)
 """
 import math
 from pathlib import Path
 
 import numpy as np
 
+from softctl.cli.common import ExampleParser
 from softctl.control.mpc import MPCSettings
 from softctl.control.tracking import OpenLoopInverse, run_tracking
 from softctl.control.trajectory import Trajectory
@@ -90,7 +91,7 @@ def main(out="out/foldable_three_planar.png"):
     }
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     results["RTI MPC + tip tracker"].plot(out)
-    xz = str(Path(out).with_name(Path(out).stem + "_xz.png"))
+    xz = str(Path(out).with_name(Path(out).stem + "_xz" + Path(out).suffix))
     plot_xz(results, traj, xz)
     print(f"{'run':<26} {'RMS after 2 s':>14} {'max after 2 s':>14} {'max |y|':>10} {'solve median':>13}")
     for name, r in results.items():
@@ -102,4 +103,6 @@ def main(out="out/foldable_three_planar.png"):
 
 
 if __name__ == "__main__":
-    main()
+    ap = ExampleParser(__doc__.splitlines()[0])
+    ap.add_argument("out", nargs="?", default="out/foldable_three_planar.png", help="the plot (.png, .pdf or .svg; default out/foldable_three_planar.png)")
+    main(ap.plot_path(ap.parse().out))

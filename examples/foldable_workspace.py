@@ -5,11 +5,10 @@ deployed (L_S = L_full) and without it (the actuator alone), and draws the 3-D t
 clouds and their x-y projection with the Table 2 hexagon (tips at the six vertex
 pressure sets). Usage::
 
-    python examples/foldable_workspace.py [OUT.png]      # default out/foldable_workspace.png
+    python examples/foldable_workspace.py [OUT]      # OUT .png, .pdf or .svg; default out/foldable_workspace.png
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import matplotlib
@@ -18,6 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from softctl.cli.common import ExampleParser  # noqa: E402
 from softctl.models.foldable import FoldableModule, FoldableParams  # noqa: E402
 
 
@@ -44,14 +44,14 @@ def main(out: str = "out/foldable_workspace.png", samples: int = 4000) -> Path:
     ax3.set_title("tip workspace, 3-D")
     ax.set_xlabel("x [mm]"); ax.set_ylabel("y [mm]"); ax.set_aspect("equal")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=8,
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, fontsize=8,
               markerscale=4)
     ax.set_title("x-y projection (base centroid at the origin)")
     fig.suptitle(f"foldable module, pressures in [0.01, 0.1] MPa, {samples} samples each")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.95))          # the suptitle above the axes' titles
     path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")  # the legend below the axes is in the picture
     plt.close(fig)
 
     s = ws_arm.summary()
@@ -66,4 +66,7 @@ def main(out: str = "out/foldable_workspace.png", samples: int = 4000) -> Path:
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:2])
+    ap = ExampleParser(__doc__.splitlines()[0])
+    ap.add_argument("out", nargs="?", default="out/foldable_workspace.png",
+                    help="the plot (.png, .pdf or .svg; default out/foldable_workspace.png)")
+    main(ap.plot_path(ap.parse().out))

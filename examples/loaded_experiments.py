@@ -47,6 +47,7 @@ def main(argv=None):
     # sizes checked before the calibration starts: a phase of 6 s .. 1 h (a run is 3 phases)
     a = ap.parse(argv, {"--seed": dict(lo=0), "--dither": dict(lo=0, hi=0.05, unit="m"),
                         "--encoder-noise": dict(lo=0, hi=0.05, unit="m"), "--phase": dict(lo=6, hi=3600, unit="s")})
+    out = ap.out_dir(a.out_dir)                # before the calibration: a folder it cannot write is refused first
 
     t0 = time.perf_counter()
     cal = calibrate_on_sim_rig(seed=a.seed, encoder_noise=a.encoder_noise)
@@ -57,7 +58,6 @@ def main(argv=None):
           f"{1e3 * c.rms_after['length']:.2f} mm, bend residual "
           f"{57.2958 * c.rms_before['bx']:.2f} -> {57.2958 * c.rms_after['bx']:.2f} deg")
     model = BellowsArm(cal.params)
-    out = ap.out_dir(a.out_dir)
     kinds = ["inverse", "mpc"] if a.controller == "both" else [a.controller]
     table = []
     bar = Progress("loaded experiments", 4 * len(kinds), "runs")     # on stderr, only on a terminal

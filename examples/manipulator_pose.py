@@ -4,16 +4,16 @@ The pressure sets follow the paper's pick-and-place sequence (section 4.2): rest
 closed, Ch1 of module 2, then Ch4 of module 1 as well, gripper open; plus two- and
 three-channel combinations of module 1.
 
-Run:  python examples/manipulator_pose.py [out.png]
+Run:  python examples/manipulator_pose.py [OUT]   (OUT .png, .pdf or .svg; default out/manipulator_pose.png)
 """
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from softctl.cli.common import ExampleParser
 from softctl.models.multidof import Manipulator, fit_pressure_law
 
 KPA = 1e3
@@ -52,4 +52,6 @@ def main(out: str = "out/manipulator_pose.png") -> None:
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:2])
+    ap = ExampleParser(__doc__.splitlines()[0])
+    ap.add_argument("out", nargs="?", default="out/manipulator_pose.png", help="the plot (.png, .pdf or .svg; default out/manipulator_pose.png)")
+    main(ap.plot_path(ap.parse().out))

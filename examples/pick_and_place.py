@@ -8,12 +8,14 @@ parameter offsets, valve lag and dead time, sensor noise). The gripper channel d
 move the tip; the MPC pins it to "open" (0 Pa) or "closed" (the model's
 ``grip_close_pressure``) at the scheduled times and ramps it at the rate bound.
 
-Run:  .venv/bin/python examples/pick_and_place.py   (writes out/pick_and_place.png)
+Run:  .venv/bin/python examples/pick_and_place.py [OUT]   (writes OUT, .png, .pdf or .svg; default
+out/pick_and_place.png)
 """
 from pathlib import Path
 
 import numpy as np
 
+from softctl.cli.common import ExampleParser
 from softctl.control.mpc import MPCSettings, RTIController
 from softctl.control.trajectory import Trajectory
 from softctl.control.tracking import run_tracking
@@ -123,4 +125,6 @@ def main(out="out/pick_and_place.png", duration=None):
 
 
 if __name__ == "__main__":
-    main()
+    ap = ExampleParser(__doc__.splitlines()[0])
+    ap.add_argument("out", nargs="?", default="out/pick_and_place.png", help="the plot (.png, .pdf or .svg; default out/pick_and_place.png)")
+    main(ap.plot_path(ap.parse().out))

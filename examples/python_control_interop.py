@@ -19,6 +19,7 @@ import control
 import control.optimal as opt
 import numpy as np
 
+from softctl.cli.common import ExampleParser
 from softctl.control.interop import ArmIO
 from softctl.control.inverse import StaticInverse
 from softctl.control.prediction import PredictionModel
@@ -82,5 +83,6 @@ def module_mpc():
 
 
 if __name__ == "__main__":
+    ExampleParser(__doc__.splitlines()[0]).parse()         # no options: --help, or an error for any
     extensa_lqr()
     module_mpc()

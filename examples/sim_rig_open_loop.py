@@ -1,6 +1,6 @@
 """Open-loop pressure program on the simulated rig: what the controller's model gets wrong.
 
-    python examples/sim_rig_open_loop.py [out/sim_rig_open_loop.png]
+    python examples/sim_rig_open_loop.py [OUT]      # OUT .png, .pdf or .svg; default out/sim_rig_open_loop.png
 
 Runs a pressure program (a slow rotation of the bending plane, one bellows pair at a
 time) at 100 Hz in simulated time on the ``sim`` rig with a hidden 0.51 kg payload and
@@ -9,12 +9,12 @@ what the unloaded nominal model predicts for the measured pressures -- the misma
 MPC with offset-free correction and an EKF for the payload have to remove.
 """
 import math
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from softctl.cli.common import ExampleParser
 from softctl.hardware import build_plant
 from softctl.interfaces import PassThrough
 from softctl.loop import read_log, run_loop
@@ -36,8 +36,9 @@ class RotatingBend:
         return u
 
 
-out = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("out/sim_rig_open_loop.png")
-out.parent.mkdir(parents=True, exist_ok=True)
+ap = ExampleParser(__doc__.strip().splitlines()[0])
+ap.add_argument("out", nargs="?", default="out/sim_rig_open_loop.png", help="the plot (.png, .pdf or .svg; default out/sim_rig_open_loop.png)")
+out = ap.plot_path(ap.parse().out)
 plant = build_plant("sim", {"payload": 0.51, "seed": 1}, ["sim-length", "sim-imu"], rate=100)
 with tempfile.TemporaryDirectory() as d:
     res = run_loop(plant, RotatingBend(), PassThrough(), duration=12.0, log=Path(d) / "run.csv")

@@ -5,12 +5,14 @@ time and sensor noise; the MPC sees the measured pressures and, for the offset-f
 correction, a length encoder and an IMU. The open-loop static inverse (the papers'
 baseline) runs on the same rig for comparison.
 
-Run:  .venv/bin/python examples/track_figure8.py   (writes out/track_figure8.png)
+Run:  .venv/bin/python examples/track_figure8.py [OUT]   (writes OUT, .png, .pdf or .svg; default
+out/track_figure8.png)
 """
 from pathlib import Path
 
 import numpy as np
 
+from softctl.cli.common import ExampleParser
 from softctl.control.trajectory import builtin
 from softctl.control.tracking import OpenLoopInverse, run_tracking
 from softctl.models import get_model
@@ -32,4 +34,6 @@ def main(out="out/track_figure8.png"):
 
 
 if __name__ == "__main__":
-    main()
+    ap = ExampleParser(__doc__.splitlines()[0])
+    ap.add_argument("out", nargs="?", default="out/track_figure8.png", help="the plot (.png, .pdf or .svg; default out/track_figure8.png)")
+    main(ap.plot_path(ap.parse().out))

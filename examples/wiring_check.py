@@ -1,6 +1,6 @@
 """Wiring check on a scrambled bench: find the channel map, then track through it.
 
-    python examples/wiring_check.py [out/wiring_check.png]
+    python examples/wiring_check.py [OUT]      # OUT .png, .pdf or .svg; default out/wiring_check.png
 
 The simulated rig plays a ten-channel valve terminal tubed in whatever order the
 tubing allowed: bellows 1..6 on driver channels 7, 2, 9, 4, 1, 6; channels 3 and 8
@@ -11,9 +11,7 @@ then drives the MPC, and the same tracking run with a naive 1:1 guess of the fir
 six channels shows what the map is worth. (What is left with the map is mostly the
 leak: bellows 3 cannot reach the pressures the MPC asks for.)
 """
-import sys
-from pathlib import Path
-
+from softctl.cli.common import ExampleParser
 from softctl.control.tracking import run_tracking
 from softctl.control.trajectory import builtin
 from softctl.hardware import SafetyConfig, build_plant
@@ -23,8 +21,9 @@ from softctl.models import get_model
 
 BENCH = {"channels": 10, "wiring": "7,2,9,4,1,6", "dead": "3,8", "leak": "9:0.4", "pressure_gain": "4:-1"}
 
-out = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("out/wiring_check.png")
-out.parent.mkdir(parents=True, exist_ok=True)
+ap = ExampleParser(__doc__.strip().splitlines()[0])
+ap.add_argument("out", nargs="?", default="out/wiring_check.png", help="the plot (.png, .pdf or .svg; default out/wiring_check.png)")
+out = ap.plot_path(ap.parse().out)
 arm = get_model("extensa")
 plant = build_plant("sim", BENCH, ["sim-imu", "sim-length"], rate=50, safety=SafetyConfig(thread=False))
 found = identify(plant, arm)

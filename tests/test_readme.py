@@ -4,7 +4,10 @@ blocks is executed, in the README's order, in one scratch folder, and must exit 
 * Blocks: ```` ```sh ```` / ```` ```bash ```` (one command per line; a trailing ``\\`` continues
   it; ``#`` starts a comment), ```` ```python ```` (each block one program), and unlabelled
   blocks whose every line is a ``softctl`` command (the design-study commands; other
-  unlabelled blocks are printed output).
+  unlabelled blocks are printed output). ```` ```toml ```` blocks (file formats: a chain file, a
+  ``[wiring]`` table, a design study, a plug-in's entry points) are read by what reads such a
+  file (:func:`test_readme_toml_block_is_what_it_describes`); the ```` ```c ```` block outlines
+  the C API, whose calls the export tests compile and run (``tests/test_mpc_c.py``).
 * The scratch folder is the repository as a user has it after ``make demo``: ``examples/``,
   ``design/`` and ``.venv`` (this interpreter's environment) linked in, and ``out/`` (which
   ``make demo`` creates) present. Commands write their outputs there, and later commands read
@@ -154,3 +157,52 @@ def test_tables_are_the_output_of_the_script_named_beside_them():
     assert r.returncode == 0, r.stderr
     assert _table_after(text, "examples/foldable_gravity_error.py") == r.stdout.strip()
     assert "examples/loaded_experiments.py" in text.split("| controller | experiment | payload |")[0][-600:]
+
+
+def _toml_blocks():
+    """``(id, text)`` of every ```` ```toml ```` block: file formats a user copies."""
+    return [(f"L{line}-toml", "\n".join(body) + "\n") for line, kind, body in _blocks(README.read_text())
+            if kind == "toml"]
+
+
+TOML_BLOCKS = _toml_blocks()
+
+
+@pytest.mark.parametrize("text", [t for _, t in TOML_BLOCKS], ids=[i for i, _ in TOML_BLOCKS])
+def test_readme_toml_block_is_what_it_describes(tmp_path, text):
+    """Each TOML block is read by what reads such a file: a chain file by ``Chain.from_file``
+    (and posed), a ``[wiring]`` table by ``--params``'s reader and bound to its driver, a study
+    by the design study loader, an entry-point table under softctl's own plug-in groups."""
+    import tomllib
+
+    data = tomllib.loads(text)
+    path = tmp_path / "snippet.toml"
+    path.write_text(text)
+    if "segment" in data:
+        import numpy as np
+
+        from softctl.models.chain import Chain
+
+        chain = Chain.from_file(path)
+        pose = chain.evaluate(np.zeros(chain.n_inputs))
+        assert np.all(np.isfinite(pose.tip))
+        assert len(chain.params.segments) == len(data["segment"])
+    elif "wiring" in data:
+        from softctl.hardware.wiring import load_wiring
+
+        table = load_wiring(path)
+        cmap = table.bind(data["wiring"].get("driver_channels", len(data["wiring"]["channel_map"])))
+        assert [c + 1 for c in cmap.channels] == data["wiring"]["channel_map"]
+    elif "study" in data:
+        from design.study import load_study
+
+        study = load_study(path)
+        assert study.name == data["study"]["name"]
+        assert [o for o, _ in study.objectives] == list(data["objectives"])
+    elif "project" in data:
+        from softctl.hardware.plugins import GROUPS
+
+        groups = set(data["project"]["entry-points"])
+        assert groups and groups <= set(GROUPS.values())
+    else:
+        pytest.fail(f"a TOML block of no known kind (keys {sorted(data)}): teach this test to read it")

@@ -296,6 +296,31 @@ class ExampleParser:
             self.fail(f"{option} {value}: cannot write there: {e.strerror or e}{hint}")
         return out
 
+    def plot_path(self, value, option: str = "OUT"):
+        """The plot file ``value`` (``.png``, ``.pdf`` or ``.svg``) as a Path, checked before any
+        work by the CLI's rule (:func:`softctl.io.check_output_path`: extension, writable folder,
+        never a symbolic link), except that an existing file is replaced (an example writes the
+        same file on every run) and its folder is created when missing (its parent must exist, as
+        for :meth:`out_dir`); else one error line naming ``option`` (exit 2)."""
+        from pathlib import Path
+
+        from ..io import PLOT_SUFFIXES, check_output_path
+
+        p = Path(value)
+        folder = p.parent
+        if p.suffix.lower() in PLOT_SUFFIXES and not folder.exists():
+            if not folder.parent.is_dir():
+                self.fail(f"{option} {value}: folder {folder} does not exist, nor does its parent "
+                          f"{folder.parent} (only a missing last folder, such as out/, is created)")
+            try:
+                folder.mkdir()
+            except OSError as e:
+                self.fail(f"{option} {value}: cannot create its folder {folder}: {e.strerror or e}")
+        try:
+            return check_output_path(p, (), True, what=option, suffixes=PLOT_SUFFIXES)
+        except InputError as e:
+            self.fail(str(e))
+
     def parse(self, argv=None, ranges: dict | None = None):
         """Parsed arguments; every option in ``ranges`` (``{"--seed": dict(lo=0)}``, the
         keywords of :func:`number`) checked, and a whole-number one kept an int."""

@@ -95,6 +95,36 @@ _register()
 
 #: exit status of a run whose vent failed on shutdown (the device may still be pressurised)
 EXIT_VENT_FAILED = 3
+#: exit status when the reader of stdout has gone (128 + SIGPIPE, as a shell reports a tool it killed)
+EXIT_BROKEN_PIPE = 141
+
+
+def stdout_closed() -> bool:
+    """True when stdout is a pipe whose reading end is closed (``| head`` has exited): a
+    ``BrokenPipeError`` from a driver's own socket or pipe is a fault, this one is not."""
+    import select
+
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        return False
+    try:
+        p = select.poll()
+        p.register(fd, select.POLLOUT)
+        return any(ev & select.POLLERR for _, ev in p.poll(0))
+    except (AttributeError, OSError, ValueError):   # no poll() on this platform
+        return False
+
+
+def _silence_stdout() -> None:
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (AttributeError, OSError, ValueError):
+        pass
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -112,6 +142,12 @@ def main(argv: list[str] | None = None) -> None:
     except BaseException as e:  # noqa: BLE001 - every way out becomes one line and a status
         if isinstance(e, SystemExit):
             raise
+        if isinstance(e, BrokenPipeError) and stdout_closed():
+            # the reader of stdout went away (``softctl models --json | head -1``): what a Unix
+            # tool does, no message, the status of SIGPIPE; stdout is pointed at /dev/null so
+            # that the interpreter's final flush does not report the pipe once more
+            _silence_stdout()
+            sys.exit(EXIT_BROKEN_PIPE)
         if isinstance(e, getattr(ce, "NoArgsIsHelpError", ())):
             sys.stdout.write(e.format_message() + "\n")
             sys.exit(0)

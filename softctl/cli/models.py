@@ -42,8 +42,11 @@ def models_cmd(json: bool = typer.Option(False, "--json", help="one JSON object 
             emit_json({"model": name, "description": doc, "params": p.describe(), **({"note": note} if note else {})})
         else:
             typer.echo(f"{name}: {doc}")
-            for row in p.describe():
-                typer.echo(f"    {row['name']:<16} = {row['value']!s:<24} {row['unit']:<6} {row['doc']}")
+            rows = p.describe()
+            # columns as wide as the longest name, value and unit (``bellows_areal_density``)
+            wn, wv, wu = (max(len(str(r[k])) for r in rows) for k in ("name", "value", "unit"))
+            for row in rows:
+                typer.echo(f"    {row['name']:<{wn}} = {row['value']!s:<{wv}} {row['unit']:<{wu}} {row['doc']}")
             if note:
                 typer.echo(f"    note: {note}")
 
@@ -294,10 +297,18 @@ def workspace_cmd(
             fig = shown.plot(None, overlay_xy=xy, overlay_label=label, title=title)
         else:
             fig = shown.plot(None, title=title)
-        from ..io import save_figure
+        import io
+
         import matplotlib.pyplot as plt
 
-        save_figure(fig, outputs["--plot"])
+        from ..io import write_bytes_atomic
+
+        # the whole drawing, legend below the axes included (a fixed canvas cut it off), written
+        # atomically as every output is
+        path = outputs["--plot"]
+        buf = io.BytesIO()
+        fig.savefig(buf, format=path.suffix.lstrip(".").lower(), dpi=110, bbox_inches="tight")
+        write_bytes_atomic(path, buf.getvalue())
         plt.close(fig)
     s = ws.summary()
     s["requested"] = samples

@@ -138,6 +138,9 @@ def track_cmd(
     if trajectory in BUILTINS:                       # before its samples are built
         check_request(m, rate, duration if duration is not None else 10.0, settings)
     traj = load(trajectory, m, duration=duration, dt=dt)
+    if trajectory not in BUILTINS and duration is None and traj.duration <= 0:
+        raise InputError(f"--trajectory {trajectory}: one sample (t = {traj.t[0]:g} s) spans no time, so the run "
+                         "would be a single step; give --duration S to hold that point for S seconds")
     if trajectory not in BUILTINS and duration is not None and duration > traj.t[-1] + dt:
         warn(f"--duration {duration:g} s runs past the end of {trajectory} (t = {traj.t[-1]:g} s): its last point "
              f"is held for the last {duration - traj.t[-1]:g} s")
@@ -163,7 +166,7 @@ def track_cmd(
             res = run_tracking(m, traj, solver=solver, settings=settings, controller=controller, mpc=mpc,
                                options=plant_options(m, model, controller, opt), sensors=sensors, rate=rate, duration=duration,
                                payload=payload, log=outputs["--log"], realtime=True if realtime else None,
-                               check_workspace=False, label=f"{model} {solver} {trajectory}",
+                               check_workspace=False, label=plot_label(model, solver, trajectory),
                                estimator=estimator, channel_map=wiring_from_cli(params), notify=warn,
                                health=health, overwrite=force, safety=safety_cfg, progress=bar,
                                wait=wait or "auto")
@@ -176,6 +179,24 @@ def track_cmd(
                 pass
         raise
     _report(res, *args)
+
+
+#: characters of a trajectory file's name the plot's title shows at most (its line must fit the figure)
+LABEL_NAME_CHARS = 40
+
+
+def plot_label(model: str, solver: str, trajectory: str) -> str:
+    """The run's name in the ``--plot`` title: a trajectory file by its name, not its path (a
+    long path would run off both sides of the figure), a long name shortened in the middle."""
+    from pathlib import Path
+
+    from ..control.trajectory import BUILTINS
+
+    name = trajectory if trajectory in BUILTINS else Path(trajectory).name
+    if len(name) > LABEL_NAME_CHARS:
+        half = (LABEL_NAME_CHARS - 3) // 2
+        name = f"{name[:half]}...{name[-half:]}"
+    return f"{model} {solver} {name}"
 
 
 def chain_payload(m, model: str, payload: float, given: bool) -> float:

@@ -31,8 +31,9 @@ shape's first point. ``approach=0`` gives the bare shape (a periodic reference).
 
 A CSV file has a header and columns ``t,x,y,z`` (tip, m) or ``t,alpha,beta,length``
 (rad, rad, m; converted to the tip with the constant-curvature map of the model's
-``length``/``bend`` outputs, i.e. for ExtenSA-type arms); time must increase strictly.
-Errors name the file, line and column (:func:`softctl.io.read_numeric_csv`).
+``length``/``bend`` outputs, i.e. for ExtenSA-type arms); time must increase strictly, and
+an angle beyond a full turn (``|alpha|`` or ``|beta|`` > 2 pi: degrees written for rad) is
+refused. Errors name the file, line and column (:func:`softctl.io.read_numeric_csv`).
 """
 from __future__ import annotations
 
@@ -288,7 +289,8 @@ def from_csv(path, model=None) -> Trajectory:
     Raises
     ------
     FileFormatError : missing column, non-numeric cell (line and column named),
-        non-increasing time (line named), pose columns for a model without a pose.
+        non-increasing time (line named), an angle beyond a full turn (line and column
+        named), pose columns for a model without a pose.
     """
     from ..budget import check_file
     from ..io import read_numeric_csv
@@ -320,6 +322,15 @@ def from_csv(path, model=None) -> Trajectory:
         raise FileFormatError(f"{path}: columns alpha,beta,length need a model with a pose "
                               f"(bend, length); {model.name} has none: give t,x,y,z")
     alpha, beta, length = data[:, 1], data[:, 2], data[:, 3]
+    for k, name in ((1, "alpha"), (2, "beta")):
+        # an angle beyond a full turn is one written in degrees: the pose it names would be
+        # wound round several times, and the run would chase a tip nobody meant
+        over = np.nonzero(np.abs(data[:, k]) > 2 * math.pi)[0]
+        if over.size:
+            i, v = int(over[0]), float(data[over[0], k])
+            raise FileFormatError(f"{path} line {i + 2}, column {header.index(name) + 1}: {name} = {v:g} rad is "
+                                  f"more than a full turn (|{name}| <= 2 pi = 6.2832 rad): angles are in rad "
+                                  f"({v:g} deg = {math.radians(v):.4g} rad)")
     bx, by = alpha * np.cos(beta), alpha * np.sin(beta)
     return Trajectory(t, pose_to_tip(bx, by, length), str(path), np.stack([bx, by, length], axis=1))
 
