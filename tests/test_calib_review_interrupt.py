@@ -3,10 +3,10 @@ kept whole, and stdout still carries one JSON object saying so (as ``hw identify
 a program reading the pipe learns that the run stopped and which logs it left."""
 import json
 import re
-import signal
 import subprocess
 import sys
-import time
+
+from _cli import interrupt_when
 
 from softctl.calibration import read_log
 from softctl.models.extensa import BellowsArm
@@ -18,17 +18,8 @@ def test_an_interrupted_calibration_run_prints_what_ran_and_keeps_its_log(tmp_pa
                           "sim", "--sensor", "sim-length", "--sensor", "sim-imu", "--duration", "600", "--log",
                           "cal.csv", "--out", "arm.toml", "--json"], cwd=tmp_path, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 60
-        while not (log.exists() and log.stat().st_size > 20_000):       # the rig is being driven
-            assert p.poll() is None and time.monotonic() < deadline, p.communicate()
-            time.sleep(0.02)
-        p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=60)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.communicate()
+    # the rig is being driven once the log has grown
+    out, err = interrupt_when(p, lambda: log.exists() and log.stat().st_size > 20_000)
     assert p.returncode == 130, err
     line, = err.splitlines()
     m = re.fullmatch(r"softctl: stopped by SIGINT \(Ctrl-C\) after step \d+ \((\d+) steps ran; vented and closed; "

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _cli import interrupt_when
 
 from softctl.errors import HardwareError, InputError, LimitError, SafetyError
 from softctl.hardware import HardwarePlant, SafetyConfig, build_plant
@@ -404,7 +405,6 @@ def test_real_ctrl_c_vents_closes_and_keeps_the_log(tmp_path):
     """SIGINT to a process running a wall-clock loop: vent and close reach the driver, the log
     holds every step up to the interrupted one."""
     import os
-    import signal
     import subprocess
     import sys
     import textwrap
@@ -434,17 +434,7 @@ def test_real_ctrl_c_vents_closes_and_keeps_the_log(tmp_path):
         """)
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
     proc = subprocess.Popen([sys.executable, "-c", script], env=env, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            if log.exists() and log.read_text().count("\n") > 10:
-                break
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    _, err = interrupt_when(proc, lambda: log.exists() and log.read_text().count("\n") > 10, wait=30, timeout=30)
     assert proc.returncode != 0 and "Interrupted: SIGINT (Ctrl-C) after step" in err
     calls = journal.read_text().split()
     assert calls[:2] == ["open", "vent"] and calls[-2:] == ["vent", "close"]
