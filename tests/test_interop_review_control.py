@@ -87,6 +87,13 @@ def test_linearising_the_bending_angles_at_a_straight_arm_is_refused():
     with pytest.raises(GeometryError, match=r"outputs alpha, beta have no finite derivative at pressures "
                                             r"\[0\.0, 0\.0, 0\.0, 0\.0, 0\.0, 0\.0\] Pa.*linearise 'bend'"):
         ArmIO(arm, outputs=("alpha", "beta")).linearize(straight)
+    # beta beside alpha: its row at a straight arm is finite (a guarded angle of the plane) but
+    # meaningless, and it is named too; the pressures are Pa whatever the system's unit
+    with pytest.raises(GeometryError, match=r"outputs alpha, beta have no finite derivative at pressures "
+                                            r"\[0\.0, 0\.0, 0\.0, 0\.0, 0\.0, 0\.0\] Pa "):
+        ArmIO(arm, outputs=("alpha", "beta", "length"), unit="kPa").linearize(straight)
+    bent = ArmIO(arm, outputs=("alpha", "beta", "length")).linearize(np.r_[50e3, 0, 0, 0, 0, 0])
+    assert np.all(np.isfinite(bent.C)) and np.abs(bent.C[1]).max() > 0
     module = get_model("module")
     with pytest.raises(GeometryError, match="outputs kappa have no finite derivative"):
         ArmIO(module, outputs=("tip", "kappa")).linearize(np.zeros(4))

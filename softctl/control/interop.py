@@ -361,6 +361,34 @@ class ArmIO:
             states=list(self.state_names), dt=0 if self.dt is None else self.dt, name=name,
             params=params)
 
+    #: scalar outputs that are a bending angle or the angle of its plane: not differentiable
+    #: where the segment they belong to is straight (its ``bend`` is zero)
+    _BEND_ANGLES = ("alpha", "beta", "theta", "phi", "kappa", "tilt", "bend_direction")
+
+    def _straight_angles(self, op, params) -> list[str]:
+        """Signal names of the chosen bending-angle outputs whose segment is straight at ``op``
+        (``|bend| <= 1e-12`` rad): their Jacobian rows there may be finite (a guarded ``atan2``
+        gives 0) but mean nothing, so :meth:`linearize` refuses them as it refuses a NaN row."""
+        angles = [(o, s) for o, s in self._layout if s == 1 and o.rpartition(".")[2] in self._BEND_ANGLES]
+        if not angles:
+            return []
+        bends = sorted({o.rpartition(".")[0] + "." * bool(o.rpartition(".")[0]) + "bend" for o, _ in angles})
+        try:
+            f = self.model.casadi_function(bends, **self._model_opts(self._payload_model))
+        except (KeyError, ValueError, RuntimeError, UnknownNameError):
+            return []                             # a model without a bend output: the NaN check alone
+        m = self._payload_of(op.u, params)
+        res = f(op.x[:self.n] * self.scale, m) if self.has_payload else f(op.x[:self.n] * self.scale)
+        res = list(res) if isinstance(res, (list, tuple)) else [res]
+        straight = {b for b, r in zip(bends, res) if float(np.linalg.norm(np.asarray(r, float))) <= 1e-12}
+        out, row = [], 0
+        for o, s in self._layout:
+            prefix = o.rpartition(".")[0]
+            if (o, s) in angles and (prefix + "." * bool(prefix) + "bend") in straight:
+                out.append(self.output_names[row])
+            row += s
+        return out
+
     def linearize(self, pressures, payload: float | None = None, name: str = "arm_lin"):
         """``control.StateSpace`` of the linearisation at :meth:`operating_point` (same signal names);
         ``pressures`` in Pa, the system's signals in its ``unit``.
@@ -374,9 +402,10 @@ class ArmIO:
         A, B, C, D = self.jacobians(op.x, op.u, params)
         bad = [self.output_names[i] for i in range(C.shape[0])
                if not (np.all(np.isfinite(C[i])) and np.all(np.isfinite(D[i])))]
+        bad += [o for o in self._straight_angles(op, params) if o not in bad]
         if bad:
             raise GeometryError(f"{self.model.name}: the outputs {', '.join(bad)} have no finite derivative "
-                                f"at pressures {np.asarray(pressures, float).tolist()} {self.unit} (bending angles and "
+                                f"at pressures {np.asarray(pressures, float).tolist()} Pa (bending angles and "
                                 "their plane, e.g. alpha, beta, theta, phi, kappa, are not differentiable at a "
                                 "straight arm: linearise 'bend' there)")
         return control.ss(A, B, C, D, dt=0 if self.dt is None else self.dt, inputs=list(self.input_names),
