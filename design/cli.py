@@ -18,7 +18,9 @@ import typer
 from softctl.cli.common import choice
 
 design_app = typer.Typer(name="design", no_args_is_help=True, rich_markup_mode=None,
-                         help="Design optimisation: Pareto studies over arm geometries.")
+                         help="Design optimisation: Pareto studies over arm geometries.",
+                         epilog="Example:\n\n\b\n  softctl design run design/studies/extensa_bending_payload.toml \\\n"
+                                "      --out results.csv --plot pareto.png")
 
 #: executors of ``--executor`` (``design.executors``)
 EXECUTORS = ("local", "dask")
@@ -116,27 +118,36 @@ def _table(result, rows, cols, unit_of, mark=None):
     return lines
 
 
-@design_app.command("run")
+@design_app.command("run", epilog="Examples:\n\n\b\n"
+                    "  softctl design run design/studies/extensa_bending_payload.toml \\\n"
+                    "      --out results.csv --plot pareto.png\n"
+                    "  softctl design run design/studies/foldable_reach_stowed.toml \\\n      --workers 2 --json")
 def run_cmd(
     study: str = typer.Argument(..., help="study file (TOML), e.g. design/studies/extensa_bending_payload.toml"),
-    out: Optional[str] = typer.Option(None, "--out", help="CSV of every evaluated design"),
-    plot: Optional[str] = typer.Option(None, "--plot",
-                                       help="Pareto-front PNG (two or more objectives); the chosen "
-                                            "design's workspace goes to <stem>_workspace.png beside it"),
-    executor: choice(EXECUTORS) = typer.Option("local", "--executor", help="local (process pool) or dask"),
-    scheduler: Optional[str] = typer.Option(None, "--scheduler",
-                                            help="Dask scheduler address, e.g. tcp://127.0.0.1:8786 "
-                                                 "(with --executor dask)"),
-    workers: int = typer.Option(2, "--workers", help="processes (local) or LocalCluster workers (dask), "
-                                f"1-{MAX_WORKERS}"),
-    force: bool = typer.Option(False, "--force", help="replace existing --out / --plot files"),
-    json: bool = typer.Option(False, "--json", help="print the result as one JSON object"),
+    out: Optional[str] = typer.Option(None, "--out", metavar="FILE.csv",
+                                      help="write every evaluated design to this CSV file (default: none)"),
+    plot: Optional[str] = typer.Option(None, "--plot", metavar="FILE",
+                                       help="write a figure to FILE (.png, .pdf or .svg): the Pareto front (two "
+                                            "or more objectives), and the chosen design's workspace to "
+                                            "<stem>_workspace<ext> beside it (default: none)"),
+    executor: choice(EXECUTORS) = typer.Option("local", "--executor", help="where the designs are evaluated: "
+                                               "local (a process pool) or dask"),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="tcp://HOST:PORT",
+                                            help="address of a running Dask scheduler, e.g. tcp://127.0.0.1:8786 "
+                                                 "(with --executor dask; default: a LocalCluster)"),
+    workers: int = typer.Option(2, "--workers", metavar="N", help="processes (local) or LocalCluster workers "
+                                f"(dask), 1-{MAX_WORKERS}"),
+    force: bool = typer.Option(False, "--force", help="replace existing output files (--out, --plot); without it "
+                               "an existing file is an error"),
+    json: bool = typer.Option(False, "--json", help="print JSON on stdout instead of text: the result as one "
+                              "object"),
 ):
-    """Run a study: sampling, common-level epsilon-constraint NLPs, polish, Pareto set, CSV, plots.
+    """Run a design study and report its best designs.
 
-    The study's size (designs, NLP solves, closed-loop runs) is checked against the limits
-    before anything runs (README, section Limits); a progress bar goes to stderr when it
-    is a terminal.
+    Sampling, common-level epsilon-constraint NLPs, polish, Pareto set, CSV, plots. The study's size (designs, NLP
+    solves, closed-loop runs) is checked against the limits before anything runs (README,
+    section Limits); a progress bar goes to stderr when it is a terminal. Exit status 1 when
+    no design is feasible (what rules the designs out is listed).
     """
     from softctl.cli.common import check_outputs, emit_json, no_effect, number
     from softctl.errors import InputError

@@ -26,7 +26,10 @@ from typer.core import TyperGroup
 from ..errors import InputError
 from ..models import model_names
 from ..units import PRESSURE_UNITS
-from .common import check_outputs, choice, emit_json, load_arm, load_model, no_duplicates, no_effect, parse_kv, warn
+from .common import (CHAIN_HELP, FILE_TOML, FORCE_HELP, JSON_HELP, KEY_VALUE, MODEL_HELP, NAME_VALUE, PARAM_HELP,
+                     PARAMS_HELP, SEED_HELP, UNIT_HELP, check_outputs, choice, emit_json, examples, load_arm,
+                     load_model, no_duplicates, no_effect, parse_kv, warn)
+from .hw import CONTROLLER_HELP, OPT_HELP, SAFETY_HELP, SENSOR_HELP, SENSOR_OPT_HELP, SENSOR_OPT_METAVAR
 
 #: models ``calibrate`` takes (a chain with --chain)
 CALIBRATE_MODELS = tuple(model_names())
@@ -49,10 +52,13 @@ class _CalibrateGroup(TyperGroup):
 
 calibrate_app = typer.Typer(
     name="calibrate", cls=_CalibrateGroup, no_args_is_help=True,
-    help="Calibrate a model: `softctl calibrate MODEL LOG...` fits logged runs (same as `calibrate fit`), "
+    help="Calibrate a model from logged runs or a guided rig run.\n\n"
+         "`softctl calibrate MODEL LOG...` fits logged runs (same as `calibrate fit`), "
          "`calibrate plan` writes an excitation plan, `calibrate run` drives the rig through one, fits and "
          "writes the parameter file only if held-out validation passes. Exit status 1: refused for --out "
-         "(the report says why; --force writes it anyway).")
+         "(the report says why; --force writes it anyway).",
+    epilog=examples("softctl calibrate extensa calibration-1.csv --validate calibration-2.csv --json",
+                    "softctl calibrate plan extensa --known-payload 2 --out plan.csv"))
 
 
 def register(app: typer.Typer) -> None:
@@ -60,18 +66,23 @@ def register(app: typer.Typer) -> None:
 
 
 # options that fit and run share (typer reads each default's OptionInfo; one object serves both)
-_LENGTH_STD = typer.Option(1e-3, "--length-std", help="weight: length measurement std, m")
-_ANGLE_STD = typer.Option(0.0174533, "--angle-std", help="weight: angle measurement std, rad")
-_PARAM = typer.Option(None, "--param", help="model parameter NAME=VALUE (SI): start values, repeatable")
-_JSON = typer.Option(False, "--json", help="print the result as one JSON object")
-_OUT = typer.Option(None, "--out", help="write the calibrated parameter file (TOML), only if it passes validation "
-                    "and is plausible")
-_FORCE = typer.Option(False, "--force", help="replace existing files, and write even a refused calibration (the "
-                      "file says so)")
+_LENGTH_STD = typer.Option(1e-3, "--length-std", metavar="M",
+                           help="weight of the length residuals: the length measurement's std, m, above 0")
+_ANGLE_STD = typer.Option(0.0174533, "--angle-std", metavar="RAD",
+                          help="weight of the bend residuals: the angle measurement's std, rad, above 0 "
+                               "(default 1 deg)")
+_PARAM = typer.Option(None, "--param", metavar=NAME_VALUE, help=f"{PARAM_HELP}: the fit's start values")
+_JSON = typer.Option(False, "--json", help=f"{JSON_HELP}: the result as one object")
+_OUT = typer.Option(None, "--out", metavar=FILE_TOML,
+                    help="write the calibrated parameter file (TOML), only if it passes validation and is "
+                         "plausible (default: none, the report only)")
+_FORCE_HELP = (f"{FORCE_HELP} (%s), and write even a refused calibration (the file says so); without it an "
+               "existing file is an error")
 
-_CHAIN = typer.Option(None, "--chain", help="chain file (TOML) for the model 'chain'; --out writes the same "
-                      "file with the fitted values in its [segment.params] (mass, [base] gravity) tables")
-_MODEL = typer.Argument(..., help="the arm's model (a chain with --chain)")
+_CHAIN = typer.Option(None, "--chain", metavar=FILE_TOML,
+                      help=f"{CHAIN_HELP}; --out writes the same file with the fitted values in its "
+                           "[segment.params] (mass, [base] gravity) tables")
+_MODEL = typer.Argument(..., help=f"{MODEL_HELP}; chain needs --chain")
 
 _FIT_HELP = ("comma-separated parameters to fit: field names (area,stiffness,rest_length,radius) or aliases "
              "A,k,l0,R; 'none' with --correction. Default: A,k,l0 if the log carries a payload, else A,l0 "
@@ -80,39 +91,43 @@ _FIT_HELP = ("comma-separated parameters to fit: field names (area,stiffness,res
              "s2.mass, s1.rigid.mass, gravity (`softctl models` lists them); a chain needs --fit")
 
 
-@calibrate_app.command("fit")
+@calibrate_app.command("fit", epilog=examples(
+    "softctl calibrate extensa calibration-1.csv --validate calibration-2.csv --json",
+    "softctl calibrate fit extensa calibration-1.csv calibration-2.csv --correction --fit k --out arm-offline.toml"))
 def fit_cmd(
     model: choice(CALIBRATE_MODELS) = _MODEL,
-    logs: List[str] = typer.Argument(..., help="logs (CSV with a header, or Parquet/MCAP from the run loop; "
-                                               "several are joined, each its own segment)"),
-    fit: Optional[str] = typer.Option(None, "--fit", help=_FIT_HELP),
+    logs: List[str] = typer.Argument(..., help="logs to fit: CSV with a header, or Parquet/MCAP from the run "
+                                               "loop; several are joined, each its own segment"),
+    fit: Optional[str] = typer.Option(None, "--fit", metavar="NAME,..", help=_FIT_HELP),
     pressures: choice(("auto", "measured", "commanded")) = typer.Option(
         "auto", "--pressures", help="pressure columns: measured if the log has them all (auto), measured or "
                                     "commanded"),
-    unit: choice(PRESSURE_UNITS) = typer.Option("Pa", "--unit", help="unit of the pressure columns"),
-    payload: Optional[float] = typer.Option(None, "--payload",
-                                            help="known payload during the run, kg (for logs without a "
-                                                 "payload column)"),
+    unit: choice(PRESSURE_UNITS) = typer.Option("Pa", "--unit", help=f"{UNIT_HELP} the logs' pressure columns"),
+    payload: Optional[float] = typer.Option(None, "--payload", metavar="KG",
+                                            help="known payload during the run, kg, >= 0, for logs without a "
+                                                 "payload column (default: 0, a chain's its tool)"),
     length_std: float = _LENGTH_STD,
     angle_std: float = _ANGLE_STD,
     correction: bool = typer.Option(False, "--correction",
                                     help="also fit the affine output correction for per-bellows differences "
                                          "(terms kept only where significant; stored in the file's "
                                          "correction table, used by every command given the file)"),
-    validate: Optional[str] = typer.Option(None, "--validate",
-                                           help="second log to validate on (default: hold out time blocks "
-                                                "2 and 5 of 6 of every segment)"),
+    validate: Optional[str] = typer.Option(None, "--validate", metavar="LOG",
+                                           help="second log to validate on, not one of the fitted logs (default: "
+                                                "hold out time blocks 2 and 5 of 6 of every segment)"),
     out: Optional[str] = _OUT,
-    force: bool = _FORCE,
+    force: bool = typer.Option(False, "--force", help=_FORCE_HELP % "--out"),
     param: Optional[List[str]] = _PARAM,
-    params: Optional[str] = typer.Option(None, "--params", help="parameter file (TOML) with start values; "
-                                         "its wiring table is carried over to --out"),
+    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
+                                         help=f"{PARAMS_HELP}: the fit's start values; its [wiring] table is "
+                                              "carried over to --out"),
     chain: Optional[str] = _CHAIN,
     json: bool = _JSON,
 ):
-    """Fit a logged run, validate on held-out data, write --out only if not worse than nominal.
+    """Fit logged runs and validate the fit on held-out data.
 
-    Prints what the log excites, the estimates with autocorrelation-consistent standard errors and
+    Writes --out only if the calibrated model is not worse than the nominal one. Prints what
+    the log excites, the estimates with autocorrelation-consistent standard errors and
     correlations, which terms were kept, and the held-out residuals (and payload estimates) of the
     nominal and the calibrated model. See softctl.calibration.log for the log columns.
     """
@@ -193,33 +208,40 @@ def _finish(res, out_path, force, params, json, extra: dict, chain=None) -> None
         raise typer.Exit(1)
 
 
-@calibrate_app.command("plan")
+@calibrate_app.command("plan", epilog=examples(
+    "softctl calibrate plan extensa --out plan.csv",
+    "softctl calibrate plan extensa --known-payload 2 --duration 30 --out plan-loaded.csv --json"))
 def plan_cmd(
     model: choice(CALIBRATE_MODELS) = _MODEL,
-    out: str = typer.Option(..., "--out", help="plan file to write (CSV: t, P1..PN in Pa, payload in kg)"),
-    duration: float = typer.Option(20.0, "--duration", help="unloaded segment, s"),
-    known_payload: float = typer.Option(0.0, "--known-payload", help="known weight for a loaded segment, kg "
-                                        "(0: none)"),
-    loaded_duration: Optional[float] = typer.Option(None, "--loaded-duration",
-                                                    help="loaded segment, s (default: half of --duration, "
+    out: str = typer.Option(..., "--out", metavar="FILE.csv",
+                            help="write the plan to this file (CSV: t in s, P1..PN in Pa, payload in kg)"),
+    duration: float = typer.Option(20.0, "--duration", metavar="S", help="unloaded segment, s (2-3600)"),
+    known_payload: float = typer.Option(0.0, "--known-payload", metavar="KG",
+                                        help="known weight for a loaded segment, kg, >= 0 (0: no loaded segment)"),
+    loaded_duration: Optional[float] = typer.Option(None, "--loaded-duration", metavar="S",
+                                                    help="loaded segment, s (2-3600; default: half of --duration, "
                                                          "at least 6 s)"),
-    rate: float = typer.Option(50.0, "--rate", help="samples per second of the plan"),
-    hold: float = typer.Option(0.6, "--hold", help="s per pressure level"),
-    seed: int = typer.Option(0, "--seed", help="seed of the levels"),
-    safety: Optional[List[str]] = typer.Option(None, "--safety", help="slew_rate=PA_PER_S, p_min=PA, p_max=PA: "
-                                               "the plan stays inside them (default: the safety layer's "
-                                               "defaults and the model's limits)"),
-    param: Optional[List[str]] = _PARAM,
-    params: Optional[str] = typer.Option(None, "--params", help="model parameter file (TOML)"),
-    chain: Optional[str] = _CHAIN,
-    force: bool = typer.Option(False, "--force", help="replace an existing --out"),
-    json: bool = typer.Option(False, "--json", help="print the plan summary as one JSON object"),
+    rate: float = typer.Option(50.0, "--rate", metavar="HZ", help="samples per second of the plan, Hz (1-1000)"),
+    hold: float = typer.Option(0.6, "--hold", metavar="S", help="time per pressure level, s (0.05-60)"),
+    seed: int = typer.Option(0, "--seed", metavar="N", help=f"{SEED_HELP}: the pressure levels"),
+    safety: Optional[List[str]] = typer.Option(None, "--safety", metavar=KEY_VALUE,
+                                               help="safety option KEY=VALUE, repeatable: slew_rate (Pa/s), "
+                                                    "p_min, p_max (Pa, may only narrow the model's limits): the "
+                                                    "plan stays inside them (default: the safety layer's "
+                                                    "defaults and the model's limits)"),
+    param: Optional[List[str]] = typer.Option(None, "--param", metavar=NAME_VALUE, help=PARAM_HELP),
+    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML, help=PARAMS_HELP),
+    chain: Optional[str] = typer.Option(None, "--chain", metavar=FILE_TOML, help=CHAIN_HELP),
+    force: bool = typer.Option(False, "--force", help=f"{FORCE_HELP} (--out); without it an existing file is an "
+                               "error"),
+    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: the plan's summary as one object"),
 ):
-    """Write an excitation plan (random-level steps per bellows) for `calibrate run --plan`.
+    """Write an excitation plan for calibrate run --plan.
 
-    The levels stay inside the pressure and pose limits and the slew limit, start from and return to
-    0 Pa, and a loaded segment follows for a known weight. A chain (--chain FILE) gets a plan over
-    every segment's pressures, base first, inside the chain's limits.
+    The plan holds random-level steps per bellows. The levels stay inside the pressure and
+    pose limits and the slew limit, start from and return to 0 Pa, and a loaded segment
+    follows for a known weight. A chain (--chain FILE) gets a plan over every segment's
+    pressures, base first, inside the chain's limits.
     """
     import numpy as np
 
@@ -265,46 +287,58 @@ def _echo_plan(s: dict) -> None:
         f"{p['name']} {p['std'] / 1e3:.3g}" for p in s["patterns"]))
 
 
-@calibrate_app.command("run")
+@calibrate_app.command("run", epilog=examples(
+    "softctl calibrate run extensa --controller sim --sensor sim-length --sensor sim-imu --known-payload 2 "
+    "--loaded-opt payload=2 --log calibration.csv --out arm.toml",
+    "softctl calibrate run extensa --controller sim --sensor sim-length --plan plan.csv --log cal.csv --json"))
 def run_cmd(
     model: choice(CALIBRATE_MODELS) = _MODEL,
-    controller: str = typer.Option(..., "--controller", help="pressure-controller plug-in (sim: the "
-                                   "simulated rig)"),
-    opt: Optional[List[str]] = typer.Option(None, "--opt", help="controller option KEY=VALUE"),
-    sensor: Optional[List[str]] = typer.Option(None, "--sensor", help="sensor plug-in, repeatable"),
-    sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt", help="sensor option [NAME.]KEY=VALUE"),
-    safety: Optional[List[str]] = typer.Option(None, "--safety", help="safety option KEY=VALUE"),
-    rate: float = typer.Option(50.0, "--rate", help="loop rate, Hz"),
-    plan: Optional[str] = typer.Option(None, "--plan", help="plan file (softctl calibrate plan); default: a "
-                                       "plan made for this rig's limits and slew limit"),
-    duration: float = typer.Option(20.0, "--duration", help="unloaded segment of the default plan, s"),
-    known_payload: float = typer.Option(0.0, "--known-payload", help="known weight for a loaded segment of "
-                                        "the default plan, kg"),
-    loaded_duration: Optional[float] = typer.Option(None, "--loaded-duration", help="loaded segment, s"),
-    loaded_opt: Optional[List[str]] = typer.Option(None, "--loaded-opt",
-                                                   help="controller option KEY=VALUE for the loaded segment "
-                                                        "(a rig that sets its own payload: sim payload=KG); "
-                                                        "without it you are asked to hang the weight"),
-    seed: int = typer.Option(0, "--seed", help="seed of the default plan"),
-    log: Optional[str] = typer.Option(None, "--log", help="log base name: segment k goes to NAME-k.csv "
-                                      "(.parquet works too); default calibration-<time>.csv"),
-    fit: Optional[str] = typer.Option(None, "--fit", help=_FIT_HELP.replace("with --correction", "with the "
-                                                                            "correction (default)")),
+    controller: str = typer.Option(..., "--controller", metavar="NAME", help=CONTROLLER_HELP),
+    opt: Optional[List[str]] = typer.Option(None, "--opt", metavar=KEY_VALUE,
+                                            help=f"{OPT_HELP}; a chain's simulated rig: params=TRUTH.toml"),
+    sensor: Optional[List[str]] = typer.Option(None, "--sensor", metavar="NAME", help=SENSOR_HELP),
+    sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt", metavar=SENSOR_OPT_METAVAR,
+                                                   help=SENSOR_OPT_HELP),
+    safety: Optional[List[str]] = typer.Option(None, "--safety", metavar=KEY_VALUE, help=SAFETY_HELP),
+    rate: float = typer.Option(50.0, "--rate", metavar="HZ", help="loop rate, Hz (50-1000)"),
+    plan: Optional[str] = typer.Option(None, "--plan", metavar="FILE.csv",
+                                       help="plan file (softctl calibrate plan; default: a plan made for this "
+                                            "rig's limits and slew limit)"),
+    duration: float = typer.Option(20.0, "--duration", metavar="S",
+                                   help="unloaded segment of the default plan, s (2-3600)"),
+    known_payload: float = typer.Option(0.0, "--known-payload", metavar="KG",
+                                        help="known weight for a loaded segment of the default plan, kg, >= 0 "
+                                             "(0: no loaded segment)"),
+    loaded_duration: Optional[float] = typer.Option(None, "--loaded-duration", metavar="S",
+                                                    help="loaded segment of the default plan, s (2-3600; default: "
+                                                         "half of --duration, at least 6 s)"),
+    loaded_opt: Optional[List[str]] = typer.Option(None, "--loaded-opt", metavar=KEY_VALUE,
+                                                   help="controller option KEY=VALUE for the loaded segment, "
+                                                        "repeatable (a rig that sets its own payload: sim "
+                                                        "payload=KG); without it you are asked to hang the weight"),
+    seed: int = typer.Option(0, "--seed", metavar="N", help=f"{SEED_HELP}: the default plan's pressure levels"),
+    log: Optional[str] = typer.Option(None, "--log", metavar="FILE",
+                                      help="log base name (.csv, .parquet or .mcap): segment k is logged "
+                                           "to NAME-k.EXT, e.g. cal-1.csv (default: calibration-<time>.csv)"),
+    fit: Optional[str] = typer.Option(None, "--fit", metavar="NAME,..",
+                                      help=_FIT_HELP.replace("with --correction", "with the correction (default)")),
     correction: Optional[bool] = typer.Option(None, "--correction/--no-correction",
                                               help="fit the output correction (default: on; a chain has none)"),
     length_std: float = _LENGTH_STD,
     angle_std: float = _ANGLE_STD,
     out: Optional[str] = _OUT,
-    force: bool = _FORCE,
+    force: bool = typer.Option(False, "--force", help=_FORCE_HELP % "--out, --log"),
     param: Optional[List[str]] = _PARAM,
-    params: Optional[str] = typer.Option(None, "--params", help="model parameter file (TOML): start values, "
-                                         "and its wiring table is the channel map (carried over to --out)"),
+    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
+                                         help=f"{PARAMS_HELP}: the fit's start values; its [wiring] table is the "
+                                              "channel map (carried over to --out)"),
     chain: Optional[str] = _CHAIN,
     json: bool = _JSON,
 ):
-    """Drive the rig through an excitation plan, log, fit, validate, write --out only if it passes.
+    """Calibrate on the rig: run an excitation plan, log, fit, validate.
 
-    The safety layer is on as always; each plan segment is one logged run of the loop.
+    Writes --out only if the calibration passes validation. The safety layer is on as always;
+    each plan segment is one logged run of the loop.
 
     With --known-payload the plan has a loaded segment: the arm is vented and you are asked to hang the
     weight (or --loaded-opt sets it on a rig that simulates it); the held-out payload estimate of the

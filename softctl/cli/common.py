@@ -23,6 +23,7 @@ import sys
 from typing import Any, Literal
 
 import numpy as np
+from typer.core import TyperCommand as _TyperCommand
 
 from ..errors import InputError, LimitError, ParameterError
 
@@ -31,6 +32,107 @@ def choice(names) -> Any:
     """A ``Literal`` of ``names``, as an option's annotation: typer shows the choices in
     ``--help`` and refuses any other value (exit 2, the choices named)."""
     return Literal[tuple(names)]
+
+
+# ---- --help: what to type (metavars) and the descriptions every command shares ------------------
+#: metavars of the options that several commands take
+FILE_TOML = "FILE.toml"
+NAME_VALUE = "NAME=VALUE"
+KEY_VALUE = "KEY=VALUE"
+#: the start of the help of an option several commands take: the same words in every command
+#: (tests/test_cli_help_text.py checks it); a command adds what is particular to it after them
+JSON_HELP = "print JSON on stdout instead of text"
+FORCE_HELP = "replace existing output files"
+PLOT_HELP = "write a figure to FILE (.png, .pdf or .svg)"
+PARAM_HELP = "model parameter NAME=VALUE in SI units (names as in softctl models), repeatable"
+PARAMS_HELP = "model parameter file (TOML, a [params] table; default: the model's defaults)"
+CHAIN_HELP = "chain file (TOML) of the model 'chain' (softctl models shows its format)"
+SEED_HELP = "random seed, a whole number >= 0"
+UNIT_HELP = "pressure unit of"
+MODEL_HELP = "the arm's model (softctl models lists them)"
+#: what a command's non-option arguments are shown as in --help (default: the name in capitals)
+ARGUMENT_PLACEHOLDERS = {"logs": "LOG", "study": "STUDY.toml"}
+
+
+def examples(*commands: str) -> str:
+    """A command's epilog: its example invocations, each on lines of its own (click's ``\\b``
+    keeps them unwrapped), a long one continued with a backslash as a shell takes it, an option
+    and its value kept on one line."""
+    lines = []
+    for command in commands:
+        groups = []
+        for word in command.split():
+            if groups and groups[-1].startswith("-") and " " not in groups[-1] and not word.startswith("-"):
+                groups[-1] += f" {word}"
+            else:
+                groups.append(word)
+        line = ""
+        for word in groups:
+            if line and len(line) + 1 + len(word) > 70:
+                lines.append(f"{line} \\")
+                line = f"    {word}"
+            else:
+                line = f"{line} {word}" if line else word
+        lines.append(line)
+    title = "Example:" if len(commands) == 1 else "Examples:"
+    return f"{title}\n\n\b\n" + "\n".join(f"  {line}" for line in lines)
+
+
+def argument_placeholder(param) -> str:
+    """What to type for the argument ``param`` in --help: ``MODEL``, ``LOG...`` (never the
+    Python type typer would show)."""
+    name = ARGUMENT_PLACEHOLDERS.get(param.name, str(param.name).upper())
+    return name + ("..." if param.nargs != 1 else "")
+
+
+class HelpCommand(_TyperCommand):
+    """A command whose --help shows its arguments as what to type (``MODEL``, ``LOG...``,
+    ``STUDY.toml``, with the choices of a choice), where typer shows the Python type (``<str>``,
+    ``<list[str]>``) or the parameter's name in braces. Only --help changes: parsing and the
+    error messages (which name an argument by its parameter name) are typer's.
+    ``softctl.cli.main`` gives it to every registered command."""
+
+    def collect_usage_pieces(self, ctx) -> list[str]:
+        pieces = [self.options_metavar] if self.options_metavar else []
+        for p in self.get_params(ctx):
+            if p.param_type_name == "argument":
+                shown = argument_placeholder(p)
+                pieces.append(shown if p.required else f"[{shown}]")
+            else:
+                pieces.extend(p.get_usage_pieces(ctx))
+        return pieces
+
+    def format_options(self, ctx, formatter) -> None:
+        args, opts = [], []
+        for p in self.get_params(ctx):
+            record = p.get_help_record(ctx)
+            if record is None:
+                continue
+            if p.param_type_name == "argument":
+                shown = argument_placeholder(p)
+                desc = getattr(p, "type_descriptor", None)
+                if desc is not None and desc.is_choice:
+                    shown += f" {p.display_type(ctx)}"
+                args.append((shown, record[1]))
+            elif p.param_type_name == "option":
+                opts.append(record)
+        if args:
+            with formatter.section("Arguments"):
+                formatter.write_dl(args)
+        if opts:
+            with formatter.section("Options"):
+                formatter.write_dl(opts)
+
+
+def help_commands(app) -> None:
+    """Give :class:`HelpCommand` to every command of the typer ``app`` and of its groups that
+    has typer's own command class."""
+    for info in app.registered_commands:
+        if info.cls in (None, _TyperCommand):
+            info.cls = HelpCommand
+    for group in app.registered_groups:
+        if group.typer_instance is not None:
+            help_commands(group.typer_instance)
 
 
 def warn(msg: str) -> None:

@@ -5,9 +5,11 @@ from typing import List, Optional
 
 import typer
 
-from .common import choice, emit_json, load_arm, no_effect, number
+from .common import (CHAIN_HELP, FILE_TOML, FORCE_HELP, JSON_HELP, MODEL_HELP, NAME_VALUE, PARAM_HELP, PARAMS_HELP,
+                     choice, emit_json, examples, load_arm, no_effect, number)
 
 export_app = typer.Typer(help="Export the controller as code for an embedded target.",
+                         epilog=examples("softctl export c extensa --out c_extensa"),
                          no_args_is_help=True, rich_markup_mode=None)
 #: models the C export takes (the single models; a chain with --chain)
 EXPORT_MODELS = ("extensa", "foldable", "manipulator", "module", "chain")
@@ -59,33 +61,41 @@ def _check_dead_time(dead_time: float, rate: float, horizon: int) -> int:
     return d
 
 
-@export_app.command("c")
+@export_app.command("c", epilog=examples(
+    "softctl export c extensa --out c_extensa",
+    "softctl export c extensa --horizon 20 --knots 0,1,2,4,7,12,19 --rate 1000 --out c_extensa --force --json"))
 def export_c_cmd(
-    model: choice(EXPORT_MODELS) = typer.Argument(..., help="the arm's model (softctl models; a chain with "
-                                                  "--chain)"),
-    out: str = typer.Option(..., "--out", help="output directory (created; an existing one that is not "
-                            "empty only with --force)"),
-    force: bool = typer.Option(False, "--force", help="write into an existing directory that is not empty "
-                               "(the tree's files are replaced, others left alone)"),
-    horizon: int = typer.Option(20, "--horizon", help="MPC horizon, steps (2-2000)"),
-    knots: str = typer.Option("default", "--knots",
-                              help="input knots: strictly increasing step indices 0,..,horizon-1 "
-                                   "(e.g. 0,1,2,4,7,12,19), "
-                                   "'default' (Fibonacci-spaced) or 'all'"),
-    rate: float = typer.Option(1000.0, "--rate", help="controller rate, Hz (dt = 1/rate; up to 100 kHz)"),
-    rate_limit: float = typer.Option(1000.0, "--rate-limit", help="command rate bound, kPa/s"),
-    tau: float = typer.Option(0.1, "--tau", help="pressure time constant of the prediction, s"),
-    dead_time: float = typer.Option(0.01, "--dead-time", help="valve dead time of the prediction, s "
-                                    "(below horizon / rate)"),
+    model: choice(EXPORT_MODELS) = typer.Argument(..., help=f"{MODEL_HELP}; chain needs --chain"),
+    out: str = typer.Option(..., "--out", metavar="DIR",
+                            help="write the C tree to this directory (created; an existing one that is not "
+                                 "empty only with --force)"),
+    force: bool = typer.Option(False, "--force", help=f"{FORCE_HELP} (--out: write into a directory that is not "
+                               "empty; the tree's files are replaced, others left alone); without it that is an "
+                               "error"),
+    horizon: int = typer.Option(20, "--horizon", metavar="N", help="MPC horizon, steps (2-2000)"),
+    knots: str = typer.Option("default", "--knots", metavar="0,..,N-1|default|all",
+                              help="input knots: strictly increasing step indices 0,..,N-1 of --horizon N "
+                                   "(e.g. 0,1,2,4,7,12,19), 'default' (Fibonacci-spaced) or 'all'"),
+    rate: float = typer.Option(1000.0, "--rate", metavar="HZ",
+                               help="controller rate, Hz, above 0 and at most 100 kHz (dt = 1/rate)"),
+    rate_limit: float = typer.Option(1000.0, "--rate-limit", metavar="KPA_PER_S",
+                                     help="bound on the command's rate of change, kPa/s, above 0"),
+    tau: float = typer.Option(0.1, "--tau", metavar="S", help="pressure time constant of the prediction, s, "
+                              "above 0"),
+    dead_time: float = typer.Option(0.01, "--dead-time", metavar="S",
+                                    help="valve dead time of the prediction, s, >= 0 and below horizon / rate"),
     ekf: Optional[bool] = typer.Option(None, "--ekf/--no-ekf", help="include the payload EKF step (default: "
                                        "yes for extensa, for a chain only with --ekf: every segment's length "
                                        "encoder; the other models have no payload)"),
-    param: Optional[List[str]] = typer.Option(None, "--param", help="model parameter NAME=VALUE (SI)"),
-    params: Optional[str] = typer.Option(None, "--params", help="model parameter file (TOML)"),
-    chain: Optional[str] = typer.Option(None, "--chain", help="chain file (TOML) for the model 'chain'"),
-    json: bool = typer.Option(False, "--json", help="print what was written as one JSON object"),
+    param: Optional[List[str]] = typer.Option(None, "--param", metavar=NAME_VALUE, help=PARAM_HELP),
+    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
+                                         help=f"{PARAMS_HELP}, e.g. a calibrated one"),
+    chain: Optional[str] = typer.Option(None, "--chain", metavar=FILE_TOML, help=CHAIN_HELP),
+    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: what was written, as one object"),
 ):
-    """Write the C library of the RTI MPC step (DAQP vendored) with a Makefile and a 1 kHz loop example.
+    """Write the MPC step as a C library with a Makefile.
+
+    The library is the RTI MPC step (DAQP vendored), with a 1 kHz loop example.
 
     A chain (--chain FILE) exports the MPC step over all its pressures and, with --ekf, the
     payload EKF step over every segment's length encoder (the C EKF's general layout:

@@ -9,23 +9,39 @@ import typer
 
 from ..models import MODELS
 from ..units import PRESSURE_UNITS
-from .common import check_outputs, choice, emit_json, no_duplicates, no_effect, number, option_files, parse_kv
+from .common import (FILE_TOML, FORCE_HELP, JSON_HELP, KEY_VALUE, MODEL_HELP, NAME_VALUE, PARAM_HELP, PARAMS_HELP,
+                     UNIT_HELP, check_outputs, choice, emit_json, examples, no_duplicates, no_effect, number,
+                     option_files, parse_kv)
 
 hw_app = typer.Typer(name="hw", no_args_is_help=True, rich_markup_mode=None,
-                     help="Pressure controllers and sensors: list plug-ins, check a device.")
+                     help="Pressure controllers and sensors: list, check, identify wiring.",
+                     epilog=examples("softctl hw list", "softctl hw check --controller sim --json"))
 Unit = choice(PRESSURE_UNITS)
+
+
+#: help of the options the commands that drive hardware share (hw check, hw identify, track, calibrate run)
+CONTROLLER_HELP = "pressure-controller plug-in (softctl hw list; sim: the simulated rig)"
+OPT_HELP = "controller option KEY=VALUE, repeatable (keys of the --controller plug-in, e.g. port=/dev/ttyUSB0)"
+SENSOR_HELP = "sensor plug-in, repeatable (softctl hw list; default: none)"
+SENSOR_OPT_METAVAR = "[NAME.]KEY=VALUE"
+SENSOR_OPT_HELP = ("sensor option KEY=VALUE (every --sensor that takes it) or NAME.KEY=VALUE (that sensor "
+                   "only), repeatable")
 
 
 def register(app: typer.Typer) -> None:
     app.add_typer(hw_app, name="hw")
 
 
-@hw_app.command("list")
+@hw_app.command("list", epilog=examples("softctl hw list", "softctl hw list --kind sensor --json"))
 def list_cmd(
-    kind: Optional[choice(("controller", "sensor"))] = typer.Option(None, "--kind", help="default: both"),
-    json: bool = typer.Option(False, "--json", help="one JSON object per plug-in"),
+    kind: Optional[choice(("controller", "sensor"))] = typer.Option(None, "--kind",
+                                                                   help="list only this kind (default: both)"),
+    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: one object per plug-in, one a line"),
 ):
-    """Installed pressure controllers and sensors (entry points), built-ins included."""
+    """List the installed pressure controllers and sensors.
+
+    The plug-ins are entry points; the built-in ones are listed too.
+    """
     from ..hardware.plugins import list_plugins
 
     items = list_plugins(kind)
@@ -81,7 +97,7 @@ def sensor_options(names: list[str], items: list[str] | None) -> list[tuple[str,
 
 SAFETY_HELP = ("safety option KEY=VALUE, repeatable: slew_rate (Pa/s, 1e3..1e8), slew_window (s, 0.001..1: "
                "the longest pause a command's slew allowance counts), watchdog (s, 0.01..10), "
-               "p_min, p_max (Pa, may only narrow the driver's limits)")
+               "p_min, p_max (Pa, may only narrow the driver's limits); default: the safety layer's defaults")
 
 
 def safety_from_cli(safety: list[str] | None):
@@ -117,8 +133,9 @@ def plant_from_cli(controller: str, opt: list[str] | None, sensor: list[str] | N
                        health=health)
 
 
-SENSOR_HEALTH_HELP = ("sensor fault detection KEY=VALUE: silent_time (s without a finite value, default 0.5), "
-                      "stuck_time (s unchanged while the pressures move, 2), stuck_motion (Pa, 20e3)")
+SENSOR_HEALTH_HELP = ("sensor fault detection KEY=VALUE, repeatable: silent_time (s without a finite value, "
+                      "default 0.5), stuck_time (s unchanged while the pressures move, default 2), stuck_motion "
+                      "(Pa, default 20e3)")
 
 
 def stopped_report(report: dict, e: BaseException) -> dict:
@@ -178,38 +195,44 @@ def _default_target(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.clip(t, lo, hi)
 
 
-@hw_app.command("check")
+@hw_app.command("check", epilog=examples(
+    "softctl hw check", "softctl hw check --controller sim --pressure 20 --unit kPa --settle 1 --json"))
 def check_cmd(
-    controller: str = typer.Option("sim", "--controller", help="controller plug-in name (softctl hw list)"),
-    opt: Optional[List[str]] = typer.Option(None, "--opt", help="controller option KEY=VALUE, repeatable"),
-    sensor: Optional[List[str]] = typer.Option(None, "--sensor", help="sensor plug-in name, repeatable"),
-    sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt",
-                                                   help="sensor option KEY=VALUE (every sensor that takes "
-                                                        "it) or NAME.KEY=VALUE (one sensor), repeatable"),
-    safety: Optional[List[str]] = typer.Option(None, "--safety",
-                                               help=SAFETY_HELP),
-    pressure: Optional[float] = typer.Option(None, "--pressure",
-                                             help="test pressure on every channel (default: 10 % of the "
-                                                  "upper limit, at most 10 kPa)"),
-    unit: Unit = typer.Option("kPa", "--unit", help="unit of --pressure, --tolerance and the printout"),
-    settle: float = typer.Option(0.5, "--settle", help="time to hold the test pressure and the vent, s (0-60)"),
-    rate: float = typer.Option(50.0, "--rate", help="command rate while holding, Hz (50-1000)"),
-    tolerance: Optional[float] = typer.Option(None, "--tolerance",
-                                              help="allowed read-back error (default: 25 % of the test "
-                                                   "pressure, at least 2 kPa)"),
-    json: bool = typer.Option(False, "--json", help="print the report as one JSON object"),
-    params: Optional[str] = typer.Option(None, "--params",
-                                         help="parameter file whose [wiring] table is the channel map"),
-    sensor_health: Optional[List[str]] = typer.Option(None, "--sensor-health", help=SENSOR_HEALTH_HELP),
+    controller: str = typer.Option("sim", "--controller", metavar="NAME", help=CONTROLLER_HELP),
+    opt: Optional[List[str]] = typer.Option(None, "--opt", metavar=KEY_VALUE,
+                                            help=f"{OPT_HELP}; channel_map=3,4,1,2,6,5 maps the bellows to "
+                                                 "driver channels"),
+    sensor: Optional[List[str]] = typer.Option(None, "--sensor", metavar="NAME", help=SENSOR_HELP),
+    sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt", metavar=SENSOR_OPT_METAVAR,
+                                                   help=SENSOR_OPT_HELP),
+    safety: Optional[List[str]] = typer.Option(None, "--safety", metavar=KEY_VALUE, help=SAFETY_HELP),
+    pressure: Optional[float] = typer.Option(None, "--pressure", metavar="P",
+                                             help="test pressure on every channel, in --unit, within the "
+                                                  "channels' limits (default: 10 % of the upper limit, at most "
+                                                  "10 kPa)"),
+    unit: Unit = typer.Option("kPa", "--unit", help=f"{UNIT_HELP} --pressure, --tolerance and the printout"),
+    settle: float = typer.Option(0.5, "--settle", metavar="S",
+                                 help="time to hold the test pressure and the vent, s (above 0, at most 60)"),
+    rate: float = typer.Option(50.0, "--rate", metavar="HZ", help="command rate while holding, Hz (50-1000)"),
+    tolerance: Optional[float] = typer.Option(None, "--tolerance", metavar="P",
+                                              help="allowed read-back error, in --unit, >= 0 and below the test "
+                                                   "pressure (default: 25 % of the test pressure, at least 2 kPa)"),
+    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: the report as one object"),
+    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
+                                         help="model parameter file (TOML); only its [wiring] table is used: the "
+                                              "channel map (default: none, or --opt channel_map)"),
+    sensor_health: Optional[List[str]] = typer.Option(None, "--sensor-health", metavar=KEY_VALUE,
+                                                      help=SENSOR_HEALTH_HELP),
 ):
-    """Open, read, write a small safe pressure, read back, vent, close; print what was seen.
+    """Check a device: write a small safe pressure and read it back.
 
-    With a channel map (``--opt channel_map=...`` or ``--params FILE`` with a [wiring]
-    table) the test pressure goes to the mapped channels (bellows order) and the unused
-    ones stay vented. Exit status 0 when the read-back and the vented pressures are
-    within the tolerance, 1 when not, 2 on errors (device not found, bad options, faults),
-    3 when venting failed, 128 + the signal when stopped by SIGINT/SIGTERM/SIGHUP (the device is
-    vented first, and ``--json`` still prints the report of what ran, with ``stopped``).
+    Opens, reads, writes, reads back, vents and closes; prints what was seen. With a channel
+    map (--opt channel_map=... or --params FILE with a [wiring] table) the test pressure
+    goes to the mapped channels (bellows order) and the unused ones stay vented. Exit status
+    0 when the read-back and the vented pressures are within the tolerance, 1 when not, 2 on
+    errors (device not found, bad options, faults), 3 when venting failed, 128 + the signal
+    when stopped by SIGINT/SIGTERM/SIGHUP (the device is vented first, and --json still
+    prints the report of what ran, with "stopped").
     """
     from ..errors import LimitError
     from ..hardware.plant import check_rate
@@ -315,42 +338,47 @@ def _check_run(plant, target, steps: int, report: dict, progress=None):
     return yv
 
 
-@hw_app.command("identify")
+@hw_app.command("identify", epilog=examples(
+    "softctl hw identify extensa --sensor sim-imu",
+    "softctl hw identify extensa --opt channels=8 --sensor sim-imu --out bench.toml"))
 def identify_cmd(
-    model: choice(m for m in MODELS if m != "chain") = typer.Argument("extensa", help="the arm's model "
-                                                                                     "(softctl models)"),
-    controller: str = typer.Option("sim", "--controller", help="controller plug-in name (softctl hw list)"),
-    opt: Optional[List[str]] = typer.Option(None, "--opt", help="controller option KEY=VALUE, repeatable; "
-                                            "channel_map=... is the map believed so far (not applied)"),
-    sensor: Optional[List[str]] = typer.Option(None, "--sensor", help="sensor plug-in name, repeatable: an IMU or "
-                                               "tip tracker to tell the bellows apart"),
-    sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt",
-                                                   help="sensor option KEY=VALUE or NAME.KEY=VALUE, repeatable"),
-    safety: Optional[List[str]] = typer.Option(None, "--safety", help="safety option KEY=VALUE"),
-    param: Optional[List[str]] = typer.Option(None, "--param", help="model parameter NAME=VALUE (SI)"),
-    params: Optional[str] = typer.Option(None, "--params", help="model parameter file (TOML); its [wiring] "
-                                         "table is the map believed so far"),
-    pressure: Optional[float] = typer.Option(None, "--pressure", help="test pressure (default: 10 % of each "
-                                             "channel's upper limit, at most 10 kPa)"),
-    unit: Unit = typer.Option("kPa", "--unit", help="unit of --pressure and the printout"),
-    settle: float = typer.Option(1.0, "--settle", help="hold time of the baseline and the test pressure, s "
-                                 "(0-60)"),
-    rate: float = typer.Option(50.0, "--rate", help="command rate, Hz (50-1000)"),
-    out: Optional[str] = typer.Option(None, "--out", help="write the channel map as a [wiring] table to this "
-                                      "parameter file"),
-    force: bool = typer.Option(False, "--force", help="with --out: replace the [wiring] table of an existing "
-                               "file (its other tables are kept)"),
-    json: bool = typer.Option(False, "--json", help="print the report as one JSON object"),
-    sensor_health: Optional[List[str]] = typer.Option(None, "--sensor-health", help=SENSOR_HEALTH_HELP),
+    model: choice(m for m in MODELS if m != "chain") = typer.Argument("extensa", help=MODEL_HELP),
+    controller: str = typer.Option("sim", "--controller", metavar="NAME", help=CONTROLLER_HELP),
+    opt: Optional[List[str]] = typer.Option(None, "--opt", metavar=KEY_VALUE,
+                                            help=f"{OPT_HELP}; channel_map=... is the map believed so far (not "
+                                                 "applied)"),
+    sensor: Optional[List[str]] = typer.Option(None, "--sensor", metavar="NAME",
+                                               help=f"{SENSOR_HELP}: an IMU or tip tracker tells the bellows apart"),
+    sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt", metavar=SENSOR_OPT_METAVAR,
+                                                   help=SENSOR_OPT_HELP),
+    safety: Optional[List[str]] = typer.Option(None, "--safety", metavar=KEY_VALUE, help=SAFETY_HELP),
+    param: Optional[List[str]] = typer.Option(None, "--param", metavar=NAME_VALUE, help=PARAM_HELP),
+    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
+                                         help=f"{PARAMS_HELP}; its [wiring] table is the map believed so far"),
+    pressure: Optional[float] = typer.Option(None, "--pressure", metavar="P",
+                                             help="test pressure, in --unit, within the channels' limits "
+                                                  "(default: 10 % of each channel's upper limit, at most 10 kPa)"),
+    unit: Unit = typer.Option("kPa", "--unit", help=f"{UNIT_HELP} --pressure and the printout"),
+    settle: float = typer.Option(1.0, "--settle", metavar="S", help="hold time of the baseline and the test "
+                                 "pressure, s (above 0, at most 60)"),
+    rate: float = typer.Option(50.0, "--rate", metavar="HZ", help="command rate, Hz (50-1000)"),
+    out: Optional[str] = typer.Option(None, "--out", metavar=FILE_TOML,
+                                      help="write the channel map as a [wiring] table to this parameter file, "
+                                           "only when the map is complete (default: none)"),
+    force: bool = typer.Option(False, "--force", help=f"{FORCE_HELP} (--out: only its [wiring] table is "
+                               "replaced, its other tables are kept); without it an existing file is an error"),
+    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: the report as one object"),
+    sensor_health: Optional[List[str]] = typer.Option(None, "--sensor-health", metavar=KEY_VALUE,
+                                                      help=SENSOR_HEALTH_HELP),
 ):
-    """Pressurise each driver channel in turn and find which bellows it drives.
+    """Find which bellows each driver channel drives (the wiring).
 
-    Prints one line per driver channel (ok, leaking, dead, unconnected, ...; the bellows
-    it drives and its azimuth from the bend direction; the pressure sensor's sign and
-    scale) and the channel map. Exit status 0 when every bellows has exactly one
-    channel, 1 when not (nothing is written), 2 on errors, 3 when venting failed, 128 + the
-    signal when stopped by SIGINT/SIGTERM/SIGHUP (vented first; ``--json`` prints
-    ``stopped`` and the channels done).
+    Pressurises each driver channel in turn. Prints one line per driver channel (ok,
+    leaking, dead, unconnected, ...; the bellows it drives and its azimuth from the bend
+    direction; the pressure sensor's sign and scale) and the channel map. Exit status 0 when
+    every bellows has exactly one channel, 1 when not (nothing is written), 2 on errors, 3
+    when venting failed, 128 + the signal when stopped by SIGINT/SIGTERM/SIGHUP (vented
+    first; --json prints "stopped" and the channels done).
     """
     from ..errors import InputError
     from ..hardware.identify import identify

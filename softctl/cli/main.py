@@ -25,14 +25,18 @@ import sys
 import typer
 
 from ..errors import SoftctlError
+from .common import examples, help_commands
 
 app = typer.Typer(
     name="softctl", add_completion=False, no_args_is_help=True,
     pretty_exceptions_enable=False, rich_markup_mode=None,
     help="Model-based control and design of soft pneumatic arms.",
-    epilog="Bad input: one line on stderr, exit status 2. A request is refused before it starts when it "
-           "needs more than 2 GiB of memory (environment variable SOFTCTL_MEMORY_LIMIT), 1e9 model "
-           "evaluations or 1e5 NLP solves (README, section 'Limits and bad input').",
+    epilog="Every command takes --json for scripting and --help for its options; units are SI unless "
+           "an option says otherwise. Bad input: one line on stderr, exit status 2. A request is refused "
+           "before it starts when it needs more than 2 GiB of memory (environment variable "
+           "SOFTCTL_MEMORY_LIMIT), 1e9 model evaluations or 1e5 NLP solves (README, section 'Limits and "
+           "bad input').\n\n"
+           + examples("softctl models", "softctl pose extensa --pressures 150,0,0,0,0,0 --unit kPa --json"),
 )
 
 
@@ -50,7 +54,7 @@ def _root(
                                  help="print the version and exit"),
     verbose: int = typer.Option(0, "--verbose", "-v", count=True,
                                 help="log on stderr what the drivers and the safety layer do (reconnects, "
-                                     "retries, vents); -vv for more"),
+                                     "retries, vents); -vv for more (default: warnings only)"),
 ) -> None:
     """Model-based control and design of soft pneumatic arms."""
     configure_logging(verbose)
@@ -88,6 +92,7 @@ def _register() -> None:
     from . import track as _track; _track.register(app)
     from . import calibrate as _calibrate; _calibrate.register(app)
     from . import export as _export; _export.register(app)
+    help_commands(app)              # --help shows what to type for the arguments (MODEL, LOG...)
 
 
 _register()

@@ -9,7 +9,9 @@ import typer
 from ..io import PLOT_SUFFIXES
 from ..models import MODELS
 from ..units import PRESSURE_UNITS
-from .common import check_outputs, choice, emit_json, load_arm, no_effect, number, parse_floats
+from .common import (CHAIN_HELP, FILE_TOML, FORCE_HELP, JSON_HELP, MODEL_HELP, NAME_VALUE, PARAM_HELP, PARAMS_HELP,
+                     PLOT_HELP, SEED_HELP, UNIT_HELP, check_outputs, choice, emit_json, examples, load_arm, no_effect,
+                     number, parse_floats)
 
 #: model names of the commands that take any model
 ModelName = choice(MODELS)
@@ -21,13 +23,21 @@ PLOT_POINTS = 50_000
 
 
 def register(app: typer.Typer) -> None:
-    app.command("models")(models_cmd)
-    app.command("pose")(pose_cmd)
-    app.command("workspace")(workspace_cmd)
+    app.command("models", epilog=examples("softctl models", "softctl models --json"))(models_cmd)
+    app.command("pose", epilog=examples(
+        "softctl pose extensa --pressures 150,0,0,0,0,0 --unit kPa",
+        "softctl pose extensa --input examples/data/pressures.csv --unit kPa --json"))(pose_cmd)
+    app.command("workspace", epilog=examples(
+        "softctl workspace foldable --samples 5000 --plot foldable.png",
+        "softctl workspace extensa --json"))(workspace_cmd)
 
 
-def models_cmd(json: bool = typer.Option(False, "--json", help="one JSON object per model")):
-    """List the models and their default parameters with units."""
+def models_cmd(json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: one object per model, one a line")):
+    """List the models and their default parameters with units.
+
+    A chain (the model 'chain') has no defaults of its own: its entry shows the chain file's
+    format instead.
+    """
     from ..models import MODELS, model_class
 
     for name in MODELS:
@@ -73,22 +83,30 @@ def _chain_format(doc: str, json: bool) -> None:
 
 
 def pose_cmd(
-    model: ModelName = typer.Argument(..., help="the arm's model (softctl models)"),
-    pressures: Optional[str] = typer.Option(None, "--pressures", help="comma-separated, one per channel"),
-    input: Optional[str] = typer.Option(None, "--input", help="CSV file, one row of pressures per line; "
-                                        "a header names the columns (P1..Pn, any order), else they are "
-                                        "P1..Pn in order"),
-    unit: Unit = typer.Option("Pa", "--unit", help="unit of the pressures (output is SI)"),
-    payload: Optional[float] = typer.Option(None, "--payload",
-                                            help="payload at the end plate / chain tip, kg (extensa, chain)"),
+    model: ModelName = typer.Argument(..., help=f"{MODEL_HELP}; chain needs --chain"),
+    pressures: Optional[str] = typer.Option(None, "--pressures", metavar="P1,P2,..",
+                                            help="one pressure per channel, comma-separated, in --unit, within the "
+                                                 "model's p_min..p_max; this or --input"),
+    input: Optional[str] = typer.Option(None, "--input", metavar="FILE.csv",
+                                        help="CSV file, one row of pressures (in --unit) per line; a header names "
+                                             "the columns (P1..Pn, any order), else they are P1..Pn in order; this "
+                                             "or --pressures"),
+    unit: Unit = typer.Option("Pa", "--unit", help=f"{UNIT_HELP} --pressures and --input (the output is SI)"),
+    payload: Optional[float] = typer.Option(None, "--payload", metavar="KG",
+                                            help="payload at the end plate / chain tip, kg, >= 0 (extensa, chain; "
+                                                 "default: 0, a chain's the file's payload)"),
     payload_model: Optional[PayloadModel] = typer.Option(
-        None, "--payload-model", help="exact (eq. 19, the default) or approx (eqs. 20-21); extensa with --payload"),
-    param: Optional[List[str]] = typer.Option(None, "--param", help="NAME=VALUE (SI), repeatable"),
-    params: Optional[str] = typer.Option(None, "--params", help="parameter file (TOML)"),
-    chain: Optional[str] = typer.Option(None, "--chain", help="chain file (TOML) for the model 'chain'"),
-    json: bool = typer.Option(False, "--json", help="one JSON object per line"),
+        None, "--payload-model", help="payload equations: exact (eq. 19, the default) or approx (eqs. 20-21); "
+                                      "extensa with --payload"),
+    param: Optional[List[str]] = typer.Option(None, "--param", metavar=NAME_VALUE, help=PARAM_HELP),
+    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML, help=PARAMS_HELP),
+    chain: Optional[str] = typer.Option(None, "--chain", metavar=FILE_TOML, help=CHAIN_HELP),
+    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: one object per pressure row, one a line"),
 ):
-    """Pose and tip for given channel pressures (SI output)."""
+    """Print the pose and tip for given channel pressures.
+
+    The output is SI. Give the pressures on the command line (--pressures) or one set per CSV row (--input).
+    """
     from ..budget import check_file
     from ..errors import InputError, ParameterError
     from ..units import pressure_scale
@@ -248,19 +266,21 @@ def _human(rec: dict) -> str:
 
 
 def workspace_cmd(
-    model: ModelName = typer.Argument(..., help="the arm's model (softctl models)"),
-    samples: int = typer.Option(2000, "--samples", help="pressure samples in all (the corners of the pressure "
-                                "box among them when they are at most half); up to the memory limit"),
-    seed: int = typer.Option(0, "--seed", help="random seed (>= 0)"),
-    plot: Optional[str] = typer.Option(None, "--plot", help="write a figure (.png, .pdf or .svg): 3-D view and "
-                                       "x-y projection"),
-    force: bool = typer.Option(False, "--force", help="replace an existing --plot file"),
-    param: Optional[List[str]] = typer.Option(None, "--param", help="NAME=VALUE (SI), repeatable"),
-    params: Optional[str] = typer.Option(None, "--params", help="parameter file (TOML)"),
-    chain: Optional[str] = typer.Option(None, "--chain", help="chain file (TOML) for the model 'chain'"),
-    json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
+    model: ModelName = typer.Argument(..., help=f"{MODEL_HELP}; chain needs --chain"),
+    samples: int = typer.Option(2000, "--samples", metavar="N",
+                                help="pressure samples in all, >= 1 (the corners of the pressure box among them "
+                                     "when they are at most half); up to the memory limit"),
+    seed: int = typer.Option(0, "--seed", metavar="N", help=f"{SEED_HELP}: the random pressure samples"),
+    plot: Optional[str] = typer.Option(None, "--plot", metavar="FILE", help=f"{PLOT_HELP}: 3-D view and x-y "
+                                       "projection (default: none)"),
+    force: bool = typer.Option(False, "--force", help=f"{FORCE_HELP} (--plot); without it an existing file is "
+                               "an error"),
+    param: Optional[List[str]] = typer.Option(None, "--param", metavar=NAME_VALUE, help=PARAM_HELP),
+    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML, help=PARAMS_HELP),
+    chain: Optional[str] = typer.Option(None, "--chain", metavar=FILE_TOML, help=CHAIN_HELP),
+    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: the summary as one object"),
 ):
-    """Sampled tip workspace: bounding box, reach, and a plot.
+    """Sample the tip workspace: bounding box, reach, and a plot.
 
     --samples N gives N samples: the 2^n corners of the pressure box (n channels, n <= 10,
     when they are at most half of N) and uniform random pressures. A chain leaves out the

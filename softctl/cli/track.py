@@ -11,9 +11,11 @@ from ..io import PLOT_SUFFIXES
 
 #: valve dead time of the tracking controller's prediction, s
 DEAD_TIME = 0.01
-from .common import (check_outputs, choice, emit_json, load_arm, no_duplicates, no_effect, number,
-                     option_files, parse_kv, warn)
-from .hw import SAFETY_HELP, SENSOR_HEALTH_HELP
+from .common import (CHAIN_HELP, FILE_TOML, FORCE_HELP, JSON_HELP, KEY_VALUE, NAME_VALUE, PARAM_HELP, PARAMS_HELP,
+                     MODEL_HELP, PLOT_HELP, check_outputs, choice, emit_json, examples, load_arm, no_duplicates,
+                     no_effect, number, option_files, parse_kv, warn)
+from .hw import (CONTROLLER_HELP, OPT_HELP, SAFETY_HELP, SENSOR_HEALTH_HELP, SENSOR_HELP, SENSOR_OPT_HELP,
+                 SENSOR_OPT_METAVAR)
 
 #: models ``track`` drives (every model with a tip; a chain with --chain)
 TRACK_MODELS = ("extensa", "foldable", "manipulator", "module", "chain")
@@ -30,48 +32,62 @@ WORKSPACE_CHECK_SAMPLES = 20_000
 
 
 def register(app: typer.Typer) -> None:
-    app.command("track")(track_cmd)
+    app.command("track", epilog=examples(
+        "softctl track extensa --duration 5 --plot track.png",
+        "softctl track extensa --trajectory examples/data/path.csv --rate 100 --json"))(track_cmd)
 
 
 def track_cmd(
-    model: choice(TRACK_MODELS) = typer.Argument(..., help="the arm's model (a chain with --chain)"),
-    trajectory: str = typer.Option("figure8", "--trajectory",
+    model: choice(TRACK_MODELS) = typer.Argument(..., help=f"{MODEL_HELP}; chain needs --chain"),
+    trajectory: str = typer.Option("figure8", "--trajectory", metavar="figure8|circle|step|FILE.csv",
                                    help="figure8, circle, step (each from the rest pose, a smooth approach "
-                                        "first), or a CSV file t,x,y,z / t,alpha,beta,length"),
-    duration: Optional[float] = typer.Option(None, "--duration", help="s (default: 10 s, or the file's)"),
-    rate: float = typer.Option(50.0, "--rate", help="loop rate, Hz (50-1000)"),
-    horizon: int = typer.Option(20, "--horizon", help="MPC horizon, steps (2-2000)"),
+                                        "first), or a CSV file t,x,y,z (s, m) / t,alpha,beta,length (s, rad, m)"),
+    duration: Optional[float] = typer.Option(None, "--duration", metavar="S",
+                                             help="run time, s, > 0 (default: 10 s, or the file's)"),
+    rate: float = typer.Option(50.0, "--rate", metavar="HZ", help="loop and MPC rate, Hz (50-1000)"),
+    horizon: int = typer.Option(20, "--horizon", metavar="N", help="MPC horizon, steps (2-2000; more than the "
+                                "10 ms valve dead time in steps)"),
     solver: choice(SOLVERS) = typer.Option("rti", "--solver",
                                            help="rti (one QP per step: DAQP or OSQP) or ipopt (full NMPC)"),
-    controller: str = typer.Option("sim", "--controller", help="pressure-controller plug-in (softctl hw list)"),
-    opt: Optional[List[str]] = typer.Option(None, "--opt", help="controller option KEY=VALUE"),
-    sensor: Optional[List[str]] = typer.Option(None, "--sensor", help="sensor plug-in, repeatable"),
-    sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt",
-                                                   help="sensor option [NAME.]KEY=VALUE"),
-    safety: Optional[List[str]] = typer.Option(None, "--safety", help=SAFETY_HELP),
-    payload: Optional[float] = typer.Option(None, "--payload", help="payload the controller assumes, kg "
-                                            "(extensa, chain; default 0, a chain's the file's payload)"),
+    controller: str = typer.Option("sim", "--controller", metavar="NAME", help=CONTROLLER_HELP),
+    opt: Optional[List[str]] = typer.Option(None, "--opt", metavar=KEY_VALUE, help=OPT_HELP),
+    sensor: Optional[List[str]] = typer.Option(None, "--sensor", metavar="NAME", help=SENSOR_HELP),
+    sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt", metavar=SENSOR_OPT_METAVAR,
+                                                   help=SENSOR_OPT_HELP),
+    safety: Optional[List[str]] = typer.Option(None, "--safety", metavar=KEY_VALUE, help=SAFETY_HELP),
+    payload: Optional[float] = typer.Option(None, "--payload", metavar="KG",
+                                            help="payload the controller assumes, kg, >= 0 (extensa, chain; "
+                                                 "default: 0, a chain's the file's payload)"),
     estimate_payload: bool = typer.Option(False, "--estimate-payload",
                                           help="estimate the payload with the EKF (pressures + the --sensor "
                                                "values) and give it to the MPC; --payload is its start value"),
-    log: Optional[str] = typer.Option(None, "--log", help="log file (.csv, .parquet or .mcap)"),
-    plot: Optional[str] = typer.Option(None, "--plot", help="write a figure (.png, .pdf or .svg)"),
-    force: bool = typer.Option(False, "--force", help="replace existing --log / --plot files"),
-    sensor_health: Optional[List[str]] = typer.Option(None, "--sensor-health", help=SENSOR_HEALTH_HELP),
-    realtime: bool = typer.Option(False, "--realtime", help="run the simulated rig at wall-clock time"),
+    log: Optional[str] = typer.Option(None, "--log", metavar="FILE",
+                                      help="write the run's log to FILE (.csv, .parquet or .mcap; default: none)"),
+    plot: Optional[str] = typer.Option(None, "--plot", metavar="FILE",
+                                       help=f"{PLOT_HELP}: reference vs actual tip, pressures with bounds, solve "
+                                            "times (default: none)"),
+    force: bool = typer.Option(False, "--force", help=f"{FORCE_HELP} (--log, --plot); without it an existing "
+                               "file is an error"),
+    sensor_health: Optional[List[str]] = typer.Option(None, "--sensor-health", metavar=KEY_VALUE,
+                                                      help=SENSOR_HEALTH_HELP),
+    realtime: bool = typer.Option(False, "--realtime", help="run the simulated rig at wall-clock time (default: "
+                                  "simulated time; hardware always runs at wall-clock time)"),
     wait: Optional[choice(WAITS)] = typer.Option(
-        None, "--wait", help="how a wall-clock step waits for its tick: auto (spin at 500 Hz and up, else "
-                             "sleep), sleep, or spin (a busy core, the tick on time)"),
-    param: Optional[List[str]] = typer.Option(None, "--param", help="model parameter NAME=VALUE (SI)"),
-    params: Optional[str] = typer.Option(None, "--params", help="model parameter file (TOML); its [wiring] "
-                                         "table is the channel map"),
-    chain: Optional[str] = typer.Option(None, "--chain", help="chain file (TOML) for the model 'chain'"),
-    json: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
+        None, "--wait", help="how a wall-clock step waits for its tick: auto (the default: spin at 500 Hz and "
+                             "up, else sleep), sleep, or spin (a busy core, the tick on time)"),
+    param: Optional[List[str]] = typer.Option(None, "--param", metavar=NAME_VALUE, help=PARAM_HELP),
+    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
+                                         help=f"{PARAMS_HELP}; its [wiring] table is the channel map"),
+    chain: Optional[str] = typer.Option(None, "--chain", metavar=FILE_TOML, help=CHAIN_HELP),
+    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: the summary as one object"),
     backend: choice(BACKENDS) = typer.Option(
         "python", "--backend", help="RTI step in python (QP: DAQP or OSQP) or c (the generated C library; "
                                     "needs a C compiler)"),
 ):
-    """Track a tip trajectory with the MPC; prints RMS/max tip error and solve times.
+    """Track a tip trajectory with the MPC.
+
+    Runs on the simulated rig unless --controller names another; prints the RMS and maximum
+    tip error and the solve times.
 
     A driver with more channels than the model has inputs needs a channel map:
     --opt channel_map=3,4,1,2,6,5 (1-based driver channel of bellows 1, 2, ...) or a
