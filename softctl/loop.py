@@ -486,6 +486,114 @@ def read_log(path) -> dict[str, np.ndarray]:
     return out
 
 
+# -- plot helpers (also used by TrackingResult.plot) ------------------------------------
+
+def _channel_styles(n: int) -> list[tuple[tuple, str]]:
+    """``(colour, line style)`` for ``n`` channel traces, no two colours alike: tab10 up to 10
+    channels; up to 20 tab20's ten dark shades, then its light ones dashed (a chain's
+    ``s2.P6`` no longer repeats ``s1.P2``'s orange); beyond 20 a continuous colour map with
+    the line styles cycling."""
+    import matplotlib
+
+    if n <= 10:
+        return [(tuple(c), "-") for c in matplotlib.colormaps["tab10"].colors[:n]]
+    if n <= 20:
+        c = matplotlib.colormaps["tab20"].colors
+        order = [*range(0, 20, 2), *range(1, 20, 2)]
+        return [(tuple(c[order[k]]), "-" if k < 10 else "--") for k in range(n)]
+    cmap = matplotlib.colormaps["turbo"]
+    return [(tuple(cmap(k / (n - 1))), ("-", "--", "-.", ":")[k % 4]) for k in range(n)]
+
+
+def _middle(text: str, keep: int) -> str:
+    """``text`` shortened to ``keep`` characters by an ellipsis in its middle."""
+    if len(text) <= keep:
+        return text
+    head = (keep - 1) // 2
+    return text[:head] + "\u2026" + text[len(text) - (keep - 1 - head):]
+
+
+def _fit_suptitle(fig, paragraphs, max_lines: int = 2, width: float = 0.96):
+    """Set ``fig``'s suptitle to ``paragraphs`` (one string each), every paragraph wrapped at
+    spaces (a long path broken where it must) to fit ``width`` of the figure's width, one
+    that needs more than ``max_lines`` lines shortened in its middle. Returns the Text."""
+    import textwrap
+
+    title = fig.suptitle("")
+    avail = width * fig.bbox.width
+    out = []
+    for text in paragraphs:
+        text = " ".join(str(text).split())
+        while True:
+            fitted = None
+            for chars in range(len(text), 9, -2):
+                lines = textwrap.wrap(text, chars, break_on_hyphens=False) or [""]
+                if len(lines) > max_lines:
+                    break
+                title.set_text("\n".join(lines))
+                if title.get_window_extent().width <= avail:
+                    fitted = lines
+                    break
+            if fitted is not None or len(text) <= 12:
+                out.extend(fitted or [text])
+                break
+            text = _middle(text, int(len(text) * 0.85))
+    title.set_text("\n".join(out))
+    return title
+
+
+def _legend_above(ax, handles=None, labels=None, fontsize: float = 8):
+    """A legend above ``ax``, outside its data, in as many columns as the axes' width takes
+    (the figure's layout engine makes room for its rows)."""
+    if handles is None:
+        handles, labels = ax.get_legend_handles_labels()
+    if not labels:
+        return None
+    fig = ax.get_figure()
+    # the axes' width once laid out: about 80 % of its grid column (labels and margins the rest)
+    spec = ax.get_subplotspec()
+    cols = spec.colspan.stop - spec.colspan.start
+    avail = 0.8 * fig.bbox.width * cols / spec.get_gridspec().ncols
+    for ncol in range(len(labels), 0, -1):
+        leg = ax.legend(handles, labels, loc="lower left", bbox_to_anchor=(0.0, 1.01), ncol=ncol,
+                        fontsize=fontsize, borderaxespad=0.0, frameon=False)
+        if leg.get_window_extent().width <= avail:
+            break
+    return leg
+
+
+def _legend_right(ax, handles=None, labels=None, fontsize: float = 8):
+    """A legend right of ``ax``, outside its data (two columns past 14 entries)."""
+    if handles is None:
+        handles, labels = ax.get_legend_handles_labels()
+    if not labels:
+        return None
+    return ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=fontsize,
+                     borderaxespad=0.0, ncol=1 if len(labels) <= 14 else 2)
+
+
+def _numbers(column) -> np.ndarray:
+    """A log column as floats; all nan for a column of text (a plug-in's own key)."""
+    try:
+        return np.asarray(column, dtype=float)
+    except (TypeError, ValueError):
+        return np.full(len(column), np.nan)
+
+
+def _unwrap(a: np.ndarray) -> np.ndarray:
+    """``np.unwrap`` over the finite samples of ``a`` (rad), non-finite ones left in place."""
+    a = np.array(a, dtype=float)
+    ok = np.isfinite(a)
+    a[ok] = np.unwrap(a[ok])
+    return a
+
+
+#: bend (alpha) below which the run plot leaves the bending direction (beta) out, rad
+_STRAIGHT_RAD = math.radians(2.0)
+#: how a sensor panel of the run plot shows an SI unit: (label unit, scale from SI)
+_PLOT_UNITS = {"m": ("mm", 1e3), "rad": ("deg", 180 / math.pi), "kg": ("kg", 1.0)}
+
+
 # -- result ----------------------------------------------------------------------------
 
 def _stats(x: np.ndarray) -> dict[str, float]:
@@ -602,53 +710,103 @@ class RunResult:
         return read_log(self.log_path)
 
     def plot(self, path) -> Path:
-        """Pressures (commanded, sent, measured), sensors and step timings from the log, as a PNG."""
+        """Write :meth:`figure` to ``path`` (PNG, PDF or SVG by the extension)."""
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        d = self.load_log()
-        t = d["t"]
-        n = len([c for c in d if c.startswith("meas_")])
-        sens = [c for c in d if c.startswith("sens_")]
-        fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
-        ax = axes[0]
-        for i in range(1, n + 1):
-            line, = ax.plot(t, d[f"meas_{i}"] / 1e3, lw=1, label=f"bellows {i}")
-            if f"sent_{i}" in d:
-                ax.plot(t, d[f"sent_{i}"] / 1e3, lw=0.8, ls="--", color=line.get_color())
-        ax.set_ylabel("pressure, kPa (dashed: sent)")
-        ax.legend(fontsize="x-small", ncol=4)
-        ax = axes[1]
-        for c in sens:
-            ax.plot(t, d[c], lw=1, label=c[5:])
-        s = d.get("est_payload_std")
-        if s is not None and np.any(np.isfinite(s)):       # an estimator that estimates the payload
-            m = d["est_payload"]
-            ax.plot(t, m, lw=1, label="payload estimate, kg (2-sigma band)")
-            ax.fill_between(t, m - 2 * s, m + 2 * s, alpha=0.2)
-            if "true_payload" in d:
-                ax.plot(t, d["true_payload"], lw=0.8, ls=":", label="true payload, kg")
-        ax.set_ylabel("sensors (SI)")
-        if sens:
-            ax.legend(fontsize="x-small")
-        ax = axes[2]
-        ax.plot(t, d["compute_time"] * 1e3, lw=0.8, label="compute")
-        if "ctrl_solve_time" in d:
-            ax.plot(t, d["ctrl_solve_time"] * 1e3, lw=0.8, label="solve")
-        ax.axhline(1e3 / self.rate, color="k", ls=":", label="dt")
-        ax.set_ylabel("time per step, ms")
-        ax.set_xlabel("t, s")
-        ax.legend(fontsize="x-small")
-        fig.suptitle(f"run: {self.rows} steps at {self.rate:g} Hz, {self.deadline_misses} deadline misses"
-                     + (f"; fault: {self.fault[:60]}" if self.fault else ""))
-        fig.tight_layout()
+        fig = self.figure()
         from .io import save_figure
 
         out = save_figure(fig, path)
         plt.close(fig)
         return out
+
+    def figure(self):
+        """Pressures (measured, sent), the sensors (one panel per unit: lengths in mm, angles in
+        deg, unwrapped so that an azimuth crossing 2 pi stays continuous, keys of unknown unit
+        on their own), the payload estimate and the step timings, from the log; a matplotlib
+        ``Figure`` (not saved). A series with no finite value is left out, and so is the
+        bending direction beta where the bend alpha is under 2 deg (there it is noise)."""
+        import matplotlib.pyplot as plt
+        from matplotlib.lines import Line2D
+        from matplotlib.patches import Patch
+
+        d = self.load_log()
+        t = d["t"]
+        n = len([c for c in d if c.startswith("meas_")])
+        units = column_units(d)
+        groups: dict[str, list[str]] = {}
+        for c in d:
+            if c.startswith("sens_") and np.any(np.isfinite(_numbers(d[c]))):
+                groups.setdefault(units.get(c, ""), []).append(c)
+        s = d.get("est_payload_std")
+        payload = bool(s is not None and np.any(np.isfinite(s)))    # an estimator that estimates the payload
+        rows = 2 + len(groups) + payload
+        fig, axes = plt.subplots(rows, 1, figsize=(9, 1.5 + 2.2 * rows), sharex=True, layout="constrained")
+        ax = axes[0]
+        for i, (color, ls) in zip(range(1, n + 1), _channel_styles(n)):
+            ax.plot(t, d[f"meas_{i}"] / 1e3, lw=1, color=color, ls=ls, label=f"bellows {i}")
+            if f"sent_{i}" in d:
+                ax.plot(t, d[f"sent_{i}"] / 1e3, lw=0.8, ls=(0, (2, 2)), color=color, alpha=0.8)
+        handles, labels = ax.get_legend_handles_labels()
+        if any(f"sent_{i}" in d for i in range(1, n + 1)):
+            handles.append(Line2D([], [], color="0.3", lw=0.8, ls=(0, (2, 2))))
+            labels.append("sent (dashed)")
+        ax.set_ylabel("pressure [kPa]")
+        _legend_right(ax, handles, labels)
+        for ax, (unit, cols) in zip(axes[1:], groups.items()):
+            shown, scale = _PLOT_UNITS.get(unit, (unit, 1.0))
+            for c in cols:
+                v, label = _numbers(d[c]), c[5:]
+                bend = c[:-len("beta")] + "alpha"
+                if c.endswith("beta") and bend in d:
+                    # the bending direction of a (nearly) straight arm is noise: left out, or its
+                    # unwrapped random walk would drift by whole turns
+                    v = np.where(np.abs(_numbers(d[bend])) >= _STRAIGHT_RAD, v, np.nan)
+                    label = f"{label} (where {bend[5:]} > {math.degrees(_STRAIGHT_RAD):g} deg)"
+                if not np.any(np.isfinite(v)):
+                    continue
+                ax.plot(t, (_unwrap(v) if unit == "rad" else v) * scale, lw=1, label=label)
+            keys = {c[5:].rsplit(".", 1)[-1] for c in cols}          # a chain's s1.length: length
+            if unit == "rad":
+                ax.set_ylabel(f"angle [{shown}]\n(unwrapped)")
+            elif unit == "m":
+                what = "length" if keys == {"length"} else "position" if keys <= set("xyz") else "length, position"
+                ax.set_ylabel(f"{what} [{shown}]")
+            elif unit:
+                ax.set_ylabel(f"sensor [{shown}]")
+            else:
+                ax.set_ylabel("sensor [unit not\ndeclared by its plug-in]")
+            _legend_right(ax)
+        if payload:
+            ax = axes[-2]
+            m = d["est_payload"]
+            ax.plot(t, m, lw=1, color="g", label="payload estimate")
+            # the estimate is held at >= 0 kg: so is its band
+            ax.fill_between(t, np.maximum(m - 2 * s, 0.0), m + 2 * s, color="g", alpha=0.2, lw=0)
+            handles, labels = ax.get_legend_handles_labels()
+            handles.append(Patch(color="g", alpha=0.2))
+            labels.append("2-sigma band")
+            if "true_payload" in d and np.any(np.isfinite(d["true_payload"])):
+                handles += ax.plot(t, d["true_payload"], lw=0.8, color="k", ls=":")
+                labels.append("true payload")
+            ax.set_ylim(bottom=0.0)
+            ax.set_ylabel("payload [kg]")
+            _legend_right(ax, handles, labels)
+        ax = axes[-1]
+        for c, lab in (("compute_time", "compute"), ("ctrl_solve_time", "solve")):
+            if c in d and np.any(np.asarray(d[c], float) > 0):
+                ax.plot(t, d[c] * 1e3, lw=0.8, label=lab)
+        ax.axhline(1e3 / self.rate, color="k", ls=":", label="dt")
+        ax.set_yscale("log")
+        ax.set_ylabel("time per step [ms]")
+        ax.set_xlabel("t [s]")
+        _legend_right(ax)
+        _fit_suptitle(fig, [f"run: {self.rows} steps at {self.rate:g} Hz, {self.deadline_misses} deadline misses"]
+                      + ([f"fault: {self.fault}"] if self.fault else []))
+        return fig
 
 
 # -- the loop --------------------------------------------------------------------------

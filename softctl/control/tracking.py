@@ -141,62 +141,106 @@ class TrackingResult:
         }
 
     def plot(self, path):
-        """Reference vs actual tip, pressures with their bounds, solve times; PNG."""
+        """Write :meth:`figure` to ``path`` (PNG, PDF or SVG by the extension)."""
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig = plt.figure(figsize=(12, 8))
-        ax = fig.add_subplot(2, 2, 1)
-        ax.plot(self.ref[:, 0] * 1e3, self.ref[:, 1] * 1e3, "k--", lw=1, label="reference")
-        ax.plot(self.tip[:, 0] * 1e3, self.tip[:, 1] * 1e3, lw=1.2, label="tip")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("x [mm]"); ax.set_ylabel("y [mm]"); ax.set_title("tip, x-y")
-        ax.legend(fontsize=8)
-        ax = fig.add_subplot(2, 2, 2)
-        for i, c in enumerate("xyz"):
-            line, = ax.plot(self.t, self.tip[:, i] * 1e3, lw=1, label=f"{c}")
-            ax.plot(self.t, self.ref[:, i] * 1e3, "--", lw=0.8, color=line.get_color())
-        ax2 = ax.twinx()
-        ax2.plot(self.t, self.tip_error * 1e3, color="0.4", lw=0.8)
-        ax2.set_ylabel("tip error [mm]", color="0.4")
-        ax.set_xlabel("t [s]"); ax.set_ylabel("tip [mm] (dashed: reference)")
-        ax.legend(fontsize=8, loc="upper left")
-        ax = fig.add_subplot(2, 2, 3)
-        from ..hardware.identify import input_label
-
-        for i in range(self.commands.shape[1]):
-            name = self.input_names[i] if i < len(self.input_names) else f"P{i + 1}"
-            ax.plot(self.t, self.commands[:, i] / 1e3, lw=0.9, label=input_label(name))
-        for b in np.unique(np.concatenate([self.lo, self.hi])):
-            ax.axhline(b / 1e3, color="r", ls=":", lw=1)
-        ax.set_xlabel("t [s]"); ax.set_ylabel("command [kPa] (red: bounds)")
-        ax.legend(fontsize=7, ncol=4)
-        ax = fig.add_subplot(2, 2, 4)
-        ax.plot(self.t, self.solve_time * 1e3, lw=0.8, label="solve time")
-        if self.t.size > 1:
-            ax.axhline((self.t[1] - self.t[0]) * 1e3, color="k", ls=":", label="dt")
-        if self.payload_std is not None and np.any(np.isfinite(self.payload_std)):
-            ax3 = ax.twinx()
-            ax3.plot(self.t, self.payload_est, color="g", lw=1, label="payload estimate")
-            ax3.fill_between(self.t, self.payload_est - 2 * self.payload_std,
-                             self.payload_est + 2 * self.payload_std, color="g", alpha=0.2)
-            ax3.set_ylabel("payload [kg] (2-sigma band)", color="g")
-        ax.set_yscale("log")
-        ax.set_xlabel("t [s]"); ax.set_ylabel("controller time per step [ms]")
-        ax.legend(fontsize=8)
-        s = self.summary()
-        fig.suptitle(f"{self.label}: RMS tip error {s['rms_tip_error_m'] * 1e3:.3f} mm, "
-                     f"max {s['max_tip_error_m'] * 1e3:.3f} mm, solve median "
-                     f"{s['solve_ms']['median']:.3f} ms, {s['fallbacks']} fallbacks"
-                     + (f"\nstopped early: {self.fault[:90]}" if self.fault else ""))
-        fig.tight_layout()
+        fig = self.figure()
         from ..io import save_figure
 
         save_figure(fig, path)
         plt.close(fig)
         return path
+
+    def path_plane(self) -> tuple[int, int]:
+        """Indices ``(i, j)``, ``i < j``, of the two tip axes along which the reference spreads
+        most (the tip's where no reference sample is finite): the plane the plot shows the path
+        in, x-z for a path in the x-z plane. (Not the tip's spread: a start away from the
+        reference would pick the plane of that transient.)"""
+        for pts in (np.asarray(self.ref, float), np.asarray(self.tip, float)):
+            pts = pts[np.all(np.isfinite(pts), axis=1)]
+            if pts.size:
+                break
+        spread = np.ptp(pts, axis=0) if pts.size else np.zeros(3)
+        i, j = sorted(int(k) for k in np.argsort(-spread, kind="stable")[:2])
+        return i, j
+
+    def figure(self):
+        """Reference vs actual tip in the plane of the path and against time with the tip error,
+        the commands with their bounds, the solve times with the payload estimate; a
+        matplotlib ``Figure`` (not saved). Every legend sits outside the data."""
+        import matplotlib.pyplot as plt
+        from matplotlib.lines import Line2D
+        from matplotlib.patches import Patch
+
+        from ..hardware.identify import input_label
+        from ..loop import _channel_styles, _fit_suptitle, _legend_above
+
+        fig, axes = plt.subplots(2, 2, figsize=(12, 8), layout="constrained")
+        i, j = self.path_plane()
+        a, b = "xyz"[i], "xyz"[j]
+        ax = axes[0, 0]
+        ax.plot(self.ref[:, i] * 1e3, self.ref[:, j] * 1e3, "k--", lw=1, label="reference")
+        ax.plot(self.tip[:, i] * 1e3, self.tip[:, j] * 1e3, lw=1.2, label="tip")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel(f"{a} [mm]"); ax.set_ylabel(f"{b} [mm]")
+        ax.set_title(f"tip path, {a}-{b} plane")
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+
+        ax = axes[0, 1]
+        for k, c in enumerate("xyz"):
+            line, = ax.plot(self.t, self.tip[:, k] * 1e3, lw=1, label=c)
+            ax.plot(self.t, self.ref[:, k] * 1e3, "--", lw=0.8, color=line.get_color())
+        ax2 = ax.twinx()
+        err, = ax2.plot(self.t, self.tip_error * 1e3, color="0.4", lw=0.8)
+        ax2.set_ylabel("tip error [mm]", color="0.4")
+        ax.set_xlabel("t [s]"); ax.set_ylabel("tip [mm]")
+        handles, labels = ax.get_legend_handles_labels()
+        handles += [Line2D([], [], color="0.2", ls="--", lw=0.8), err]
+        labels += ["reference (dashed)", "tip error (right axis)"]
+        _legend_above(ax2, handles, labels)
+
+        ax = axes[1, 0]
+        n = self.commands.shape[1]
+        for k, (color, ls) in zip(range(n), _channel_styles(n)):
+            name = self.input_names[k] if k < len(self.input_names) else f"P{k + 1}"
+            ax.plot(self.t, self.commands[:, k] / 1e3, lw=0.9, color=color, ls=ls, label=input_label(name))
+        for bound in np.unique(np.concatenate([self.lo, self.hi])):
+            ax.axhline(bound / 1e3, color="r", ls=":", lw=1)
+        handles, labels = ax.get_legend_handles_labels()
+        handles.append(Line2D([], [], color="r", ls=":", lw=1))
+        labels.append("pressure bounds")
+        ax.set_xlabel("t [s]"); ax.set_ylabel("command [kPa]")
+        _legend_above(ax, handles, labels, fontsize=7)
+
+        ax = axes[1, 1]
+        ax.plot(self.t, self.solve_time * 1e3, lw=0.8, label="solve time")
+        if self.t.size > 1:
+            ax.axhline((self.t[1] - self.t[0]) * 1e3, color="k", ls=":", label="dt")
+        ax.set_yscale("log")
+        ax.set_xlabel("t [s]"); ax.set_ylabel("controller time per step [ms]")
+        handles, labels = ax.get_legend_handles_labels()
+        top = ax
+        if self.payload_std is not None and np.any(np.isfinite(self.payload_std)):
+            top = ax.twinx()
+            m, s = np.asarray(self.payload_est, float), np.asarray(self.payload_std, float)
+            handles += top.plot(self.t, m, color="g", lw=1)
+            # the estimate is held at >= 0 kg: so is its band
+            top.fill_between(self.t, np.maximum(m - 2 * s, 0.0), m + 2 * s, color="g", alpha=0.2, lw=0)
+            top.set_ylim(bottom=0.0)
+            top.set_ylabel("payload [kg]", color="g")
+            handles.append(Patch(color="g", alpha=0.2))
+            labels += ["payload estimate (right axis)", "2-sigma band"]
+        _legend_above(top, handles, labels)
+
+        s = self.summary()
+        _fit_suptitle(fig, [f"{self.label}: RMS tip error {s['rms_tip_error_m'] * 1e3:.3f} mm, "
+                            f"max {s['max_tip_error_m'] * 1e3:.3f} mm, solve median "
+                            f"{s['solve_ms']['median']:.3f} ms, {s['fallbacks']} fallbacks"]
+                      + ([f"stopped early: {self.fault}"] if self.fault else []))
+        return fig
 
 
 class OpenLoopInverse:

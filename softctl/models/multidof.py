@@ -641,7 +641,11 @@ class ManipulatorPose:
             matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig = plt.figure(figsize=(15, 5.5))
+        from matplotlib.lines import Line2D
+
+        from ..workspace import _ZOOM_3D, _uncrowd_3d_ticks
+
+        fig = plt.figure(figsize=(15, 5.5), layout="constrained")
         ax3 = fig.add_subplot(1, 3, 1, projection="3d")
         axes2 = [fig.add_subplot(1, 3, 2), fig.add_subplot(1, 3, 3)]
         colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -661,15 +665,24 @@ class ManipulatorPose:
             for f in fingers:
                 ax3.plot(f[:, 0], f[:, 1], f[:, 2], color=c, lw=1)
         ax3.set_xlabel("x [mm]"); ax3.set_ylabel("y [mm]"); ax3.set_zlabel("z [mm]")
+        ax3.set_title("3-D view")
         pts = self.backbone.reshape(-1, 3) * 1e3
         span = np.maximum(np.ptp(pts, axis=0), 1.0)
-        ax3.set_box_aspect(tuple(span / span.max()))
+        ax3.set_box_aspect(tuple(span / span.max()), zoom=_ZOOM_3D)     # its labels inside its axes
         for ax, (a, bname) in zip(axes2, (("x", "z"), ("y", "z"))):
             ax.set_xlabel(f"{a} [mm]"); ax.set_ylabel(f"{bname} [mm]")
+            ax.set_title(f"side view, {a}-{bname} plane")
             ax.set_aspect("equal"); ax.grid(True, alpha=0.3)
-        axes2[0].legend(loc="best", fontsize=8)
+        axes2[0].legend(loc="best", fontsize=8, title="pose (colour)", title_fontsize=8)
+        # the right panel's key: what the marks are (the colours are the middle panel's poses)
+        key = [Line2D([], [], color="0.3", lw=2), Line2D([], [], color="0.3", ls="", marker="o", ms=3)]
+        names = ["backbone", "section ends"]
+        if self.gripper_closure is not None:
+            key.append(Line2D([], [], color="0.3", lw=1))
+            names.append("gripper fingers (sketch)")
+        axes2[1].legend(key, names, loc="best", fontsize=8)
         fig.suptitle(title or "multi-DOF manipulator backbones (eq. 17)")
-        fig.tight_layout(w_pad=3.0)
+        _uncrowd_3d_ticks(fig, ax3)
         if path is not None:
             fig.savefig(path, dpi=120)
             plt.close(fig)
