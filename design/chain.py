@@ -40,9 +40,25 @@ rows), and of the module over its whole pressure box (weightless, the corners: t
 problem's ``validity_margin``; a module that leaves the model's validity with one bellows at
 ``p_max`` cannot be driven); ``slice_length_margin`` (m): the shortest bellows slice ``L_i = L0 + dL_i`` of every
 module at the loaded sag pose, which the chain's weight compresses (the model needs
-``L_i > 0``: a wide, heavy module, e.g. ``radius = 80 m``, crushes its slices, and such a
-design gets NaN loaded-pose metrics, never a sag); ``fit_margin`` (m): the single module's
-bellows clearance.
+``L_i > 0``: a wide, heavy module crushes its slices, and such a design gets NaN
+loaded-pose metrics, never a sag); ``fit_margin`` (m): the single module's bellows
+clearance; ``curl_margin`` (rad): a full turn less the module's largest top-plate tilt over
+its pressure box (the foldable problem's curl limit: past a full turn the slices pass through
+one another). The variables' meaningful ranges are the single module's
+(:meth:`design.metrics.FoldableDesign.upper_limits`: e.g. a radius of at most 1 m).
+
+Chain length (decision): ``n_segments`` <= :data:`MAX_SEGMENTS` = 8. Measured on the
+project's shared two-core machine (the shipped study's modules, one combination, serial, two
+grid points and one to twelve NLPs): a study of one combination took 0.4 s with one segment,
+0.8 s with 2, 2.5-3 s with 3-4, 4-11 s with 5-6, 7.6 s with 8, 11-13 s with 12 and 17 s with
+16; almost all of it is building the combination's NLP (the chain's equilibrium in CasADi
+with exact second derivatives, about :data:`NLP_SECONDS_PER_SEGMENT` s per segment, paid again
+by every stage and worker that solves NLPs of the combination), while a sampled design costs
+0.7 ms up to two segments and 15-65 ms from four (the equilibrium's Newton iterations). The
+paper's arm has three modules; eight leaves room for more than twice that at under ten seconds
+per combination and stage, where twelve segments took 20 s for three designs in review. A
+study listing a larger count is refused up front (exit status 2) naming the value and the
+limit.
 """
 from __future__ import annotations
 
@@ -53,7 +69,13 @@ import numpy as np
 
 from softctl.backend import CASADI, NUMPY
 
-from .metrics import PROBLEMS, DesignProblem, FoldableDesign, MetricSpec, VariableSpec, _batch_ops, _reduce_min
+from .metrics import (PROBLEMS, DesignProblem, FoldableDesign, MetricSpec, VariableSpec, _batch_ops, _reduce_max,
+                      _reduce_min)
+
+#: most modules of a chain design (decision: module docstring, "Chain length")
+MAX_SEGMENTS = 8
+#: measured time to build one combination's NLP, per segment, s (module docstring)
+NLP_SECONDS_PER_SEGMENT = 0.9
 
 
 class ChainDesign(DesignProblem):
@@ -75,7 +97,7 @@ class ChainDesign(DesignProblem):
         "mass": MetricSpec("mass", "kg", "the chain's own mass estimate"),
         "valve_count": MetricSpec("valve_count", "-", "four valves per module"),
     }
-    margins = {"validity_margin": "m^2", "slice_length_margin": "m", "fit_margin": "m"}
+    margins = {"validity_margin": "m^2", "slice_length_margin": "m", "fit_margin": "m", "curl_margin": "rad"}
     settings = {
         "payload": (0.0, "kg", "payload at the chain's tip in the sag pose"),
         "gravity": (9.81, "m/s^2", "gravitational acceleration of the sag pose"),
@@ -115,6 +137,14 @@ class ChainDesign(DesignProblem):
             from softctl.errors import GeometryError
 
             raise GeometryError(f"n_segments = {n}: a chain has at least one module")
+        if n > MAX_SEGMENTS:
+            from softctl.errors import LimitError
+
+            raise LimitError(f"n_segments = {n} is above the limit {MAX_SEGMENTS} of a chain design: building "
+                             f"a combination's NLP (the chain's equilibrium with exact second derivatives) "
+                             f"takes about {NLP_SECONDS_PER_SEGMENT:g} s per segment and stage ({MAX_SEGMENTS} "
+                             f"segments: {MAX_SEGMENTS * NLP_SECONDS_PER_SEGMENT:.2g} s); the paper's arm has "
+                             f"three modules")
         return self._module.arm_params({k: v for k, v in ints.items() if k != "n_segments"})
 
     def n_pressures(self, params) -> int:
@@ -128,6 +158,11 @@ class ChainDesign(DesignProblem):
         module_ints = {k: v for k, v in ints.items() if k != "n_segments"}
         self.arm_params(ints)
         return self._module._fit_limit(lower) + self._module._validity_limit(module_ints, lower, upper)
+
+    def upper_limits(self, ints, lower, upper):
+        """The module's meaningful ranges (:meth:`design.metrics.FoldableDesign.upper_limits`)."""
+        self.arm_params(ints)
+        return self._module.upper_limits({k: v for k, v in ints.items() if k != "n_segments"}, lower, upper)
 
     def chain_params(self, ints, module=None):
         """:class:`~softctl.models.chain.ChainParams` of the sag pose: ``n_segments`` modules
@@ -184,7 +219,12 @@ class ChainDesign(DesignProblem):
         # D is convex in the pressures, so the corners bound it): a chain of modules that
         # leave the model's validity at one bellows at p_max cannot be driven
         eq_ops = _batch_ops() if numeric else ops
-        box = [foldable_equations(eq_ops, P, one)["margin"] for P in self._module._corners(p)]
+        corners = [foldable_equations(eq_ops, P, one) for P in self._module._corners(p)]
+        box = [q["margin"] for q in corners]
+        # the module's curl over its box (the foldable problem's curl_margin): past a full
+        # turn of top-plate tilt its slices pass through one another
+        tilt = ops.sqrt(_reduce_max(ops)([q["bend"][0] ** 2 + q["bend"][1] ** 2 for q in corners[1:7]]))
+        out["curl_margin"] = 2 * math.pi - tilt
         out["validity_margin"] = _reduce_min(ops)(rows + box)
         out["slice_length_margin"] = _reduce_min(ops)(
             [x for i in range(n) for x in loaded[f"s{i + 1}.slice_lengths"]])

@@ -321,6 +321,20 @@ class DesignProblem:
         """
         return []
 
+    def upper_limits(self, ints: dict[str, int], lower: dict[str, float],
+                     upper: dict[str, float]) -> list[tuple[str, float, str]]:
+        """Largest physically meaningful value of each continuous variable.
+
+        ``lower`` / ``upper`` as in :meth:`bound_limits`. Returns ``(variable, maximum, why)``
+        for every continuous variable of the problem: above ``maximum`` no design of this
+        integer combination is a meaningful arm (a limit of the model's validity, or an
+        engineering bound the problem's docstring states and explains), whatever the other
+        variables are within their bounds. A study whose largest value of a variable is
+        above the most permissive maximum over its integer combinations is refused
+        (:mod:`design.study`): a range up to ``1e30 m`` is a typing error, not a design space.
+        """
+        return []
+
 
 # --------------------------------------------------------------------------------------
 # ExtenSA-type bellows arm
@@ -448,6 +462,66 @@ class ExtensaDesign(DesignProblem):
         return [("radius", need, f"{n} bellows of outer diameter {d_out:.4g} m (the smallest the bounds "
                                  f"allow) and gap {gap:.4g} m fit round the circle only if "
                                  f"2 R sin(pi/{n}) >= d_out + gap{fewer}")]
+
+    def max_radius(self, params) -> float:
+        """Largest meaningful installation radius (m) of ``params``' arm (:meth:`upper_limits`).
+
+        Every bellows length ``l_m - alpha R cos(theta_i - beta)`` (eq. 2) of a feasible design
+        lies in ``[length_min, length_max]``, and the longest and the shortest bellows of any
+        pose differ by at least ``alpha R s(n)`` (``s = 2 cos(pi/n)`` for even n,
+        ``1 + cos(pi/n)`` for odd n: the bellows nearest to the bending direction and to its
+        opposite), so no feasible design bends more than ``(length_max - length_min) / (R s)``.
+        At this radius that bound equals the paper's standard deviation of the bending error
+        (10 deg, paper 003 section IV): beyond it the model cannot tell the arm's largest bend
+        from a straight arm.
+        """
+        n = params.n_bellows
+        spread = 2 * math.cos(math.pi / n) if n % 2 == 0 else 1 + math.cos(math.pi / n)
+        return (params.length_max - params.length_min) / (spread * self.paper_model_error["paper"]["max_bending"])
+
+    def upper_limits(self, ints, lower, upper):
+        """Largest meaningful values (decisions; no published upper radius exists):
+
+        * ``radius`` <= :meth:`max_radius`: the length limits leave no design beyond it more
+          bending than the model's own published error (10 deg std). With Table I's limits
+          (0.1-0.5 m) 1.32 m for six bellows, 1.53 m for three: twelve to fourteen times the
+          published 0.11 m, over six times the largest radius of any shipped study (0.2 m);
+        * ``diameter`` (``area``): the outer diameter and the gap fit round the circle of
+          that largest radius, ``d_out + gap <= 2 max_radius sin(pi/n)``: a wider bellows
+          overlaps its neighbours at every meaningful radius;
+        * ``rest_length`` <= ``length_max``: a bellows longer at zero gauge pressure than
+          the arm's mechanical length limit is not a bellows of this arm;
+        * ``stiffness`` <= ``A (p_max - p_min) / 15 mm`` with the study's largest area: the
+          full stroke of the centreline (eq. 18, ``A dP / k``) would be below the model's
+          published length error (15 mm std, paper 003 section IV).
+        """
+        p = self.arm_params(ints)
+        n = p.n_bellows
+        r_max = self.max_radius(p)
+        bend = self.paper_model_error["paper"]["max_bending"]
+        out = [("radius", r_max, f"with length limits [{p.length_min:.4g}, {p.length_max:.4g}] m no design "
+                                 f"of radius R bends more than (length_max - length_min) / (R s), s = "
+                                 f"{'2 cos' if n % 2 == 0 else '1 + cos'}(pi/{n}); beyond this radius that "
+                                 f"is below the model's bending error of {math.degrees(bend):.4g} deg "
+                                 "(paper 003, section IV)")]
+        ratio, gap = self.opts["outer_diameter_ratio"], self.opts["bellows_gap"]
+        d_max = max(0.0, (2 * r_max * math.sin(math.pi / n) - gap) / ratio)
+        fit = (f"{n} bellows of outer diameter {ratio:.4g} d and gap {gap:.4g} m fit round the circle "
+               f"of the largest meaningful radius {r_max:.4g} m only if 2 R sin(pi/{n}) >= d_out + gap")
+        if "diameter" in upper:
+            out.append(("diameter", d_max, fit))
+            a_hi = math.pi * upper["diameter"] ** 2 / 4
+        else:
+            out.append(("area", math.pi * d_max ** 2 / 4, fit + " (A = pi d^2 / 4)"))
+            a_hi = upper.get("area", self.base.area)
+        out.append(("rest_length", p.length_max, f"a bellows longer at rest than the length limit "
+                                                 f"length_max = {p.length_max:.4g} m ([params].length_max)"))
+        err = self.paper_model_error["paper"]["length_max"]
+        dp = p.p_max - p.p_min
+        out.append(("stiffness", a_hi * dp / err,
+                    f"the largest area {a_hi:.4g} m^2 over the pressure range {dp:.4g} Pa strokes the arm "
+                    f"by A dP / k, below the model's length error of {err * 1e3:.4g} mm (paper 003, section IV)"))
+        return out
 
     def _corner_pressures(self, params) -> list[list[float]]:
         n = params.n_bellows
@@ -682,8 +756,38 @@ class FoldableDesign(DesignProblem):
     Margins: ``validity_margin = min over the corners of (a^2 - D)`` (m^2, the paper's
     validity condition, the model's ``margin`` output; ``D`` is convex, so the corners
     bound the whole box); ``fit_margin = a - (d_out + gap)`` (m): neighbouring bellows axes
-    are ``a = 2 R sin(pi/3)`` apart, the same formula as the bellows arm's with ``n = 3``.
+    are ``a = 2 R sin(pi/3)`` apart, the same formula as the bellows arm's with ``n = 3``;
+    ``curl_margin = 2 pi - max_bending`` (rad): the curl limit (decision; the paper and
+    MODELS.md give none). Every slice is the same rigid transform, a tilt ``theta`` about
+    an axis in the plate plus a translation (eqs. 15, 18), so the N slices are a regular
+    polygon of N sides turning by ``theta`` each: at ``N theta = 2 pi`` the polygon closes
+    and the top plate lands on the base plate; past it the slices pass through the
+    earlier ones. Slices of finite width collide somewhat before a full turn, so a full
+    turn is the least a real design must stay under (the shipped study's designs reach
+    226 deg; N = 128 slices of Table 1 bend 517.6 deg and are infeasible by it).
+    A curl past half a turn is kept: the module's own plates do not meet there.
+
+    Upper limits of the variables (:meth:`upper_limits`, decisions; the paper builds one
+    module, a = 0.1 m, and publishes no ranges): ``radius`` <= :data:`MAX_RADIUS` (1 m,
+    a = 1.73 m, 17 times the paper's side: beyond it a module is a platform whose rigid
+    constraint plates, mass ~ a^2, crush the 2 cm slices of a chain of them, see
+    :mod:`design.chain`); ``diameter`` / ``area``: the bellows fit in the triangle of
+    that radius, ``d_out + gap <= sqrt(3) MAX_RADIUS``; ``rest_length`` <= the slice
+    height ``T`` (``[params].slice_height``: a bellows slice sits in its bending unit,
+    the module is ``N T + L`` long; Table 1: ``L0 = T = 20 mm``); ``stiffness`` <=
+    ``N S (p_max - p_min) / 8 mm`` with the study's largest N and S: a stiffer actuator's
+    full stroke would be below the paper's repeatability (8 mm, section 4.2);
+    ``arm_length`` <= :data:`MAX_ARM_LENGTH` (2 m, 4.5 times Table 1's 0.442 m: the
+    model's straight arm is rigid and weightless, while an inflated beam's sag under its
+    own weight grows as ``L^4``, 400 times the paper's arm's at 2 m).
     """
+
+    #: largest installation radius R of a module, m (decision: class docstring)
+    MAX_RADIUS: ClassVar[float] = 1.0
+    #: longest deployed straight arm, m (decision: class docstring)
+    MAX_ARM_LENGTH: ClassVar[float] = 2.0
+    #: paper 000, section 4.2: repeatability of the module's positions, m
+    REPEATABILITY: ClassVar[float] = 0.008
 
     model_name = "foldable"
     variables = {
@@ -718,7 +822,7 @@ class FoldableDesign(DesignProblem):
                                        "convex-hull volume of the sampled tip workspace", "report"),
         **_cl_metrics(),
     }
-    margins = {"validity_margin": "m^2", "fit_margin": "m"}
+    margins = {"validity_margin": "m^2", "fit_margin": "m", "curl_margin": "rad"}
     settings = {
         "bellows_gap": (0.0, "m", "clearance between neighbouring bellows"),
         "outer_diameter_ratio": (0.05 / 0.0488, "-", "outer over inner bellows diameter"),
@@ -788,6 +892,38 @@ class FoldableDesign(DesignProblem):
         pressure corners (``validity_margin``), each for the most favourable bounds."""
         return self._fit_limit(lower) + self._validity_limit(ints, lower, upper)
 
+    def upper_limits(self, ints, lower, upper):
+        """Largest meaningful values of the module's variables (class docstring)."""
+        p = self.arm_params(ints)
+        ratio, gap = self.opts["outer_diameter_ratio"], self.opts["bellows_gap"]
+        r_max = self.MAX_RADIUS
+        d_max = max(0.0, (math.sqrt(3) * r_max - gap) / ratio)
+        fit = (f"three bellows of outer diameter {ratio:.4g} d_in and gap {gap:.4g} m fit in the triangle "
+               f"of the largest module radius {r_max:.4g} m only if sqrt(3) R >= d_out + gap")
+        out = [("radius", r_max, f"a module of radius R = {r_max:.4g} m (side {math.sqrt(3) * r_max:.4g} m) is "
+                                 f"17 times the paper's (a = 0.1 m); wider, its rigid plates outweigh its "
+                                 f"slices (the design problem's bound, design.metrics.FoldableDesign)")]
+        if "diameter" in upper:
+            out.append(("diameter", d_max, fit))
+            d_hi = upper["diameter"]
+        else:
+            out.append(("area", math.pi * d_max ** 2 / 4, fit + " (S = pi d_in^2 / 4)"))
+            d_hi = math.sqrt(4 * upper.get("area", math.pi * p.d_in ** 2 / 4) / math.pi)
+        out.append(("rest_length", p.slice_height,
+                    f"a bellows slice sits in its bending unit of height T = slice_height = {p.slice_height:.4g} m "
+                    "(the module is N T + L long; set [params].slice_height for longer slices)"))
+        dp = p.p_max - p.p_min
+        s_hi = math.pi * d_hi * d_hi / 4
+        out.append(("stiffness", p.n_slices * s_hi * dp / self.REPEATABILITY,
+                    f"{p.n_slices} slices of area {s_hi:.4g} m^2 over {dp:.4g} Pa stroke the actuator by "
+                    f"N S dP / k, below the paper's repeatability of {self.REPEATABILITY * 1e3:.4g} mm "
+                    "(paper 000, section 4.2)"))
+        out.append(("arm_length", self.MAX_ARM_LENGTH,
+                    f"the model's straight arm is rigid and weightless; an inflated arm of "
+                    f"{self.MAX_ARM_LENGTH:.4g} m (4.5 times the paper's 0.442 m) already sags 400 times as "
+                    "much under its own weight (~ L^4)"))
+        return out
+
     def _smallest_diameter(self, lower):
         if "diameter" in lower:
             return lower["diameter"]
@@ -856,6 +992,7 @@ class FoldableDesign(DesignProblem):
         out["stroke_flow"] = out["stroke_air_volume"] / self.opts["stroke_time"]
         out["validity_margin"] = fmin([q["margin"] for q in poses])
         out["fit_margin"] = a - (pv.d_out + self.opts["bellows_gap"])
+        out["curl_margin"] = 2 * math.pi - out["max_bending"]
         return out, (params, pv, poses)
 
     def _box_value(self, ops, params, pv, name, P):

@@ -69,7 +69,8 @@ from .pareto import DOM_TOL, non_dominated
 FEAS_TOL = 1e-6
 #: IPOPT return statuses whose point is taken as a solution
 _GOOD = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-#: a margin, constraint or bound within this (scaled) distance is reported as active
+#: a margin, constraint or bound within this (scaled) distance is reported as active (a variable
+#: bound: relative to the bound's value and to the span, design.report.at_bound)
 ACTIVE_TOL = 1e-4
 
 __all__ = ["run_study", "StudyResult", "evaluate_combination", "finish", "non_dominated",

@@ -3,7 +3,8 @@ integer combination, and what rules designs out.
 
 * :func:`active_limits`: the margins (physical limits), study constraints and variable
   bounds a design sits on (within :data:`design.optimiser.ACTIVE_TOL` of the scaled
-  distance the optimiser works with). The limits that are active at the optimum are
+  distance the optimiser works with; a variable bound within that tolerance relative to
+  both the bound's value and the span, :func:`at_bound`). The limits that are active at the optimum are
   the ones to relax to do better.
 * :func:`best_per_combination`: per integer combination (e.g. six or eight bellows), its
   best feasible design by the primary objective, with its active limits, and how many
@@ -60,19 +61,34 @@ def active_limits(result, index: int) -> list[dict]:
     for name in study.free_names:
         var = study.variables[name]
         x = r[name]
-        span = var.upper - var.lower
         for side, b in (("lower", var.lower), ("upper", var.upper)):
-            if abs(x - b) / span <= ACTIVE_TOL:
+            if at_bound(x, b, var.lower, var.upper):
                 unit = problem.variables[name].unit
                 out.append({"limit": f"{name} {side} bound", "kind": "bound", "value": x,
                             "text": f"{name} at its {side} bound {b:.4g} {unit}"})
     return out
 
 
+def at_bound(x: float, bound: float, lower: float, upper: float) -> bool:
+    """Whether the value ``x`` of a variable with bounds ``[lower, upper]`` sits on ``bound``.
+
+    Within :data:`design.optimiser.ACTIVE_TOL` relative to the span *and* to the bound's own
+    magnitude: judged by the span alone, a design at 6.9e7 m of a range 0.05 m .. 1e30 m would
+    be "at its lower bound 0.05 m" (its distance is 1e-22 of the span), and judged by the
+    bound alone, a bound at 0 would need ``x == 0`` exactly.
+    """
+    from .optimiser import ACTIVE_TOL
+
+    scale = min(upper - lower, abs(bound)) if bound != 0 else upper - lower
+    return abs(x - bound) <= ACTIVE_TOL * scale
+
+
 def _margin_meaning(problem) -> dict[str, str]:
     b = problem.base
+    full = problem.model_name in ("foldable", "chain")
     out = {"fit_margin": "bellows touch their neighbours",
-           "curl_margin": "half a turn of bending",
+           "curl_margin": ("a full turn of top-plate tilt: the slices pass through one another" if full
+                           else "half a turn of bending"),
            "validity_margin": "model validity D <= a^2",
            "slice_length_margin": "a bellows slice crushed to L_i <= 0 by the chain's weight"}
     if hasattr(b, "alpha_max"):

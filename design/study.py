@@ -685,3 +685,38 @@ def _validate_design_space(study: Study, problem, given=()) -> None:
             combo_text = ", ".join(f"{k} = {v}" for k, v in combo.items())
             raise _err(study.source, f"{key} is below the limit {need:.6g} {unit} of a valid design"
                                      f"{' with ' + combo_text if combo_text else ''}: {why}")
+    _check_upper_limits(study, problem, lower, upper, given)
+
+
+def _check_upper_limits(study: Study, problem, lower, upper, given=()) -> None:
+    """Refuse a variable whose largest value in the study is above the most permissive
+    physically meaningful maximum over the integer combinations
+    (:meth:`DesignProblem.upper_limits`: e.g. an ExtenSA radius range up to 1e30 m)."""
+    best: dict[str, tuple[float, str, dict]] = {}
+    seen: dict[str, set] = {}
+    for combo in study.integer_combinations():
+        try:
+            limits = problem.upper_limits(combo, lower, upper)
+        except SoftctlError as e:
+            raise _err(study.source, f"[variables]: {e}") from None
+        for name, most, why in limits:
+            seen.setdefault(name, set()).add(most)
+            if name in upper and (name not in best or most > best[name][0]):
+                best[name] = (most, why, combo)
+    for name, (most, why, combo) in best.items():
+        if upper[name] <= most * (1 + 1e-12):
+            continue
+        var = study.variables[name]
+        unit = problem.variables[name].unit
+        if var.free:
+            key = f"[variables].{name}.max = {upper[name]:.6g} {unit}"
+        elif name in given:
+            key = f"[variables].{name} = {upper[name]:.6g} {unit}"
+        else:
+            key = f"[variables].{name} = {upper[name]:.6g} {unit} (not set: the model's default)"
+        # the combination is named only where the limit depends on it
+        free_ints = [n for n in study.integer_names if study.variables[n].free] if len(seen[name]) > 1 else []
+        combo_text = ", ".join(f"{k} = {combo[k]}" for k in free_ints)
+        raise _err(study.source, f"{key} is above the limit {most:.6g} {unit} of a meaningful design"
+                                 f"{' (with ' + combo_text + ', the most permissive)' if combo_text else ''}: "
+                                 f"{why}")

@@ -54,8 +54,14 @@ def test_chain_design_with_an_80_m_radius_gets_no_sag_and_says_the_slices_are_cr
     assert 0 < out["slice_length_margin"][0] < p.rest_length
 
 
-def test_chain_study_at_80_m_has_no_feasible_design_and_names_the_crushed_slices():
-    study = parse_study(_chain_study(80.0), "crush.toml")
+def test_chain_study_with_crushed_slices_has_no_feasible_design_and_names_them():
+    """80 m is refused up front now (above the foldable radius limit); a 1 m module on soft
+    1000 N/m slices is inside every bound and still crushed by the chain's weight."""
+    with pytest.raises(FileFormatError, match=r"crush\.toml: \[variables\]\.radius = 80 m is above the limit 1 m "):
+        parse_study(_chain_study(80.0), "crush.toml")
+    data = _chain_study(1.0)
+    data["variables"]["stiffness"] = 1000.0
+    study = parse_study(data, "crush.toml")
     res = run_study(study, workers=1)
     assert res.chosen is None
     assert not any(r["feasible"] for r in res.rows)
@@ -68,7 +74,9 @@ def test_chain_study_at_80_m_has_no_feasible_design_and_names_the_crushed_slices
 
 
 def test_chain_study_over_a_wide_radius_range_keeps_the_valid_designs_only():
-    study = parse_study(_chain_study({"min": 0.05, "max": 80.0, "grid": 3}, arm=(0.10, 0.44)), "wide.toml")
+    data = _chain_study({"min": 0.05, "max": 1.0, "grid": 3}, arm=(0.10, 0.44))
+    data["variables"]["stiffness"] = 1000.0
+    study = parse_study(data, "wide.toml")
     res = run_study(study, workers=1)
     feasible = [r for r in res.rows if r["feasible"]]
     assert feasible
@@ -240,7 +248,7 @@ def test_python_m_design_runs_the_design_commands_with_the_cli_errors(tmp_path):
 
 def test_plot_of_a_study_without_a_feasible_design_says_it_has_no_effect(tmp_path, capsys):
     f = tmp_path / "crush.toml"
-    f.write_text('[study]\nname = "crush"\nmodel = "chain"\n[variables]\nn_segments = 1\nradius = 80.0\n'
+    f.write_text('[study]\nname = "crush"\nmodel = "chain"\n[variables]\nn_segments = 1\nradius = 1.0\nstiffness = 1000.0\n'
                  'arm_length = { min = 0.1, max = 0.44, grid = 2 }\n[objectives]\nreach = "max"\n'
                  'tip_sag = "min"\n[optimiser]\nrefine = 0\nepsilon_points = 2\npolish = false\n')
     plot = tmp_path / "p.png"
