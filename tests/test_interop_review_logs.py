@@ -3,6 +3,7 @@ reads it), the Parquet log with pandas and pyarrow, and softctl's own ``read_log
 trip (what calibration reads)."""
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import numpy as np
@@ -126,17 +127,19 @@ def test_info_keys_named_t_or_step_keep_their_values_and_the_messages_their_step
 
 
 def test_parquet_and_mcap_logs_say_the_unit_of_each_column(tmp_path):
-    """pandas reads the Parquet log's units from its attrs, pyarrow from each field; the MCAP
-    channels say theirs in their metadata; the values round-trip to the CSV log's."""
-    import pandas as pd
-    import pyarrow.parquet as pq
-
-    pytest.importorskip("pyarrow")
+    """pandas reads the Parquet log's units from its attrs (the file's ``PANDAS_ATTRS``), pyarrow
+    from each field; the MCAP channels say theirs in their metadata; the values round-trip to the
+    CSV log's. pandas is not among the test dependencies: where it is installed, its own reader
+    is checked too."""
+    pq = pytest.importorskip("pyarrow.parquet")
     run_loop(_plant(), Const(), steps=6, log=tmp_path / "run.parquet")
     run_loop(_plant(), Const(), steps=6, log=tmp_path / "run.csv")
     run_loop(_plant(), Const(), steps=6, log=tmp_path / "run.mcap")
-    df = pd.read_parquet(tmp_path / "run.parquet")
-    units = df.attrs["units"]
+    units = json.loads(pq.read_schema(tmp_path / "run.parquet").metadata[b"PANDAS_ATTRS"])["units"]
+    if importlib.util.find_spec("pandas") is not None:
+        import pandas as pd
+
+        assert pd.read_parquet(tmp_path / "run.parquet").attrs["units"] == units
     assert {c: units[c] for c in ("t", "meas_1", "sent_6", "cmd_3", "est_p_2", "true_p_4")} == {
         "t": "s", "meas_1": "Pa", "sent_6": "Pa", "cmd_3": "Pa", "est_p_2": "Pa", "true_p_4": "Pa"}
     assert {c: units[c] for c in ("sens_length", "sens_alpha", "true_x", "est_payload", "compute_time")} == {
