@@ -143,6 +143,37 @@ def test_c_step_matches_python_with_a_tip_tracker(arm):
     assert np.linalg.norm(py.disturbance) > 1e-3 and err < 0.05 * np.linalg.norm(py.disturbance)
 
 
+def test_c_step_matches_python_through_glitching_and_missing_sensor_values(arm):
+    # the offset-free correction's plausibility rule in both backends: a tracker on a plant
+    # heavier than the model that jumps to 1e30 m, reads NaN and inf, a length encoder that
+    # jumps to 1e30 m; every step the same command, disturbance, verdict and count
+    s = MPCSettings(**dict(REF, horizon=12))
+    py = RTIController(arm, s)
+    cc = RTIController(arm, s, backend="c")
+    for c in (py, cc):
+        c.set_target(np.array([0.05, 0.02, 0.40]))
+    bad = {30: {"x": 1e30, "y": 0.0, "z": 0.0}, 31: {"x": math.nan, "y": 0.0, "z": 0.4},
+           32: {"x": 0.0, "y": math.inf, "z": 0.4}, 33: {"length": 1e30}, 34: {"x": 0.0, "y": 0.0, "z": -1e30},
+           35: {"length": math.nan}}
+    a = math.exp(-DT / 0.1)
+    x = np.zeros(6)
+    for k in range(90):
+        tip = arm.raw(x, payload=0.9)["tip"][0]
+        e = Estimate(t=k * DT, pressures=x, payload=0.3,
+                     sensors=bad.get(k, {"x": tip[0], "y": tip[1], "z": tip[2]}))
+        u1, u2 = py.make_step(e), cc.make_step(e)
+        assert np.max(np.abs(u1 - u2)) <= s.qp_tol * cc.pscale, k
+        assert np.allclose(py.disturbance, cc.disturbance, atol=1e-9), k
+        for key in ("fallback", "disturbance_rejected", "disturbance_rejects"):
+            assert py.info[key] == cc.info[key], (k, key)
+        i1, i2 = py.info["disturbance_innovation_m"], cc.info["disturbance_innovation_m"]
+        assert (i1 is None and i2 is None) or i1 == pytest.approx(i2, rel=1e-9, abs=1e-12), k
+        assert not py.info["fallback"], k
+        x = a * x + (1 - a) * u1
+    assert py.disturbance_rejects == cc.disturbance_rejects == 3         # 30, 33, 34; NaN/inf are no reading
+    assert np.linalg.norm(py.disturbance) > 1e-3                         # and the correction works on
+
+
 def test_c_step_matches_python_on_the_simulated_rig(arm):
     from softctl.control.tracking import run_tracking
 

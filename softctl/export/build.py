@@ -5,7 +5,9 @@ into softctl's compiled-code cache (:func:`softctl._codegen.cache_dir`), under a
 of every source and header of the tree, the compiler and the flags, so a given
 controller is compiled once. Object files of the vendored DAQP (the same for every
 model) are cached on their own, so a new model compiles only its own files; the files
-to compile are compiled in parallel, one per core this process may use.
+to compile are compiled in parallel, one per core this process may use. The library is
+linked with the tree's version script (``softctl.map``, :data:`EXPORTS_MAP`): it exports the
+``softctl_*`` names only, vendored DAQP's functions are local to it.
 
 Before a library from the cache is loaded it is checked as the cache's own code is:
 the cache directory (created 0700, no symlink), the library and its manifest belong to
@@ -35,6 +37,13 @@ CFLAGS = ("-O3", "-fno-math-errno")
 #: own instructions (AVX2/FMA or AVX-512 on x86-64; e.g. dotprod or SVE on arm64)
 NATIVE = "-march=native"
 PRECISION_FLAGS = {"double": (), "single": ("-DSOFTCTL_SINGLE", "-DDAQP_SINGLE_PRECISION", "-Dcasadi_real=float")}
+#: the tree's linker version script (``softctl.map``): the library exports the ``softctl_*``
+#: names only, and vendored DAQP's functions (``setup_daqp``, ``daqp_solve``, ...) are local to
+#: it, bound inside it, so another DAQP in the same process neither clashes with them nor takes
+#: their calls. At the link, not by compiling with ``-fvisibility=hidden``: the objects, and so
+#: the step's arithmetic, stay exactly what they were (hidden functions may be inlined where
+#: exported ones are not, and the contracted multiply-adds then round differently).
+EXPORTS_MAP = "softctl.map"
 
 
 class CompileError(InputError):
@@ -207,12 +216,27 @@ def _build(tree, cc, flags) -> Path:
             missing.append((src, obj))
         objs.append(obj)
     _compile_all(cc, flags, missing, includes, objdir)
+    exports = root / EXPORTS_MAP
+    exports_map = exports.read_bytes() if exports.is_file() else None
+    if exports_map is not None:
+        lib_key.update(b"\0exports\0" + exports_map)
     lib = cache / f"softctl_c_{lib_key.hexdigest()[:24]}.so"
     if not verified(lib, lib_key.hexdigest()):      # missing, or failing its checks: build it anew
         with tempfile.TemporaryDirectory(dir=cache) as tmp:
             t = Path(tmp) / "lib.so"
-            r = subprocess.run([cc, "-shared", "-o", str(t), *map(str, objs), "-lm"],
-                               capture_output=True, text=True, timeout=600)
+            link = [cc, "-shared", "-o", str(t), *map(str, objs), "-lm"]
+            link_exports = []
+            if exports_map is not None:
+                # by a name of its own beside the link: -Wl, would split a path with a comma
+                (Path(tmp) / EXPORTS_MAP).write_bytes(exports_map)
+                link_exports = [f"-Wl,--version-script={EXPORTS_MAP}"]
+            r = subprocess.run(link + link_exports, capture_output=True, text=True, timeout=600, cwd=tmp)
+            if r.returncode != 0 and link_exports:
+                # a linker without version scripts (not GNU ld, gold or lld): DAQP's names exported
+                # too; ctypes loads the library RTLD_LOCAL, so they reach no other library, but a
+                # DAQP in the global namespace (an executable's, an RTLD_GLOBAL library's) could
+                # take its calls
+                r = subprocess.run(link, capture_output=True, text=True, timeout=600)
             if r.returncode != 0:
                 raise CompileError(f"linking the C library failed: {r.stderr.strip()[:2000]}")
             os.chmod(t, 0o700)

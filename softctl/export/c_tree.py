@@ -16,6 +16,7 @@ Tree::
     softctl_model.{h,c}                   CasADi-generated model functions
     daqp/                                 vendored DAQP 0.11 (MIT, see daqp/LICENSE)
     loop_example.c, bench_step.c, softctl_demo_ref.h, Makefile, README.md
+    softctl.map                           the shared library's exports (softctl_* only)
     LICENSE                               softctl's MIT licence (of the softctl code above)
 """
 from __future__ import annotations
@@ -208,6 +209,9 @@ def _mpc_tables(ctl):
         _scalar("softctl_slack_floor", DenseQP.SLACK_FLOOR),
         _scalar("softctl_q_slack", ctl.q_slack), _scalar("softctl_rate_max", s.rate_max),
         _scalar("softctl_disturbance_gain", s.disturbance_gain), _scalar("softctl_qp_tol", s.qp_tol),
+        # the offset-free correction's plausibility bound (m) and the estimate's plausible range (Pa)
+        _scalar("softctl_innovation_max", ctl.innovation_max),
+        _array("softctl_x0_lo", ctl.estimate_lo), _array("softctl_x0_hi", ctl.estimate_hi),
         _scalar("softctl_max_iter", s.max_iter, "int"), _scalar("softctl_dt", s.dt),
     ]
     return defines, items
@@ -342,7 +346,7 @@ def write_tree(ctl, out, ekf=None, demo_reference=None, description: str = "") -
     _write_data(out, "softctl_mpc_data", items, '#include "softctl_real.h"')
     sources = ["softctl_mpc.c", "softctl_mpc_data.c", "softctl_model.c"]
     for name in ("softctl_mpc.h", "softctl_mpc.c", "softctl_real.h", "loop_example.c", "bench_step.c",
-                 "Makefile", "LICENSE"):
+                 "Makefile", "softctl.map", "LICENSE"):
         shutil.copyfile(TEMPLATES / name, out / name)
     if ekf is not None:
         edef.update({f"SOFTCTL_CASADI_{k}": v for k, v in sz.items()})
@@ -391,10 +395,16 @@ bellows 1 in the paper's numbering), horizon {ctl.N} steps of {s.dt:g} s, knots
 rate bound {s.rate_max / 1e3:g} kPa per step. {'With' if ekf is not None else 'Without'} the payload EKF.
 
 - `softctl_mpc.h`: `softctl_mpc_init`, `softctl_mpc_step` (pressures in Pa, SI throughout), pins,
-  `softctl_mpc_routes` (how many QPs each solver route took).
+  `softctl_mpc_routes` (how many QPs each solver route took). The step refuses an estimated
+  pressure outside {(ctl.estimate_lo / 1e3).tolist()} .. {(ctl.estimate_hi / 1e3).tolist()} kPa
+  (`SOFTCTL_E_INPUT`: a sensor fault or a unit error), and rejects a measured tip more than
+  {ctl.innovation_max:.3g} m (`softctl_innovation_max`) from the model's (a glitch; counted in
+  `info.disturbance_rejects`).
 {_readme_ekf(ekf) if ekf is not None else ''}
 - `make` builds `libsoftctl.a`, `libsoftctl.so`, `loop_example` and `bench_step` with the host compiler;
-  `make PRECISION=single` builds everything in float.
+  `make PRECISION=single` builds everything in float. Both libraries export the `softctl_*` names
+  only (`softctl.map`; the archive is one object whose other globals objcopy made local), so an
+  application may link another DAQP beside them; the Makefile says when the toolchain cannot.
 - `./loop_example [seconds] [--rt]`: a plain-C loop at 1 kHz (`clock_nanosleep` on absolute
   ticks, `--rt`: SCHED_FIFO and locked memory) on a simulated pressure lag; replace
   `read_pressures()` and `write_pressures()` with the board's I/O (e.g. SPI on a Raspberry Pi),

@@ -2,7 +2,9 @@
 correction, fallback to the last feasible plan, the final clip of every command."""
 from __future__ import annotations
 
+import logging
 import math
+import operator
 import time
 from dataclasses import replace
 
@@ -15,6 +17,13 @@ from ...interfaces import Estimate
 from ...models.base import check_payload
 from ..prediction import PredictionModel, knot_matrix
 from .settings import MPCSettings
+
+_log = logging.getLogger(__name__)
+
+#: an estimated pressure is plausible within its channel's bounds widened on either side by
+#: this many times the widest channel's span (ExtenSA: [-100, 200] kPa -> [-400, 500] kPa);
+#: beyond, the estimate is a sensor fault or a unit error, refused with :class:`InputError`
+ESTIMATE_MARGIN = 1.0
 
 
 class _Reference:
@@ -55,6 +64,18 @@ class MPCBase:
         :meth:`set_reference` / :meth:`set_target`
     u_init : (n,) the command in force before the first step, Pa (default: zeros
         clipped to the bounds)
+
+    Attributes
+    ----------
+    reach : the model's reach, m: the largest distance of its tip from the base over the
+        pressure box (at zero payload; sampled at the box's corners for up to 10 channels,
+        its centre and 256 seeded uniform points)
+    innovation_max : the offset-free correction's bound, m (``settings.innovation_max``, or
+        :attr:`reach`): see :meth:`_update_disturbance`
+    estimate_lo, estimate_hi : (n,) the plausible range of an estimated pressure, Pa: the
+        bounds widened by :data:`ESTIMATE_MARGIN` times the widest channel's span; an
+        estimate outside it is refused (:class:`InputError`)
+    disturbance_rejects : measured tips the offset-free correction rejected so far
     """
 
     name = "mpc"
@@ -97,6 +118,39 @@ class MPCBase:
         Bext[-1, -1] = 1.0
         self.B_shift = Bext[np.minimum(self.knots + 1, self.N)]
         self._tip_ok = self._check_pose_tip()
+        margin = ESTIMATE_MARGIN * max(float(np.max(self.hi - self.lo)), 1.0)
+        self.estimate_lo, self.estimate_hi = self.lo - margin, self.hi + margin
+        self._est_lo, self._est_hi = self.estimate_lo.tolist(), self.estimate_hi.tolist()
+        self.reach = self._tip_reach()
+        im = s.innovation_max
+        self.innovation_max = float(self.reach if im is None else im)
+        if not (math.isfinite(self.innovation_max) and self.innovation_max > 0):
+            raise InputError(f"the model's tip does not move over its pressure box (reach "
+                             f"{self.reach!r} m): give MPCSettings.innovation_max")
+        self._innovation_max_sq = self.innovation_max * self.innovation_max
+        self.disturbance_rejects = 0
+        self._reject_streak = 0
+        self._innovation = None
+        self._rejected = False
+
+    def _tip_reach(self) -> float:
+        """The model's reach, m (:attr:`reach`), from the controller's own stage function."""
+        n, N = self.n, self.N
+        lo, hi = self.lo, self.hi
+        P = [0.5 * (lo + hi)[None, :]]
+        if n <= 10:
+            bits = (np.arange(2 ** n)[:, None] >> np.arange(n)) & 1
+            P.append(lo + (hi - lo) * bits)
+        P.append(lo + (hi - lo) * np.random.default_rng(0).random((256, n)))
+        P = np.vstack(P)
+        best = 0.0
+        for i in range(0, P.shape[0], N):
+            X = P[i: i + N]
+            if X.shape[0] < N:                    # the stage function takes N rows: pad
+                X = np.vstack([X, np.repeat(X[-1:], N - X.shape[0], axis=0)])
+            tip = self.pred.evaluate_stages(X, 0.0)[0]
+            best = max(best, float(np.max(np.sqrt(np.sum(tip * tip, axis=1)))))
+        return best
 
     def _uses_knots(self) -> bool:
         return True
@@ -158,11 +212,16 @@ class MPCBase:
 
     # -- the step ----------------------------------------------------------------------------
     def make_step(self, x: Estimate) -> np.ndarray:
-        """Next pressure command (n,), Pa, for the estimate ``x``; details in :attr:`info`."""
+        """Next pressure command (n,), Pa, for the estimate ``x``; details in :attr:`info`.
+
+        An estimated pressure outside [:attr:`estimate_lo`, :attr:`estimate_hi`] (a sensor
+        fault, pressures not in Pa) is an :class:`InputError` naming the value and the
+        range; the step then changes nothing."""
         t0 = time.perf_counter()
         if self.reference is None:
             raise InputError("no reference: call set_reference() or set_target() first")
         x0 = _vector(x.pressures, self.n, "estimate pressures")
+        self._check_estimate(x0)
         payload = check_payload(x.payload)
         ref = np.asarray(self.reference.preview(float(x.t), self.settings.dt, self.N), float)
         if ref.shape != (self.N, 3) or not math.isfinite(float(ref.sum())):
@@ -170,6 +229,10 @@ class MPCBase:
                              f"got shape {ref.shape}")
         self._x0 = x0
         self._update_disturbance(x0, payload, x.sensors)
+        self._bound_disturbance()
+        if self._rejected:
+            self.disturbance_rejects += 1
+        self._note_rejection(self._rejected, self._innovation)
         ok, U, status, iters = self._solve(x0, ref, payload)
         elapsed = time.perf_counter() - t0
         deadline = self.settings.deadline_s
@@ -201,8 +264,43 @@ class MPCBase:
         spent = time.perf_counter() - t0
         self.info = {"status": status, "solve_time_s": spent, "solve_time": spent,
                      "fallback": fallback, "qp_iterations": iters, "solver": self.name,
-                     "disturbance": self.disturbance.copy()}
+                     "disturbance": self.disturbance.copy(),
+                     **self._disturbance_info(self._rejected, self._innovation)}
         return u_sent.copy()
+
+    def _check_estimate(self, x0) -> None:
+        """:class:`InputError` when an estimated pressure of ``x0`` (n,) Pa is outside its
+        plausible range [:attr:`estimate_lo`, :attr:`estimate_hi`]."""
+        # on floats: four numpy calls cost several microseconds of a ~100 us step (x0 is finite here)
+        xs = x0.tolist()
+        if not (all(map(operator.le, self._est_lo, xs)) and all(map(operator.le, xs, self._est_hi))):
+            c = int(np.argmax((x0 < self.estimate_lo) | (x0 > self.estimate_hi)))
+            raise InputError(
+                f"estimate pressures[{c}] = {x0[c]:.6g} Pa is outside the plausible range "
+                f"[{self.estimate_lo[c]:.6g}, {self.estimate_hi[c]:.6g}] Pa of channel {c} (its bounds "
+                f"[{self.lo[c]:.6g}, {self.hi[c]:.6g}] Pa widened by the widest channel's span): a "
+                f"sensor fault or pressures not in Pa")
+
+    def _disturbance_info(self, rejected, innovation) -> dict:
+        return {"disturbance_rejects": int(self.disturbance_rejects),
+                "disturbance_rejected": bool(rejected),
+                "disturbance_innovation_m": innovation}
+
+    def _note_rejection(self, rejected, innovation) -> None:
+        """Log the first rejected measurement of a run of them (a warning), and the first
+        accepted one after it (info): a glitching sensor at 1 kHz logs two lines, not a
+        thousand a second."""
+        if rejected:
+            if self._reject_streak == 0:
+                _log.warning("offset-free correction: measured tip rejected, %.3g m from the model's "
+                             "tip (innovation_max %.3g m); the disturbance estimate is held until a "
+                             "plausible reading (%d rejected so far)", innovation, self.innovation_max,
+                             self.disturbance_rejects)
+            self._reject_streak += 1
+        elif innovation is not None and self._reject_streak:
+            _log.info("offset-free correction: measured tip accepted again after %d rejected",
+                      self._reject_streak)
+            self._reject_streak = 0
 
     # -- offset-free correction ------------------------------------------------------------
     def _check_pose_tip(self) -> bool:
@@ -255,14 +353,22 @@ class MPCBase:
         (``x, y, z``, any model; used first, as the direct measurement), or follows from the
         measured pose: for a single bending segment (:attr:`uses_pose_sensors`) from
         ``length``, ``alpha``, ``beta`` (missing ones from the model), for other models from a
-        complete set of their pose readings (:meth:`measured_tip`: a chain's segments)."""
+        complete set of their pose readings (:meth:`measured_tip`: a chain's segments).
+
+        A reading with a NaN or inf is no measurement: the step keeps ``d``. A finite one
+        whose innovation ``|tip_meas - tip_model|`` exceeds :attr:`innovation_max` (default
+        the arm's reach: no model mismatch moves the tip that far, a glitching tracker does)
+        is rejected for this step: ``d`` is kept and ``info["disturbance_rejects"]`` counts
+        it. ``d`` is filtered as ``d += g (innovation - d)``, a convex combination, so it
+        stays within ``innovation_max`` too (:meth:`_bound_disturbance` makes sure)."""
+        self._innovation = None
+        self._rejected = False
         if not sensors:
             return
         tip_meas = self.measured_tip(sensors)
         if tip_meas is not None:
-            g = self.settings.disturbance_gain
             tip = self.pred.pose_at(x0, payload)["tip"]
-            self.disturbance = self.disturbance + g * (tip_meas - tip - self.disturbance)
+            self._filter_disturbance(tip_meas, tip)
             return
         if not self._tip_ok:
             return
@@ -285,8 +391,40 @@ class MPCBase:
         if not all(math.isfinite(v) for v in vals):
             return
         tip_meas = np.array(kin.cc_tip(NUMPY, length, bx, by), float)
+        self._filter_disturbance(tip_meas, pose["tip"])
+
+    def _filter_disturbance(self, tip_meas, tip) -> None:
+        """One step of the disturbance filter with the measured tip ``tip_meas`` (3,) m and the
+        model's ``tip`` (3,) m, unless the innovation is implausible (then only noted)."""
+        # on floats, the operations of the C step in its order (the same IEEE results as numpy's
+        # elementwise d + g (inn - d), in a third of its time)
+        m0, m1, m2 = tip_meas.tolist()
+        t0, t1, t2 = tip.tolist()
+        i0, i1, i2 = m0 - t0, m1 - t1, m2 - t2
+        n2 = i0 * i0 + i1 * i1 + i2 * i2
+        self._innovation = math.sqrt(n2)
+        if not n2 <= self._innovation_max_sq:
+            self._rejected = True
+            return
         g = self.settings.disturbance_gain
-        self.disturbance = self.disturbance + g * (tip_meas - pose["tip"] - self.disturbance)
+        d0, d1, d2 = self.disturbance.tolist()
+        self.disturbance = np.array([d0 + g * (i0 - d0), d1 + g * (i1 - d1), d2 + g * (i2 - d2)])
+
+    def _bound_disturbance(self) -> None:
+        """Keep ``d`` within :attr:`innovation_max` (scaled back onto that sphere; a NaN or
+        inf, which the filter cannot produce but a caller setting :attr:`disturbance` can,
+        resets it to zero): the QP's residuals stay of the arm's size."""
+        d0, d1, d2 = self.disturbance.tolist()
+        if d0 * d0 + d1 * d1 + d2 * d2 <= self._innovation_max_sq:
+            return
+        big = max(abs(d0), abs(d1), abs(d2))
+        if not math.isfinite(big):
+            self.disturbance = np.zeros(3)
+            return
+        s0, s1, s2 = d0 / big, d1 / big, d2 / big
+        r = big * math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+        if r > self.innovation_max:
+            self.disturbance = self.disturbance * (self.innovation_max / r)
 
     # -- subclass hooks ----------------------------------------------------------------------
     def free_response(self, x0) -> np.ndarray:

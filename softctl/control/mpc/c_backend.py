@@ -5,7 +5,8 @@ the controller's own set-up), compiles it into softctl's checked cache
 (:func:`softctl.export.build.build_library`) and calls ``softctl_mpc_step`` through
 ctypes, on buffers allocated once. The C library holds the controller state (plan,
 shifted linearisation point, active sets, disturbance estimate); the Python object
-mirrors ``u_last``, ``disturbance``, ``steps`` and ``info`` after each step.
+mirrors ``u_last``, ``disturbance``, ``disturbance_rejects``, ``steps`` and ``info``
+after each step.
 """
 from __future__ import annotations
 
@@ -61,7 +62,9 @@ class CStep:
         class Info(ctypes.Structure):
             _fields_ = [("fallback", ctypes.c_int), ("soft_qp", ctypes.c_int),
                         ("qp_exitflag", ctypes.c_int), ("qp_iterations", ctypes.c_int),
-                        ("disturbance", real * 3), ("mu", real)]
+                        ("disturbance", real * 3), ("mu", real),
+                        ("disturbance_rejected", ctypes.c_int), ("disturbance_rejects", ctypes.c_long),
+                        ("innovation", real)]
 
         self._sens = Sensors()
         self._info = Info()
@@ -82,6 +85,10 @@ class CStep:
         lib.softctl_mpc_unpin.argtypes = [vp, ctypes.c_int]
         lib.softctl_mpc_free.argtypes = [vp]
         lib.softctl_mpc_routes.argtypes = [vp, vp]
+        lib.softctl_mpc_bounds.argtypes = [vp, vp]
+        self._lo, self._hi = np.zeros(ctl.n, self.dtype), np.zeros(ctl.n, self.dtype)
+        lib.softctl_mpc_bounds(self._lo.ctypes.data, self._hi.ctypes.data)
+        self.pins: dict = {}
         self._routes = (ctypes.c_long * 5)()
         u0 = np.asarray(ctl.u_last, self.dtype)
         if lib.softctl_mpc_init(self._m, u0.ctypes.data) != 0:
@@ -107,12 +114,40 @@ class CStep:
         return dict(zip(("minimiser", "least_distance", "daqp", "soft_least_distance", "soft_daqp"),
                         self._routes))
 
+    #: return codes of softctl_mpc_pin / softctl_mpc_unpin (softctl_mpc.h)
+    _CODES = {-1: "SOFTCTL_E_INPUT", -2: "SOFTCTL_E_SETUP", -3: "SOFTCTL_E_CHANNEL"}
+
     def set_pins(self, pins: dict) -> None:
-        for c in range(self.ctl.n):
-            if c in pins:
-                self.lib.softctl_mpc_pin(self._m, c, pins[c])
-            else:
-                self.lib.softctl_mpc_unpin(self._m, c)
+        """Pin the channels of ``pins`` (``{channel: Pa}``) and release every other one, in the
+        C struct. A channel or value the C step refuses (``softctl_mpc_pin`` returns an error)
+        raises :class:`InputError` naming it, the code and the bounds; the pins then are
+        those of the last call that succeeded."""
+        try:
+            for c, v in pins.items():
+                self._call("softctl_mpc_pin", self.lib.softctl_mpc_pin(self._m, int(c), float(v)), c, v)
+            for c in range(self.ctl.n):
+                if c not in pins:
+                    self._call("softctl_mpc_unpin", self.lib.softctl_mpc_unpin(self._m, c), c, None)
+        except InputError:
+            for c in range(self.ctl.n):          # back to the pins that were in force (all valid)
+                if c in self.pins:
+                    self.lib.softctl_mpc_pin(self._m, c, self.pins[c])
+                else:
+                    self.lib.softctl_mpc_unpin(self._m, c)
+            raise
+        self.pins = {int(c): float(v) for c, v in pins.items()}
+
+    def _call(self, fun, rc, c, v) -> None:
+        if rc == 0:
+            return
+        what = f"channel {c!r}" if v is None else f"channel {c!r} to {v!r} Pa"
+        n = self.ctl.n
+        if isinstance(c, int) and 0 <= c < n:
+            lim = f"its bounds are [{float(self._lo[c]):.6g}, {float(self._hi[c]):.6g}] Pa"
+        else:
+            lim = f"the channels are 0..{n - 1}"
+        raise InputError(f"the C step refused to {'pin' if v is not None else 'unpin'} {what}: {fun} "
+                         f"returned {rc} ({self._CODES.get(rc, 'unknown code')}); {lim}")
 
     def make_step(self, x):
         """The controller's ``make_step`` in C (same checks and ``info`` keys as in Python)."""
@@ -120,7 +155,9 @@ class CStep:
         t0 = time.perf_counter()
         if ctl.reference is None:
             raise InputError("no reference: call set_reference() or set_target() first")
-        self._x0[:] = _vector(x.pressures, ctl.n, "estimate pressures")
+        x0 = _vector(x.pressures, ctl.n, "estimate pressures")
+        ctl._check_estimate(x0)
+        self._x0[:] = x0
         payload = check_payload(x.payload)
         ref = np.asarray(ctl.reference.preview(float(x.t), ctl.settings.dt, ctl.N), float)
         if ref.shape != (ctl.N, 3) or not math.isfinite(float(ref.sum())):
@@ -155,6 +192,10 @@ class CStep:
         ctl.steps += 1
         d = np.array(info.disturbance, float)
         ctl.disturbance = d
+        ctl.disturbance_rejects = int(info.disturbance_rejects)
+        rejected = bool(info.disturbance_rejected)
+        innovation = float(info.innovation) if info.innovation >= 0 else None
+        ctl._note_rejection(rejected, innovation)
         soft = bool(info.soft_qp)
         ctl.soft_used = soft
         flag = info.qp_exitflag
@@ -162,5 +203,6 @@ class CStep:
         ctl.info = {"status": "solved" if flag in (1, 4) else f"daqp exit flag {flag}",
                     "solve_time_s": spent, "solve_time": spent, "fallback": bool(info.fallback),
                     "qp_iterations": int(info.qp_iterations), "solver": ctl.name,
-                    "disturbance": d.copy(), "soft_qp": soft, "qp_solver": "daqp", "backend": "c"}
+                    "disturbance": d.copy(), **ctl._disturbance_info(rejected, innovation),
+                    "soft_qp": soft, "qp_solver": "daqp", "backend": "c"}
         return u

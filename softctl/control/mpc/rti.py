@@ -61,7 +61,13 @@ class RTIController(MPCBase):
 
     ``info``: ``status`` (the QP solver's), ``solve_time_s`` (the whole step:
     linearisation, QP updates and solves), ``fallback``, ``qp_iterations``, ``soft_qp``
-    (the QP with limits was needed), ``qp_solver``.
+    (the QP with limits was needed), ``qp_solver``, ``disturbance`` (3,) m, and the
+    offset-free correction's plausibility test
+    (:meth:`~softctl.control.mpc.base.MPCBase._update_disturbance`):
+    ``disturbance_rejects`` (measured tips rejected so far), ``disturbance_rejected`` (this
+    step's was), ``disturbance_innovation_m`` (``|measured - model tip|`` of this step's
+    measurement, m; None without one). The scalars go into the run loop's log
+    (``ctrl_disturbance_rejects``, ...).
 
     Attributes
     ----------
@@ -329,9 +335,14 @@ class RTIController(MPCBase):
         return self._c.routes()
 
     def pin_channel(self, channel: int, value: float | None) -> None:
+        before = dict(self.pins)
         super().pin_channel(channel, value)
         if self._c is not None:
-            self._c.set_pins(self.pins)
+            try:
+                self._c.set_pins(self.pins)
+            except Exception:
+                self.pins = before          # the C struct keeps these too (CStep.set_pins)
+                raise
 
     def _plan(self, U):
         W = np.matmul(self._B_plan_shift, U.reshape(self.K, self.n))

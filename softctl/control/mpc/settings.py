@@ -38,6 +38,15 @@ class MPCSettings:
     w_slack_l1 : linear (exact-penalty) weight on a scaled violation
     knots : input parametrisation (list of step indices), "default", or None (every step)
     disturbance_gain : first-order filter gain (0..1) of the output-disturbance estimate
+    innovation_max : largest plausible innovation of the offset-free correction, m: a
+        measured tip (a tip tracker's, or the tip of the measured pose) farther than this
+        from the model's tip at the estimated pressures is rejected for that step (counted
+        in ``info["disturbance_rejects"]``), and the disturbance estimate is kept within
+        this norm. None (default): the model's reach, the largest distance of its tip from
+        the base over the pressure box (:attr:`MPCBase.reach
+        <softctl.control.mpc.base.MPCBase.reach>`: ExtenSA 0.54 m). A mismatch the offset-free
+        correction can remove (a payload, a calibration error) moves the tip by centimetres;
+        one of the arm's whole reach is a glitching sensor, not the arm.
     payload_model : payload model of the prediction (extensa: "exact" or "approx")
     deadline_s : a solve slower than this is not used (fallback); None = no deadline
     w_prox : proximal (Levenberg-Marquardt) weight of the RTI step, relative to the mean
@@ -68,6 +77,7 @@ class MPCSettings:
     w_slack_l1: float = 1e2
     knots: object = "default"
     disturbance_gain: float = 0.2
+    innovation_max: float | None = None
     payload_model: str = "exact"
     deadline_s: float | None = None
     w_prox: float = 1e-4
@@ -101,6 +111,11 @@ class MPCSettings:
             raise ParameterError(f"max_iter = {self.max_iter!r} must be an integer >= 1")
         if not 0 <= self.disturbance_gain <= 1:
             raise ParameterError(f"disturbance_gain = {self.disturbance_gain!r} must be in [0, 1]")
+        v = self.innovation_max
+        if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                  and math.isfinite(v) and v > 0):
+            raise ParameterError(f"innovation_max = {v!r} must be a finite number > 0 (m), or None for "
+                                 f"the model's reach")
         if self.qp_solver not in QP_SOLVERS:
             raise ParameterError(f"qp_solver = {self.qp_solver!r}; allowed: {', '.join(QP_SOLVERS)}")
 

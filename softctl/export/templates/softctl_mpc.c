@@ -42,6 +42,14 @@ static softctl_real clipr(softctl_real v, softctl_real lo, softctl_real hi) {
     return v < lo ? lo : (v > hi ? hi : v);
 }
 
+/* every estimated pressure within its plausible range (MPCBase._check_estimate) */
+static int plausible(const softctl_real *x0) {
+    int c;
+    for (c = 0; c < NX; c++)
+        if (x0[c] < softctl_x0_lo[c] || x0[c] > softctl_x0_hi[c]) return 0;
+    return 1;
+}
+
 /* a DAQP problem on the controller's arrays, and its workspace (DAQP allocates it here) */
 static int daqp_problem(softctl_mpc *m, DAQPProblem *p, DAQPWorkspace *w, int n, int mm, int ms,
                         softctl_real *H, softctl_real *f, softctl_real *A, softctl_real *bu,
@@ -196,14 +204,56 @@ void softctl_mpc_bounds(softctl_real *lo, softctl_real *hi) {
     for (c = 0; c < NX; c++) { lo[c] = softctl_lo[c]; hi[c] = softctl_hi[c]; }
 }
 
-/* offset-free correction from a tip tracker or the measured pose (MPCBase._update_disturbance) */
-static void update_disturbance(softctl_mpc *m, const softctl_real *x0, softctl_real payload,
-                               const softctl_sensors *s) {
-    softctl_real tip[3], tm[3];
+/* one step of the disturbance filter with the measured tip meas and the model tip
+   (MPCBase._filter_disturbance): an innovation beyond softctl_innovation_max is a glitch,
+   rejected (d kept); else d += g (innovation - d), which keeps |d| within the bound too */
+static void filter_disturbance(softctl_mpc *m, const softctl_real *meas, const softctl_real *tip,
+                               int *rejected, softctl_real *innovation) {
+    softctl_real inn[3], n2;
     int i;
+    for (i = 0; i < 3; i++) inn[i] = meas[i] - tip[i];
+    n2 = inn[0] * inn[0] + inn[1] * inn[1] + inn[2] * inn[2];
+    *innovation = (softctl_real)sqrt(n2);
+    if (!(n2 <= softctl_innovation_max * softctl_innovation_max)) {
+        *rejected = 1;
+        m->disturbance_rejects += 1;
+        return;
+    }
+    for (i = 0; i < 3; i++) m->d[i] = m->d[i] + softctl_disturbance_gain * (inn[i] - m->d[i]);
+}
+
+/* |d| <= softctl_innovation_max (MPCBase._bound_disturbance): scaled back onto that sphere;
+   a NaN/inf (only a caller writing m->d can make one) resets it to zero */
+static void bound_disturbance(softctl_mpc *m) {
+    softctl_real *d = m->d, big, r, s0, s1, s2;
+    const softctl_real bmax = softctl_innovation_max;
+    int i;
+    if (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= bmax * bmax) return;
+    big = (softctl_real)fabs(d[0]);
+    if ((softctl_real)fabs(d[1]) > big) big = (softctl_real)fabs(d[1]);
+    if ((softctl_real)fabs(d[2]) > big) big = (softctl_real)fabs(d[2]);
+    if (!isfinite(big)) {
+        for (i = 0; i < 3; i++) d[i] = 0;
+        return;
+    }
+    s0 = d[0] / big;
+    s1 = d[1] / big;
+    s2 = d[2] / big;
+    r = big * (softctl_real)sqrt(s0 * s0 + s1 * s1 + s2 * s2);
+    if (r > bmax)
+        for (i = 0; i < 3; i++) d[i] = d[i] * (bmax / r);
+}
+
+/* offset-free correction from a tip tracker or the measured pose (MPCBase._update_disturbance);
+   *rejected = 1 when the measurement was refused, *innovation its size (m; -1 without one) */
+static void update_disturbance(softctl_mpc *m, const softctl_real *x0, softctl_real payload,
+                               const softctl_sensors *s, int *rejected, softctl_real *innovation) {
+    softctl_real tip[3], tm[3];
 #if SOFTCTL_TIP_OK
     softctl_real bend[2], len, length, bx, by, th, a, b;
 #endif
+    *rejected = 0;
+    *innovation = -1;
     if (s == NULL) return;
     if (s->has_tip && isfinite(s->tip[0] + s->tip[1] + s->tip[2])) {
         /* the tip tracker is the direct measurement: used first, for every model */
@@ -215,8 +265,7 @@ static void update_disturbance(softctl_mpc *m, const softctl_real *x0, softctl_r
         else
 #endif
         softctl_tip_0(m->c_arg, m->c_res, m->c_iw, m->c_w, 0);
-        for (i = 0; i < 3; i++)
-            m->d[i] = m->d[i] + softctl_disturbance_gain * (s->tip[i] - tip[i] - m->d[i]);
+        filter_disturbance(m, s->tip, tip, rejected, innovation);
         return;
     }
 #if SOFTCTL_TIP_OK
@@ -254,8 +303,7 @@ static void update_disturbance(softctl_mpc *m, const softctl_real *x0, softctl_r
     m->c_arg[2] = &by;
     m->c_res[0] = tm;
     softctl_cc_tip(m->c_arg, m->c_res, m->c_iw, m->c_w, 0);
-    for (i = 0; i < 3; i++)
-        m->d[i] = m->d[i] + softctl_disturbance_gain * (tm[i] - tip[i] - m->d[i]);
+    filter_disturbance(m, tm, tip, rejected, innovation);
 #else
     (void)tm;
 #endif
@@ -697,11 +745,11 @@ static int solve(softctl_mpc *m, softctl_real payload, const softctl_real *ref,
 int softctl_mpc_step(softctl_mpc *m, const softctl_real *x0, softctl_real payload,
                      const softctl_real *ref, const softctl_sensors *sensors,
                      softctl_real *u_out, softctl_mpc_info *info) {
-    int k, c, h, j, ok, exitflag = 0, iters = 0, soft_used = 0, fallback;
-    softctl_real U[NU], u[NX];
+    int k, c, h, j, ok, exitflag = 0, iters = 0, soft_used = 0, fallback, rejected;
+    softctl_real U[NU], u[NX], innovation;
     if (m == NULL) return SOFTCTL_E_INPUT;
     if (!m->ready || x0 == NULL || ref == NULL || u_out == NULL || !finite_all(x0, NX) ||
-        !finite_all(ref, 3 * NH) || !isfinite(payload) || payload < 0) {
+        !plausible(x0) || !finite_all(ref, 3 * NH) || !isfinite(payload) || payload < 0) {
         if (u_out != NULL)
             for (c = 0; c < NX; c++) u_out[c] = m->u_last[c];
         return m->ready ? SOFTCTL_E_INPUT : SOFTCTL_E_SETUP;
@@ -709,7 +757,8 @@ int softctl_mpc_step(softctl_mpc *m, const softctl_real *x0, softctl_real payloa
 #if !SOFTCTL_HAS_PAYLOAD
     payload = 0;
 #endif
-    update_disturbance(m, x0, payload, sensors);
+    update_disturbance(m, x0, payload, sensors, &rejected, &innovation);
+    bound_disturbance(m);
     for (k = 0; k < NH; k++)
         for (c = 0; c < NX; c++) {
             softctl_real x = softctl_apow[k * NX + c] * x0[c];
@@ -781,6 +830,9 @@ int softctl_mpc_step(softctl_mpc *m, const softctl_real *x0, softctl_real payloa
         info->qp_iterations = iters;
         info->mu = m->mu;
         for (c = 0; c < 3; c++) info->disturbance[c] = m->d[c];
+        info->disturbance_rejected = rejected;
+        info->disturbance_rejects = m->disturbance_rejects;
+        info->innovation = innovation;
     }
     return SOFTCTL_OK;
 }

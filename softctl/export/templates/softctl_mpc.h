@@ -7,7 +7,10 @@
  *
  *   1. offset-free correction: filter the difference between the measured tip (a tip
  *      tracker, or the tip of the measured pose: length, bending angle alpha,
- *      bending-plane angle beta) and the model tip;
+ *      bending-plane angle beta) and the model tip; a measured tip farther than
+ *      softctl_innovation_max (m, softctl_mpc_data.h: by default the arm's reach) from the
+ *      model tip is a glitch, not the arm: rejected for that step and counted
+ *      (info->disturbance_rejects), and the estimate stays within that norm;
  *   2. free response of the pressure lag over the horizon (exact zero-order hold);
  *   3. model tip, soft outputs (length, bend, ...) and their Jacobians at the shifted
  *      previous plan (CasADi-generated C of the model's one definition);
@@ -51,9 +54,21 @@
 extern "C" {
 #endif
 
+/* Symbols: libsoftctl.so and libsoftctl.a export the softctl_* names only (the functions
+   here and in softctl_ekf.h, the tables of softctl_mpc_data.h, the generated model
+   functions). DAQP's unprefixed functions (setup_daqp, daqp_solve, ...) are local to them,
+   so an application may link another DAQP beside them: the .so is linked with the version
+   script softctl.map, the .a is one object (cc -r) whose other globals objcopy made local.
+   Where the toolchain cannot do that (no version scripts, no objcopy) the Makefile says so
+   and that library is the plain one: link the other, or compile the tree's sources into
+   the application with the DAQP it uses otherwise left out. */
+
 /* return codes of softctl_mpc_init, softctl_mpc_step, softctl_mpc_pin, softctl_mpc_unpin */
 #define SOFTCTL_OK 0
-#define SOFTCTL_E_INPUT (-1)   /* a NULL argument, a NaN/inf pressure or reference value, a NaN/inf
+#define SOFTCTL_E_INPUT (-1)   /* a NULL argument, a NaN/inf pressure or reference value, an
+                                  estimated pressure outside its plausible range (the
+                                  channel's bounds widened by the widest channel's span:
+                                  softctl_x0_lo/softctl_x0_hi in softctl_mpc_data.h), a NaN/inf
                                   or negative payload: the controller state is unchanged */
 #define SOFTCTL_E_SETUP (-2)   /* init: DAQP could not be set up (nothing left allocated);
                                   step: the struct is not set up (init failed, or after free) */
@@ -82,6 +97,11 @@ typedef struct {
     int qp_iterations;  /* DAQP iterations (both QPs; bounded by max_iter each) */
     softctl_real disturbance[3]; /* m, output-disturbance estimate added to the model tip */
     softctl_real mu;    /* proximal weight used */
+    int disturbance_rejected;  /* 1: this step's measured tip was rejected: its innovation
+                                  exceeds softctl_innovation_max */
+    long disturbance_rejects;  /* measured tips rejected since init */
+    softctl_real innovation;   /* m, |measured tip - model tip| of this step's measurement
+                                  (inf when its square overflows); -1: no measurement */
 } softctl_mpc_info;
 
 typedef struct {
@@ -92,6 +112,7 @@ typedef struct {
     softctl_real plan[SOFTCTL_N * SOFTCTL_NX];   /* last good plan, Pa per step */
     int has_plan, plan_index;
     softctl_real d[3];                           /* output disturbance, m */
+    long disturbance_rejects;                    /* measured tips rejected */
     softctl_real mu;
     int pinned[SOFTCTL_NX];
     softctl_real pin_value[SOFTCTL_NX];
@@ -163,11 +184,15 @@ void softctl_mpc_free(softctl_mpc *m);
              from the last command
    info    : what the step did, or NULL
    Returns SOFTCTL_OK; SOFTCTL_E_INPUT (a NULL m, x0, ref or u_out, a NaN/inf in x0 or ref,
-   payload NaN/inf or < 0) or SOFTCTL_E_SETUP (not set up): then u_out (when not NULL) is
-   the last command sent, the controller state and info are unchanged, and the step does
-   not count. A reference out of reach is not an error: the step steers as close as the
-   bounds and soft limits let it (info->soft_qp). A NaN/inf sensor value is not used:
-   the correction from the tip tracker (or from the pose) skips this step. */
+   an x0[c] outside [softctl_x0_lo[c], softctl_x0_hi[c]] (a sensor fault or a unit error:
+   the bounds widened by the widest channel's span on either side), payload NaN/inf or < 0)
+   or SOFTCTL_E_SETUP (not set up): then u_out (when not NULL) is the last command sent, the
+   controller state and info are unchanged, and the step does not count. A reference out
+   of reach is not an error: the step steers as close as the bounds and soft limits let
+   it (info->soft_qp). A NaN/inf sensor value is not used: the correction from the tip
+   tracker (or from the pose) skips this step (not counted as a reject). A finite measured
+   tip farther than softctl_innovation_max from the model tip is not used either, and is
+   counted (info->disturbance_rejected, info->disturbance_rejects). */
 int softctl_mpc_step(softctl_mpc *m, const softctl_real *x0, softctl_real payload,
                      const softctl_real *ref, const softctl_sensors *sensors,
                      softctl_real *u_out, softctl_mpc_info *info);
