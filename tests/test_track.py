@@ -15,7 +15,8 @@ from softctl.models import get_model
 
 
 #: the keys of ``softctl track --json`` (README)
-SUMMARY_KEYS = {"rms_tip_error_m", "max_tip_error_m", "solve_ms", "constraint_violations", "fallbacks", "steps",
+SUMMARY_KEYS = {"rms_tip_error_m", "max_tip_error_m", "solve_ms", "constraint_violations", "fallbacks",
+                "disturbance_rejects", "steps",
                 "channel_map", "unused_measurements", "fault", "stop_signal", "vent_failure", "sensor_rejects",
                 "sensor_rejects_by_key", "log_rows", "fault_row_lost", "late_steps", "keeps_real_time"}
 

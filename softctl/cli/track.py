@@ -292,6 +292,9 @@ def _report(res, report, outputs, estimate_payload, json, model, trajectory, rat
     typer.echo(f"  solve time: median {sm['median']:.3f} ms, p95 {sm['p95']:.3f}, p99 {sm['p99']:.3f}, "
                f"max {sm['max']:.3f} ms")
     typer.echo(f"  fallbacks {s['fallbacks']}, constraint violations {s['constraint_violations']}")
+    if s["disturbance_rejects"]:
+        typer.echo(f"  measured tips rejected by the offset-free correction: {s['disturbance_rejects']} "
+                   "(innovation above innovation_max, by default the arm's reach: a glitching tip or pose sensor)")
     note = res.run.real_time_note() if res.run is not None else None
     if note and not realtime:
         typer.echo(f"  {note}")

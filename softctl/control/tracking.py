@@ -60,6 +60,8 @@ class TrackingResult:
     t : (T,) s; ref, tip : (T, 3) m (tip nan where unknown); commands : (T, n) Pa sent;
     solve_time : (T,) s per controller step; fallbacks : count; steps : count
     constraint_violations : count (module docstring)
+    disturbance_rejects : measured tips the controller's offset-free correction rejected as
+        implausible (``MPCSettings.innovation_max``: a glitching tip tracker or pose sensor)
     lo, hi : (n,) pressure bounds, Pa
     workspace : the pre-run :class:`~softctl.control.workspace_check.WorkspaceReport`
     run : the loop's :class:`~softctl.loop.RunResult`
@@ -86,6 +88,7 @@ class TrackingResult:
     notices: list = field(default_factory=list)
     wall: np.ndarray | None = None          #: (T,) s, wall-clock time at the start of each step
     fault: str | None = None
+    disturbance_rejects: int = 0
 
     #: fraction of the steps after the first second at which the estimate must be at its
     #: bound for :attr:`payload_at_bound`
@@ -132,6 +135,7 @@ class TrackingResult:
                          "max": float(np.max(st)) if st.size else math.nan},
             "constraint_violations": int(self.constraint_violations),
             "fallbacks": int(self.fallbacks),
+            "disturbance_rejects": int(self.disturbance_rejects),
             "steps": int(self.steps),
             "channel_map": self.channel_map.as_dict() if self.channel_map is not None else None,
             "unused_measurements": list(self.unused_measurements),
@@ -439,7 +443,8 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
             payload_est=np.asarray(r["est_payload"], float), payload_std=np.asarray(r["est_payload_std"], float),
             channel_map=None if plant.channel_map.is_identity else plant.channel_map,
             input_names=list(getattr(model, "input_names", [])), unused_measurements=sorted(named),
-            notices=notices, fault=fault, wall=np.asarray(r["wall"], float))
+            notices=notices, fault=fault, wall=np.asarray(r["wall"], float),
+            disturbance_rejects=int(getattr(mpc, "disturbance_rejects", 0)))
 
     reference = (lambda times: trajectory.at(times))
     try:
