@@ -54,8 +54,8 @@ import numpy as np
 from .. import kinematics as kin
 from ..backend import NUMPY
 from ..errors import GeometryError, ParameterError
-from .base import (ArmModel, Params, as_batch, check_payload, check_pressure_limits, param, require_order,
-                   require_positive)
+from .base import (ArmModel, Params, as_batch, check_payload, check_pressure_limits, param, require_finite,
+                   require_order, require_positive)
 
 GRAVITY = 9.81
 PAYLOAD_MODELS = ("exact", "approx", "none")
@@ -109,6 +109,9 @@ class BellowsArmParams(Params):
             require_positive(name, getattr(self, name), unit)
         require_order("p_min", self.p_min, "p_max", self.p_max)
         require_order("length_min", self.length_min, "length_max", self.length_max)
+        require_finite("arm_mass", self.arm_mass)
+        if self.arm_mass < 0:
+            raise GeometryError(f"arm_mass = {self.arm_mass!r} kg must be >= 0 (a chain carries it as weight)")
         if not (isinstance(self.angle_offset, (int, float)) and math.isfinite(self.angle_offset)):
             raise GeometryError(f"angle_offset = {self.angle_offset!r} rad must be a finite number")
         if self.angles:

@@ -79,6 +79,8 @@ def load_chain(path) -> ChainParams:
         where = f"segment {i + 1}"
         _unknown(path, f"{where}: ", t, _SEGMENT_KEYS)
         model = t.get("model")
+        if "model" not in t:
+            raise FileFormatError(f"{path}: {where}: model = None: the key is missing; allowed: {', '.join(KINDS)}")
         if model not in KINDS:
             raise FileFormatError(f"{path}: {where}: model = {model!r}; allowed: {', '.join(KINDS)}")
         kind = KINDS[model]

@@ -227,6 +227,12 @@ class Chain(ArmModel):
                 for b, v in enumerate(pose_violations(s.params, raw[f"s{i + 1}.alpha"],
                                                       raw[f"s{i + 1}.length"])):
                     viol[b] += [f"segment {i + 1}: {x}" for x in v]
+            elif s.model == "module":      # a channel the carried weight shortens to <= 0: no longer the model
+                lengths = np.asarray(raw[f"s{i + 1}.channel_lengths"], float).reshape(arr.shape[0], -1)
+                for b in np.flatnonzero(np.min(lengths, axis=1) <= 0):
+                    j = int(np.argmin(lengths[b]))
+                    viol[b].append(f"segment {i + 1}: channel ch{j + 1} length {lengths[b, j]:.4g} m <= 0 "
+                                   "(crushed by the weight it carries)")
         return ChainPose(raw=raw, models=tuple(s.model for s in self.params.segments),
                          payload=m if payload_model == "exact" else 0.0,
                          rotation_world=self.params.rotation, violations=viol, single=single)

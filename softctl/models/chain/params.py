@@ -103,8 +103,18 @@ class Segment:
         return KINDS[self.model]
 
 
+#: Largest ``|Q Q^T - I|`` of a base orientation given as a matrix: its entries written to three
+#: decimals (``0.707`` for cos 45 deg, off by 3e-4) are a rotation; the nearest rotation is used.
+ROTATION_TOLERANCE = 1e-3
+
+
 def _rotation(orientation) -> np.ndarray:
-    """The base rotation Q (3, 3) of a named orientation or an explicit matrix (validated)."""
+    """The base rotation Q (3, 3) of a named orientation or an explicit matrix (validated).
+
+    A matrix within :data:`ROTATION_TOLERANCE` of a rotation becomes the nearest rotation
+    (the orthogonal factor of its polar decomposition), so that every length is kept; one
+    orthonormal to rounding is kept as given.
+    """
     if isinstance(orientation, str):
         if orientation not in ORIENTATIONS:
             raise GeometryError(f"orientation = {orientation!r}; allowed: {', '.join(ORIENTATIONS)} "
@@ -121,10 +131,14 @@ def _rotation(orientation) -> np.ndarray:
         raise GeometryError(f"orientation must be a 3x3 matrix of finite numbers; row {r + 1}, column {c + 1} "
                             f"is {q[r, c]}")
     err = float(np.max(np.abs(q @ q.T - np.eye(3))))
-    if err > 1e-9 or np.linalg.det(q) < 0:
+    if not err <= ROTATION_TOLERANCE or np.linalg.det(q) < 0:
         raise GeometryError(f"orientation is not a rotation (|Q Q^T - I| = {err:.3g}, det = "
-                            f"{np.linalg.det(q):.6g}; need orthonormal columns and det = +1)")
-    return q
+                            f"{np.linalg.det(q):.6g}; need orthonormal columns to {ROTATION_TOLERANCE:g} "
+                            "and det = +1)")
+    if err <= 1e-12:         # a rotation to rounding: kept as given
+        return q
+    u, _, vt = np.linalg.svd(q)
+    return u @ vt
 
 
 @dataclass(frozen=True)
