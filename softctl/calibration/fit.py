@@ -460,9 +460,10 @@ class _ParamFit:
                              f"log{hint}")
 
     def covariance(self, theta):
-        """``(cov, condition)``: HAC covariance and the scaled Jacobian's condition number."""
+        """``(cov, condition)``: HAC covariance and the scaled Jacobian's condition number (the
+        bandwidth used is kept as :attr:`bandwidth`)."""
         e, J = self.evaluate(theta)
-        cov, _ = stats.hac_covariance(J, e, self.groups)
+        cov, self.bandwidth = stats.hac_covariance(J, e, self.groups)
         sv = np.linalg.svd(J.reshape(-1, len(theta)) * (np.abs(theta) + 1e-300), compute_uv=False)
         return cov, float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
 
@@ -559,6 +560,10 @@ def calibrate(model, log, fit=("area", "stiffness", "rest_length"),
             tval = np.where(se > 0, (x - theta0) / se, np.inf)
         corr_mat = stats.correlation(cov)
         wald = stats.wald(x - theta0, cov)
+        if pf.bandwidth > 0:
+            # a bandwidth above 0 leaves the covariance fewer equivalent degrees of freedom (stats)
+            wald_crit = stats.critical_chi2(len(names), n_tests,
+                                            resid_dof=max(int(stats.kernel_dof(resid_dof, pf.bandwidth)), 1))
         est = x
         fitted = dict(zip(names, x))
         if select and wald < wald_crit:

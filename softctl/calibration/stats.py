@@ -12,7 +12,7 @@ autocorrelation-consistent (Newey and West 1987): for a least-squares problem wi
 (weighted) Jacobian ``J`` (rows = samples x outputs) and residuals ``r``, the score of
 sample ``t`` is ``g_t = sum_outputs J_t^T r_t`` and
 
-    cov = H^-1 S H^-1,   H = J^T J,   S = n/(n-p) sum_{|l| <= L} (1 - |l|/(L+1)) sum_t g_t g_{t-l}^T
+    cov = H^-1 S H^-1,   H = J^T J,   S = sum_{|l| <= L} (1 - |l|/(L+1)) sum_t g_t g_{t-l}^T
 
 (Bartlett kernel; lags are taken only within runs of consecutive samples, so held-out
 time blocks never pair with each other). The bandwidth ``L`` is Andrews' (1991) AR(1)
@@ -21,6 +21,39 @@ plug-in for the Bartlett kernel, ``L = 1.1447 (a n)^(1/3)`` with
 components (``rho`` their lag-1 autocorrelation, ``s^2`` the AR(1) innovation
 variance), capped at the longest run. For independent residuals ``L`` is 0 and this is
 White's heteroscedasticity-robust covariance, close to the textbook one.
+
+Small samples (a log of 12 to 40 rows for 7 coefficients). The plain estimator is biased low
+there, for two reasons, and both are corrected:
+
+* leverage: least-squares residuals are smaller than the errors, most at the samples that pull
+  the fit (``E r_t^2 = (1 - h_t) sigma^2``, ``h_t`` the leverage, on average ``p/n``: 0.58 for 7
+  coefficients on 12 samples). The scores are formed from the HC3 residuals
+  ``(I - P_t)^-1 r_t`` (``P_t = J_t H^-1 J_t^T``, for one output ``r_t / (1 - h_t)``) instead of
+  scaling ``S`` by ``n/(n-p)`` (HC1), which corrects only the average: MacKinnon and White (1985),
+  Long and Ervin (2000, HC3 for samples below 250); the leverage-adjusted residuals go into
+  the kernel sum as they stand (for clusters the analogous adjustment is Bell and McCaffrey's 2002
+  CR2, recommended for small samples by Imbens and Kolesar 2016, "Robust standard errors in
+  small samples"). For a long log ``h_t`` is about ``p/n`` and this is the former ``n/(n-p)``
+  to first order;
+* the kernel's degrees of freedom: with ``L > 0`` the lag terms are estimated too, and the
+  covariance rests on fewer equivalent degrees of freedom than its residuals, ``nu = (n - p) /
+  sum_{|l| <= L} (1 - |l|/(L+1))^2`` (Bartlett kernel; the equivalent degrees of freedom of a
+  lag-window estimate at frequency zero, Priestley 1981, Spectral Analysis and Time Series; Student's t
+  on them as in Lazarus, Lewis, Stock and Watson 2018, "HAR inference: recommendations for
+  practice"). On a short log of independent samples Andrews' plug-in still picks ``L = 1`` or 2
+  from the noise of the estimated autocorrelation (``nu`` = 2/3 or 1/2 of ``n - p``), and the
+  tail quantiles of the Bonferroni test are far out in Student's t, where those degrees of
+  freedom matter. So :func:`linear_fit` scales each standard error such that ``b / se`` on
+  ``n - p`` degrees of freedom has the tail probability that ``b / se_HAC`` has on ``nu``
+  (the same decision at every level: the thresholds of :func:`critical_t` stay as they are), and
+  the parameters' joint test (``fit.calibrate``) takes ``p F(p, nu)``.
+
+Measured on logs of the nominal model itself (``tests/test_calib_review_short_log.py``'s logs,
+100 seeds x 12, 16, 24, 40 rows, with and without held-out blocks: 800 calibrations at the 1 %
+family-wise level), calibrations that kept a term: 35 (4.4 %) before, 8 (1.0 %) with both
+corrections (22 with HC3 alone); each coefficient's 1 % test on pure noise with 12 to 24 samples
+rejects 0.1-0.5 % (2.6-4.1 % before; HC3 is conservative at high leverage, which errs towards
+the nominal model).
 
 Significance, at a family-wise level of 1 % over all the tests of one calibration
 (Bonferroni: each of ``q`` tests at ``0.01 / q``):
@@ -139,7 +172,8 @@ def bandwidth(g: np.ndarray, groups: np.ndarray) -> int:
 
 
 def hac_covariance(J: np.ndarray, r: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, int]:
-    """Newey-West covariance of least-squares estimates (module docstring).
+    """Newey-West covariance of least-squares estimates from HC3 (leverage-adjusted) residuals
+    (module docstring: small samples).
 
     Parameters
     ----------
@@ -157,16 +191,27 @@ def hac_covariance(J: np.ndarray, r: np.ndarray, groups: np.ndarray) -> tuple[np
     col = np.linalg.norm(J.reshape(n * d, p), axis=0)
     col = np.where(col > 0, col, 1.0)
     J = J / col
-    g = np.einsum("tdp,td->tp", J, r)
     Jf = J.reshape(n * d, p)
     Hinv = np.linalg.pinv(Jf.T @ Jf)
+    r = leverage_adjusted(J, r, Hinv)
+    g = np.einsum("tdp,td->tp", J, r)
     L = bandwidth(g, groups)
     S = _lag_sum(g, groups, 0)
     for lag in range(1, L + 1):
         G = _lag_sum(g, groups, lag)
         S = S + (1.0 - lag / (L + 1.0)) * (G + G.T)
-    S *= n / max(n - p, 1)
     return (Hinv @ S @ Hinv) / np.outer(col, col), L
+
+
+def leverage_adjusted(J: np.ndarray, r: np.ndarray, Hinv: np.ndarray) -> np.ndarray:
+    """HC3 residuals ``(I - P_t)^-1 r_t`` with ``P_t = J_t H^-1 J_t^T`` the leverage block of
+    sample ``t`` (for one output ``r_t / (1 - h_t)``), (n, d); module docstring.
+
+    A sample that determines its own fit completely (``h_t = 1``: its residual is 0 whatever the
+    noise) contributes nothing, as its residual says nothing about the noise (pseudo-inverse)."""
+    P = np.einsum("tdp,pq,teq->tde", J, Hinv, J)
+    I = np.eye(J.shape[1])
+    return np.einsum("tde,te->td", np.linalg.pinv(I - P, rcond=1e-10, hermitian=True), r)
 
 
 def correlation(cov: np.ndarray) -> np.ndarray:
@@ -180,11 +225,40 @@ def correlation(cov: np.ndarray) -> np.ndarray:
 
 
 def linear_fit(X: np.ndarray, y: np.ndarray, groups: np.ndarray):
-    """Least squares ``y ~ X b`` with HAC standard errors: ``(b, se, residual, bandwidth)``."""
+    """Least squares ``y ~ X b`` with HAC standard errors: ``(b, se, residual, bandwidth)``; ``se``
+    referred to Student's t on ``n - p`` degrees of freedom (:func:`dof_scale`)."""
     b, *_ = np.linalg.lstsq(X, y, rcond=None)
     e = y - X @ b
     cov, L = hac_covariance(X[:, None, :], e[:, None], groups)
-    return b, np.sqrt(np.clip(np.diag(cov), 0, None)), e, L
+    se = np.sqrt(np.clip(np.diag(cov), 0, None))
+    return b, se * dof_scale(b, se, len(y) - X.shape[1], L), e, L
+
+
+def kernel_dof(resid_dof: int, L: int) -> float:
+    """Equivalent degrees of freedom of the Bartlett-weighted variance at bandwidth ``L``:
+    ``resid_dof / sum_{|l| <= L} (1 - |l|/(L+1))^2`` (module docstring)."""
+    w = 1.0 - np.arange(1, L + 1) / (L + 1.0)
+    return float(resid_dof) / (1.0 + 2.0 * float(np.sum(w ** 2)))
+
+
+def dof_scale(b: np.ndarray, se: np.ndarray, resid_dof: int, L: int) -> np.ndarray:
+    """Factor on each standard error so that ``b / se`` is referred to Student's t on
+    ``resid_dof`` as ``b / se_HAC`` is on :func:`kernel_dof` (same tail probability; 1 for
+    ``L = 0``; module docstring)."""
+    from scipy.stats import t as student
+
+    out = np.ones(len(b))
+    if L == 0 or resid_dof < 1:
+        return out
+    nu = kernel_dof(resid_dof, L)
+    for j, (bj, sj) in enumerate(zip(b, se)):
+        if not (sj > 0 and bj != 0):
+            continue
+        z = abs(bj) / sj
+        tail = float(student.sf(z, nu))
+        if tail > 1e-300:
+            out[j] = z / float(student.isf(tail, resid_dof))
+    return out
 
 
 def backward_eliminate(X: np.ndarray, y: np.ndarray, groups: np.ndarray, t_crit: float,

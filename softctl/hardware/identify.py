@@ -49,6 +49,21 @@ others count as 1 (the estimate is only as good as the model, about 10 % before 
 calibration). A channel without motion has no
 delivered pressure: its gain is not known.
 
+The gain is a ratio of two averages over the holds, so it carries their noise: its standard
+error ``gain_se`` (delta method, ``se(g)^2 = g^2 ((se_r / r)^2 + (se_d / d)^2)``) combines the
+standard error of the reading's rise ``r`` (the sample variances of the channel's reading over
+the second half of the baseline and of the hold, each over its sample count) and of the
+delivered share ``d`` (the same for the motion, projected on the predicted direction). A
+scale error is written into the map only when it is clear, ``| |gain| - 1 | - scale_tolerance
+> SCALE_SIGMAS x gain_se`` (3 standard errors: for Gaussian noise a 0.13 % one-sided chance
+per channel that noise alone puts a gain that far beyond the tolerance); a gain beyond the
+tolerance by less is ``inconclusive`` (reported in the channel's note and the problems, "hold
+longer": the standard error falls as one over the square root of the hold's samples) and
+counts as 1, so that noise near the tolerance does not write a wrong map. The sign of a
+negative gain is written (a sign flip is far outside any noise). The standard error treats
+the hold's samples as independent (white sensor noise, as the simulated rig's); the bellows'
+own differences (a) are not noise and are not in it.
+
 What the gain's spread is made of: offsets of the arm's pose (a rest-length difference
 that tilts the vented arm) cancel, because motion and reading are both differences from
 the vented baseline just before, and the unloaded force balance is affine in the pressures.
@@ -98,6 +113,10 @@ class ChannelFinding:
         model's for the assigned input; ``angle_error`` their wrapped difference
     delivered : share of the predicted motion, ~1 for a sound channel (None: no motion)
     gain : pressure-sensor gain, reading / delivered pressure (None: unknown)
+    gain_se : its standard error from the holds' samples (module docstring; None: unknown)
+    scale : ``"ok"`` (within ``scale_tolerance``), ``"error"`` (beyond it by more than
+        :data:`SCALE_SIGMAS` standard errors: written into the map), ``"inconclusive"`` (beyond
+        it by less: not written, hold longer) or None (no gain)
     """
 
     channel: int
@@ -113,6 +132,8 @@ class ChannelFinding:
     angle_error: float | None = None
     delivered: float | None = None
     gain: float | None = None
+    gain_se: float | None = None
+    scale: str | None = None
     note: str = ""
 
     def as_dict(self) -> dict:
@@ -124,7 +145,8 @@ class ChannelFinding:
                 "length_change_m": None if not math.isfinite(self.length_change) else self.length_change,
                 "direction_deg": deg(self.direction), "azimuth_deg": deg(self.azimuth),
                 "model_azimuth_deg": deg(self.model_azimuth), "angle_error_deg": deg(self.angle_error),
-                "delivered": self.delivered, "gain": self.gain, "note": self.note}
+                "delivered": self.delivered, "gain": self.gain, "gain_se": self.gain_se,
+                "scale": self.scale, "note": self.note}
 
 
 @dataclass
@@ -176,6 +198,8 @@ class IdentifyResult:
                 "unconnected": [c + 1 for c in self.channels_with("unconnected")],
                 "leaking": [c + 1 for c in self.channels_with("leaking")],
                 "sign_flipped": [f.channel + 1 for f in self.findings if f.gain is not None and f.gain < 0],
+                "scale_error": [f.channel + 1 for f in self.findings if f.scale == "error"],
+                "scale_inconclusive": [f.channel + 1 for f in self.findings if f.scale == "inconclusive"],
                 "swapped": [{"bellows": b + 1, "was": w + 1, "now": n + 1} for b, w, n in self.swapped],
                 "layout_rotation_deg": None if self.layout_rotation is None else math.degrees(self.layout_rotation),
                 "problems": list(self.problems)}
@@ -184,17 +208,17 @@ class IdentifyResult:
         """The report for people: one line per channel (readings in ``unit``, ``scale`` Pa per
         unit), then the map."""
         rows = [f"{'channel':>7}  {'status':<11}  {'bellows':>7}  {'azimuth':>8}  {'model':>6}  "
-                f"{'reading':>12}  {'delivered':>9}  {'gain':>6}"]
+                f"{'reading':>12}  {'delivered':>9}  {'gain':>13}"]
         for f in self.findings:
             b = "-" if f.bellows is None else self.input_names[f.bellows]
             az = "-" if f.azimuth is None else f"{math.degrees(f.azimuth):.1f}"
             maz = "-" if f.model_azimuth is None else f"{math.degrees(f.model_azimuth):.1f}"
             dl = "-" if f.delivered is None else f"{100 * f.delivered:.0f} %"
-            g = "-" if f.gain is None else f"{f.gain:+.2f}"
+            g = "-" if f.gain is None else (f"{f.gain:+.2f}" + ("" if f.gain_se is None else f" +- {f.gain_se:.2f}"))
             rows.append(f"{f.channel + 1:>7}  {f.status:<11}  {b:>7}  {az:>8}  {maz:>6}  "
-                        f"{f.reading / scale:>7.2f} {unit:<4}  {dl:>9}  {g:>6}" + (f"  {f.note}" if f.note else ""))
+                        f"{f.reading / scale:>7.2f} {unit:<4}  {dl:>9}  {g:>13}" + (f"  {f.note}" if f.note else ""))
         rows.append("(azimuth: of the bellows the channel drives, deg from +x, opposite its bend; model: the "
-                    "model's azimuth of that bellows)")
+                    "model's azimuth of that bellows; gain: +- its standard error over the holds)")
         if self.channel_map is not None:
             rows.append(f"channel map: {self.channel_map.describe()}")
             rows.append(f"  as an option: --opt channel_map={self.channel_map.text()}")
@@ -211,9 +235,9 @@ class IdentifyResult:
 
 # -- measurements ---------------------------------------------------------------------
 
-def _features(samples: list, bend_source: str | None) -> tuple[np.ndarray | None, float, float]:
-    """Mean direction feature (2,), mean length and the feature's standard error over ``samples``
-    (sensor dicts)."""
+def _features(samples: list, bend_source: str | None) -> tuple[np.ndarray | None, float, float, np.ndarray]:
+    """Mean direction feature (2,), mean length, the feature's standard error over ``samples``
+    (sensor dicts) and the covariance of the mean feature (2, 2) (zeros with fewer than 2 samples)."""
     vecs, lengths = [], []
     for s in samples:
         if bend_source == "imu" and "alpha" in s and "beta" in s:
@@ -225,7 +249,8 @@ def _features(samples: list, bend_source: str | None) -> tuple[np.ndarray | None
             lengths.append(float(s["length"]))
     feat = np.mean(vecs, axis=0) if vecs else None
     se = float(np.linalg.norm(np.std(vecs, axis=0)) / math.sqrt(len(vecs))) if len(vecs) > 1 else 0.0
-    return feat, (float(np.mean(lengths)) if lengths else math.nan), se
+    cov = np.cov(np.asarray(vecs, float).T) / len(vecs) if len(vecs) > 1 else np.zeros((2, 2))
+    return feat, (float(np.mean(lengths)) if lengths else math.nan), se, cov
 
 
 #: a hold has settled when the driven channel's mean reading moves between the third and the
@@ -235,8 +260,9 @@ SETTLED_SHARE = 0.02
 
 def _hold(plant, target: np.ndarray, steps: int):
     """Hold ``target`` for ``steps`` steps: the mean pressures and the sensor readings of the
-    second half, and the pressures' drift over it ``(mean of the last quarter - mean of the
-    third, its standard error)`` per channel (the settle check)."""
+    second half, the pressures' drift over it ``(mean of the last quarter - mean of the
+    third, its standard error)`` per channel (the settle check), and the variance of the mean
+    pressures per channel (sample variance over the sample count)."""
     pressures, sensors = [], []
     for k in range(steps):
         y = plant.make_step(target)
@@ -248,7 +274,8 @@ def _hold(plant, target: np.ndarray, steps: int):
     a, b = P[:h], P[h:] if P.shape[0] > h else P[:h]
     drift = b.mean(axis=0) - a.mean(axis=0)
     se = np.sqrt(a.var(axis=0) / a.shape[0] + b.var(axis=0) / b.shape[0])
-    return P.mean(axis=0), sensors, (drift, se)
+    var_mean = P.var(axis=0, ddof=1) / P.shape[0] if P.shape[0] > 1 else np.zeros(P.shape[1])
+    return P.mean(axis=0), sensors, (drift, se), var_mean
 
 
 def _check_settled(c: int, drift, p_test: float, settle: float) -> None:
@@ -369,18 +396,19 @@ def identify(plant, model, pressure: float | None = None, settle: float = 1.0,
         for c in range(n_drv):
             if progress is not None:
                 progress(c, n_drv)
-            p0, s0, _ = _hold(plant, zero, steps)
+            p0, s0, _, v0 = _hold(plant, zero, steps)
             if p_test[c] == 0:
                 measured.append(None)
                 continue
             target = zero.copy()
             target[c] = p_test[c]
-            p1, s1, drift = _hold(plant, target, steps)
+            p1, s1, drift, v1 = _hold(plant, target, steps)
             _check_settled(c, drift, float(p_test[c]), settle)
-            f0, l0, se0 = _features(s0, source)
-            f1, l1, se1 = _features(s1, source)
+            f0, l0, se0, c0 = _features(s0, source)
+            f1, l1, se1, c1 = _features(s1, source)
             motion = None if f0 is None or f1 is None else f1 - f0
-            measured.append((float(p1[c] - p0[c]), motion, l1 - l0, math.hypot(se0, se1)))
+            measured.append((float(p1[c] - p0[c]), motion, l1 - l0, math.hypot(se0, se1),
+                             float(math.sqrt(v0[c] + v1[c])), c0 + c1))
         _hold(plant, zero, steps)
     return _classify(model, measured, p_test, source, keys, current, settle, motion_threshold,
                      reading_threshold, leak_tolerance, scale_tolerance, linear_sum_assignment)
@@ -392,12 +420,14 @@ def _classify(model, measured, p_test, source, keys, current, settle, motion_thr
     names = input_labels(model)
     preds = {}
     findings: list[ChannelFinding] = []
+    noise: dict[int, tuple] = {}     # channel -> (se of the reading's rise, covariance of the motion)
     moving, cost_rows = [], []
+    problems_later: list[str] = []
     for c, m in enumerate(measured):
         if m is None:
             findings.append(ChannelFinding(c, "skipped", None, 0.0, 0.0, note="limits hold it at 0 Pa"))
             continue
-        reading, motion, dl, se = m
+        reading, motion, dl, se = m[:4]
         pt = float(p_test[c])
         if pt not in preds:
             preds[pt] = _predictions(model, pt, source)
@@ -413,6 +443,7 @@ def _classify(model, measured, p_test, source, keys, current, settle, motion_thr
             moves = math.isfinite(dl) and ref > 0 and abs(dl) > motion_threshold * ref
         reads = abs(reading) > reading_threshold * abs(pt)
         f = ChannelFinding(c, "", None, pt, reading, motion=motion, length_change=dl)
+        noise[c] = m[4:]
         if moves and motion is not None:
             f.direction = float(np.mod(math.atan2(motion[1], motion[0]), 2 * math.pi))
             f.azimuth = float(np.mod(f.direction + math.pi, 2 * math.pi))
@@ -467,16 +498,29 @@ def _classify(model, measured, p_test, source, keys, current, settle, motion_thr
         f.delivered = float(np.dot(f.motion, pred) / np.dot(pred, pred))
         if f.delivered > 0:
             f.gain = f.reading / (f.delivered * f.test_pressure)
+            se_r, cov_m = noise.get(f.channel, (0.0, np.zeros((2, 2))))
+            se_d = math.sqrt(max(float(pred @ cov_m @ pred), 0.0)) / float(np.dot(pred, pred))
+            rel = math.hypot(se_r / abs(f.reading) if f.reading else math.inf, se_d / f.delivered)
+            f.gain_se = abs(f.gain) * rel if math.isfinite(rel) else None
         leaking = f.delivered < 1.0 - leak_tolerance
         reads = abs(f.reading) > reading_threshold * abs(f.test_pressure) * max(f.delivered, 0.0)
         f.status = "leaking" if leaking else ("ok" if reads else "no reading")
         if f.status == "no reading":
-            f.gain = None
+            f.gain = f.gain_se = None
             f.note = "its pressure reading does not respond"
-        elif f.gain is not None and f.gain < 0:
-            f.note = "pressure sensor reads with the wrong sign"
-        elif f.gain is not None and abs(abs(f.gain) - 1.0) > scale_tolerance:
-            f.note = f"pressure sensor reads {f.gain:.2f} x the pressure"
+        elif f.gain is not None:
+            f.scale = scale_decision(f.gain, f.gain_se, scale_tolerance)
+            pm = "" if f.gain_se is None else f" +- {f.gain_se:.2f}"
+            if f.gain < 0:
+                f.note = "pressure sensor reads with the wrong sign"
+            elif f.scale == "error":
+                f.note = f"pressure sensor reads {f.gain:.2f}{pm} x the pressure"
+            if f.scale == "inconclusive":
+                why = (f"gain {abs(f.gain):.2f}{pm} is beyond the {scale_tolerance:.0%} tolerance by less than "
+                       f"{SCALE_SIGMAS:g} standard errors")
+                f.note = (f"{f.note}; " if f.note else "") + f"scale inconclusive: hold longer ({why})"
+                problems_later.append(f"channel {f.channel + 1}: sensor scale inconclusive ({why}): not written "
+                                      "(counted as 1); hold longer (--settle) to decide")
         if leaking:
             f.note = (f"delivers {100 * f.delivered:.0f} % of the test pressure: the pressure does not hold"
                       + (f"; {f.note}" if f.note else ""))
@@ -486,6 +530,7 @@ def _classify(model, measured, p_test, source, keys, current, settle, motion_thr
             problems.append(f"channel {f.channel + 1} bends {math.degrees(f.angle_error):+.0f} deg off the model's "
                             f"direction for {_who(names[i])} (neighbours are {math.degrees(sep):.0f} deg apart): the "
                             "assignment is ambiguous")
+    problems += problems_later
     by_input: dict[int, int] = {findings[k].bellows: findings[k].channel for k in assigned}
     missing = [i for i in range(n_in) if i not in by_input]
     cmap = None
@@ -494,12 +539,13 @@ def _classify(model, measured, p_test, source, keys, current, settle, motion_thr
         chans = tuple(by_input[i] for i in range(n_in))
         gains = []
         for i in range(n_in):
-            g = findings[by_input[i]].gain
+            fi = findings[by_input[i]]
+            g = fi.gain
             if g is None:
                 gains.append(1.0)
                 continue
-            # the sign is certain; the scale only beyond what model error explains
-            scale = 1.0 if abs(abs(g) - 1.0) <= scale_tolerance else round(abs(g), 2)
+            # the sign is certain; the scale only beyond what model error and noise explain
+            scale = round(abs(g), 2) if fi.scale == "error" else 1.0
             gains.append(math.copysign(scale, g))
         cmap = ChannelMap(chans, n_drv, tuple(gains) if any(g != 1.0 for g in gains) else (),
                           source="softctl hw identify")
@@ -514,6 +560,22 @@ def _classify(model, measured, p_test, source, keys, current, settle, motion_thr
     return IdentifyResult(model=model.name, input_names=names, n_driver=n_drv, findings=findings,
                           channel_map=cmap, missing=missing, swapped=swapped, layout_rotation=rot,
                           sensors=list(keys), settle=settle, problems=problems, current=current)
+
+
+#: standard errors by which a gain must lie beyond ``scale_tolerance`` to be a scale error
+SCALE_SIGMAS = 3.0
+
+
+def scale_decision(gain: float, se: float | None, tolerance: float, sigmas: float = SCALE_SIGMAS) -> str:
+    """``"ok"``, ``"error"`` or ``"inconclusive"`` for a measured sensor gain with standard
+    error ``se`` (module docstring): beyond ``tolerance`` by more than ``sigmas`` standard
+    errors is an error, beyond it by less inconclusive (no ``se``: beyond is an error)."""
+    excess = abs(abs(gain) - 1.0) - tolerance
+    if excess <= 0:
+        return "ok"
+    if se is None or excess > sigmas * se:
+        return "error"
+    return "inconclusive"
 
 
 def input_labels(model) -> list[str]:
