@@ -674,18 +674,22 @@ def _validate_design_space(study: Study, problem, given=()) -> None:
         for name, need, why in limits:
             if upper[name] >= need * (1 - 1e-12):
                 continue
-            var = study.variables[name]
-            unit = problem.variables[name].unit
-            if var.free:
-                key = f"[variables].{name}.max = {upper[name]:.6g} {unit}"
-            elif name in given:
-                key = f"[variables].{name} = {upper[name]:.6g} {unit}"
-            else:
-                key = f"[variables].{name} = {upper[name]:.6g} {unit} (not set: the model's default)"
+            key, unit = _upper_key(study, problem, name, upper[name], given)
             combo_text = ", ".join(f"{k} = {v}" for k, v in combo.items())
             raise _err(study.source, f"{key} is below the limit {need:.6g} {unit} of a valid design"
                                      f"{' with ' + combo_text if combo_text else ''}: {why}")
     _check_upper_limits(study, problem, lower, upper, given)
+
+
+def _upper_key(study: Study, problem, name: str, value: float, given) -> tuple[str, str]:
+    """How a refusal names the largest value ``value`` of variable ``name`` in the study (its
+    range's ``max``, its fixed value, or the model's default it was left at), and its unit."""
+    unit = problem.variables[name].unit
+    if study.variables[name].free:
+        return f"[variables].{name}.max = {value:.6g} {unit}", unit
+    if name in given:
+        return f"[variables].{name} = {value:.6g} {unit}", unit
+    return f"[variables].{name} = {value:.6g} {unit} (not set: the model's default)", unit
 
 
 def _check_upper_limits(study: Study, problem, lower, upper, given=()) -> None:
@@ -706,14 +710,7 @@ def _check_upper_limits(study: Study, problem, lower, upper, given=()) -> None:
     for name, (most, why, combo) in best.items():
         if upper[name] <= most * (1 + 1e-12):
             continue
-        var = study.variables[name]
-        unit = problem.variables[name].unit
-        if var.free:
-            key = f"[variables].{name}.max = {upper[name]:.6g} {unit}"
-        elif name in given:
-            key = f"[variables].{name} = {upper[name]:.6g} {unit}"
-        else:
-            key = f"[variables].{name} = {upper[name]:.6g} {unit} (not set: the model's default)"
+        key, unit = _upper_key(study, problem, name, upper[name], given)
         # the combination is named only where the limit depends on it
         free_ints = [n for n in study.integer_names if study.variables[n].free] if len(seen[name]) > 1 else []
         combo_text = ", ".join(f"{k} = {combo[k]}" for k in free_ints)

@@ -117,14 +117,19 @@ def test_c_step_matches_python_with_payload_sensors_and_soft_limits(arm):
     assert routes["soft_least_distance"] == sum(i[3] for i in info) and routes["soft_daqp"] == 0, routes
 
 
+def _target_pair(arm):
+    """The settings and a Python and a C controller (horizon 12) with the same fixed target."""
+    s = MPCSettings(**dict(REF, horizon=12))
+    py, cc = RTIController(arm, s), RTIController(arm, s, backend="c")
+    for c in (py, cc):
+        c.set_target(np.array([0.05, 0.02, 0.40]))
+    return s, py, cc
+
+
 def test_c_step_matches_python_with_a_tip_tracker(arm):
     # a tip tracker on a plant heavier than the model (0.9 kg, the controller assumes 0.3):
     # the C step's tip-tracker correction is the Python one; the tracker wins over the pose
-    s = MPCSettings(**dict(REF, horizon=12))
-    py = RTIController(arm, s)
-    cc = RTIController(arm, s, backend="c")
-    for c in (py, cc):
-        c.set_target(np.array([0.05, 0.02, 0.40]))
+    s, py, cc = _target_pair(arm)
 
     def sensors(x):
         tip = arm.raw(x, payload=0.9)["tip"][0]
@@ -147,11 +152,7 @@ def test_c_step_matches_python_through_glitching_and_missing_sensor_values(arm):
     # the offset-free correction's plausibility rule in both backends: a tracker on a plant
     # heavier than the model that jumps to 1e30 m, reads NaN and inf, a length encoder that
     # jumps to 1e30 m; every step the same command, disturbance, verdict and count
-    s = MPCSettings(**dict(REF, horizon=12))
-    py = RTIController(arm, s)
-    cc = RTIController(arm, s, backend="c")
-    for c in (py, cc):
-        c.set_target(np.array([0.05, 0.02, 0.40]))
+    s, py, cc = _target_pair(arm)
     bad = {30: {"x": 1e30, "y": 0.0, "z": 0.0}, 31: {"x": math.nan, "y": 0.0, "z": 0.4},
            32: {"x": 0.0, "y": math.inf, "z": 0.4}, 33: {"length": 1e30}, 34: {"x": 0.0, "y": 0.0, "z": -1e30},
            35: {"length": math.nan}}

@@ -48,6 +48,15 @@ def draw(fig):
     return drawn
 
 
+def _drawn_fixture(res):
+    """A fixture's body: ``res``, the figure its ``plot`` writes and what was drawn on it; the
+    figure is closed once the tests that use it are done."""
+    fig = saved_figure(res.plot)
+    drawn = draw(fig)
+    yield res, fig, drawn
+    plt.close(fig)
+
+
 def saved_figure(plot):
     """The figure ``plot(path)`` would write, captured instead of written."""
     figures = []
@@ -138,10 +147,7 @@ def planar_run(n=12):
 @pytest.fixture(scope="module")
 def track():
     res = planar_run()
-    fig = saved_figure(res.plot)
-    drawn = draw(fig)
-    yield res, fig, drawn
-    plt.close(fig)
+    yield from _drawn_fixture(res)
 
 
 def test_track_plot_title_wraps_inside_the_figure(track):
@@ -307,10 +313,7 @@ def run_plot(tmp_path_factory):
 
     plant = build_plant("sim", {"seed": 1}, ["sim-length", "sim-imu"], rate=100)
     res = run_loop(plant, PairStep(), PassThrough(), steps=90, log=tmp_path_factory.mktemp("run") / "run.csv")
-    fig = saved_figure(res.plot)
-    drawn = draw(fig)
-    yield res, fig, drawn
-    plt.close(fig)
+    yield from _drawn_fixture(res)
 
 
 def test_run_plot_one_unit_per_sensor_axis_and_beta_unwrapped(run_plot):
