@@ -51,7 +51,7 @@ SEED_HELP = "random seed, a whole number >= 0"
 UNIT_HELP = "pressure unit of"
 MODEL_HELP = "the arm's model (softctl models lists them)"
 #: what a command's non-option arguments are shown as in --help (default: the name in capitals)
-ARGUMENT_PLACEHOLDERS = {"logs": "LOG", "study": "STUDY.toml"}
+ARGUMENT_METAVARS = {"logs": "LOG", "study": "STUDY.toml"}
 
 
 def examples(*commands: str) -> str:
@@ -78,10 +78,10 @@ def examples(*commands: str) -> str:
     return f"{title}\n\n\b\n" + "\n".join(f"  {line}" for line in lines)
 
 
-def argument_placeholder(param) -> str:
+def argument_metavar(param) -> str:
     """What to type for the argument ``param`` in --help: ``MODEL``, ``LOG...`` (never the
     Python type typer would show)."""
-    name = ARGUMENT_PLACEHOLDERS.get(param.name, str(param.name).upper())
+    name = ARGUMENT_METAVARS.get(param.name, str(param.name).upper())
     return name + ("..." if param.nargs != 1 else "")
 
 
@@ -96,7 +96,7 @@ class HelpCommand(_TyperCommand):
         pieces = [self.options_metavar] if self.options_metavar else []
         for p in self.get_params(ctx):
             if p.param_type_name == "argument":
-                shown = argument_placeholder(p)
+                shown = argument_metavar(p)
                 pieces.append(shown if p.required else f"[{shown}]")
             else:
                 pieces.extend(p.get_usage_pieces(ctx))
@@ -109,7 +109,7 @@ class HelpCommand(_TyperCommand):
             if record is None:
                 continue
             if p.param_type_name == "argument":
-                shown = argument_placeholder(p)
+                shown = argument_metavar(p)
                 desc = getattr(p, "type_descriptor", None)
                 if desc is not None and desc.is_choice:
                     shown += f" {p.display_type(ctx)}"
