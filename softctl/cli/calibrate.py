@@ -26,10 +26,10 @@ from typer.core import TyperGroup
 from ..errors import InputError
 from ..models import model_names
 from ..units import PRESSURE_UNITS
-from .common import (CHAIN_HELP, FILE_TOML, FORCE_HELP, JSON_HELP, KEY_VALUE, MODEL_HELP, NAME_VALUE, PARAM_HELP,
-                     PARAMS_HELP, SEED_HELP, UNIT_HELP, check_outputs, choice, emit_json, examples, load_arm,
-                     load_model, no_duplicates, no_effect, parse_kv, warn)
-from .hw import CONTROLLER_HELP, OPT_HELP, SAFETY_HELP, SENSOR_HELP, SENSOR_OPT_HELP, SENSOR_OPT_METAVAR
+from .common import (CHAIN_HELP, FILE_TOML, FORCE_HELP, JSON_HELP, KEY_VALUE, MODEL_HELP, NAME_VALUE, PARAMS_HELP,
+                     PARAM_HELP, SEED_HELP, UNIT_HELP, chain_option, check_outputs, choice, emit_json, examples,
+                     load_arm, load_model, no_duplicates, no_effect, param_option, parse_kv, warn)
+from .hw import OPT_HELP, controller_option, safety_option, sensor_opt_option, sensor_option
 
 #: models ``calibrate`` takes (a chain with --chain)
 CALIBRATE_MODELS = tuple(model_names())
@@ -229,9 +229,9 @@ def plan_cmd(
                                                     "p_min, p_max (Pa, may only narrow the model's limits): the "
                                                     "plan stays inside them (default: the safety layer's "
                                                     "defaults and the model's limits)"),
-    param: Optional[List[str]] = typer.Option(None, "--param", metavar=NAME_VALUE, help=PARAM_HELP),
+    param: Optional[List[str]] = param_option(),
     params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML, help=PARAMS_HELP),
-    chain: Optional[str] = typer.Option(None, "--chain", metavar=FILE_TOML, help=CHAIN_HELP),
+    chain: Optional[str] = chain_option(),
     force: bool = typer.Option(False, "--force", help=f"{FORCE_HELP} (--out); without it an existing file is an "
                                "error"),
     json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: the plan's summary as one object"),
@@ -293,13 +293,12 @@ def _echo_plan(s: dict) -> None:
     "softctl calibrate run extensa --controller sim --sensor sim-length --plan plan.csv --log cal.csv --json"))
 def run_cmd(
     model: choice(CALIBRATE_MODELS) = _MODEL,
-    controller: str = typer.Option(..., "--controller", metavar="NAME", help=CONTROLLER_HELP),
+    controller: str = controller_option(...),
     opt: Optional[List[str]] = typer.Option(None, "--opt", metavar=KEY_VALUE,
                                             help=f"{OPT_HELP}; a chain's simulated rig: params=TRUTH.toml"),
-    sensor: Optional[List[str]] = typer.Option(None, "--sensor", metavar="NAME", help=SENSOR_HELP),
-    sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt", metavar=SENSOR_OPT_METAVAR,
-                                                   help=SENSOR_OPT_HELP),
-    safety: Optional[List[str]] = typer.Option(None, "--safety", metavar=KEY_VALUE, help=SAFETY_HELP),
+    sensor: Optional[List[str]] = sensor_option(),
+    sensor_opt: Optional[List[str]] = sensor_opt_option(),
+    safety: Optional[List[str]] = safety_option(),
     rate: float = typer.Option(50.0, "--rate", metavar="HZ", help="loop rate, Hz (50-1000)"),
     plan: Optional[str] = typer.Option(None, "--plan", metavar="FILE.csv",
                                        help="plan file (softctl calibrate plan; default: a plan made for this "

@@ -50,6 +50,22 @@ CHAIN_HELP = "chain file (TOML) of the model 'chain' (softctl models shows its f
 SEED_HELP = "random seed, a whole number >= 0"
 UNIT_HELP = "pressure unit of"
 MODEL_HELP = "the arm's model (softctl models lists them)"
+
+
+def param_option():
+    """``--param NAME=VALUE``, repeatable, as every command that builds a model has it."""
+    import typer
+
+    return typer.Option(None, "--param", metavar=NAME_VALUE, help=PARAM_HELP)
+
+
+def chain_option():
+    """``--chain FILE.toml``: the chain file of the model ``chain``."""
+    import typer
+
+    return typer.Option(None, "--chain", metavar=FILE_TOML, help=CHAIN_HELP)
+
+
 #: what a command's non-option arguments are shown as in --help (default: the name in capitals)
 ARGUMENT_METAVARS = {"logs": "LOG", "study": "STUDY.toml"}
 

@@ -5,8 +5,8 @@ from typing import List, Optional
 
 import typer
 
-from .common import (CHAIN_HELP, FILE_TOML, FORCE_HELP, JSON_HELP, MODEL_HELP, NAME_VALUE, PARAM_HELP, PARAMS_HELP,
-                     choice, emit_json, examples, load_arm, no_effect, number)
+from .common import (FILE_TOML, FORCE_HELP, JSON_HELP, MODEL_HELP, PARAMS_HELP, chain_option, choice, emit_json,
+                     examples, load_arm, no_effect, number, param_option)
 
 export_app = typer.Typer(help="Export the controller as code for an embedded target.",
                          epilog=examples("softctl export c extensa --out c_extensa"),
@@ -87,10 +87,10 @@ def export_c_cmd(
     ekf: Optional[bool] = typer.Option(None, "--ekf/--no-ekf", help="include the payload EKF step (default: "
                                        "yes for extensa, for a chain only with --ekf: every segment's length "
                                        "encoder; the other models have no payload)"),
-    param: Optional[List[str]] = typer.Option(None, "--param", metavar=NAME_VALUE, help=PARAM_HELP),
+    param: Optional[List[str]] = param_option(),
     params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
                                          help=f"{PARAMS_HELP}, e.g. a calibrated one"),
-    chain: Optional[str] = typer.Option(None, "--chain", metavar=FILE_TOML, help=CHAIN_HELP),
+    chain: Optional[str] = chain_option(),
     json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: what was written, as one object"),
 ):
     """Write the MPC step as a C library with a Makefile.

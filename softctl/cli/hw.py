@@ -9,9 +9,9 @@ import typer
 
 from ..models import MODELS
 from ..units import PRESSURE_UNITS
-from .common import (FILE_TOML, FORCE_HELP, JSON_HELP, KEY_VALUE, MODEL_HELP, NAME_VALUE, PARAM_HELP, PARAMS_HELP,
-                     UNIT_HELP, check_outputs, choice, emit_json, examples, no_duplicates, no_effect, number,
-                     option_files, parse_kv)
+from .common import (FILE_TOML, FORCE_HELP, JSON_HELP, KEY_VALUE, MODEL_HELP, PARAMS_HELP, UNIT_HELP,
+                     check_outputs, choice, emit_json, examples, no_duplicates, no_effect, number, option_files,
+                     param_option, parse_kv)
 
 hw_app = typer.Typer(name="hw", no_args_is_help=True, rich_markup_mode=None,
                      help="Pressure controllers and sensors: list, check, identify wiring.",
@@ -138,6 +138,26 @@ SENSOR_HEALTH_HELP = ("sensor fault detection KEY=VALUE, repeatable: silent_time
                       "(Pa, default 20e3)")
 
 
+def controller_option(default="sim"):
+    """``--controller NAME`` (``...``: required), as every command that drives hardware has it."""
+    return typer.Option(default, "--controller", metavar="NAME", help=CONTROLLER_HELP)
+
+
+def sensor_option(help_text: str = SENSOR_HELP):
+    """``--sensor NAME``, repeatable."""
+    return typer.Option(None, "--sensor", metavar="NAME", help=help_text)
+
+
+def sensor_opt_option():
+    """``--sensor-opt [NAME.]KEY=VALUE``, repeatable."""
+    return typer.Option(None, "--sensor-opt", metavar=SENSOR_OPT_METAVAR, help=SENSOR_OPT_HELP)
+
+
+def safety_option():
+    """``--safety KEY=VALUE``, repeatable: the safety layer's limits."""
+    return typer.Option(None, "--safety", metavar=KEY_VALUE, help=SAFETY_HELP)
+
+
 def stopped_report(report: dict, e: BaseException) -> dict:
     """``report`` of a hardware command that ended early: ``ok`` false, ``stopped`` the reason,
     ``vent_failure`` when venting failed (the CLI's one stderr line says the same)."""
@@ -198,14 +218,13 @@ def _default_target(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 @hw_app.command("check", epilog=examples(
     "softctl hw check", "softctl hw check --controller sim --pressure 20 --unit kPa --settle 1 --json"))
 def check_cmd(
-    controller: str = typer.Option("sim", "--controller", metavar="NAME", help=CONTROLLER_HELP),
+    controller: str = controller_option(),
     opt: Optional[List[str]] = typer.Option(None, "--opt", metavar=KEY_VALUE,
                                             help=f"{OPT_HELP}; channel_map=3,4,1,2,6,5 maps the bellows to "
                                                  "driver channels"),
-    sensor: Optional[List[str]] = typer.Option(None, "--sensor", metavar="NAME", help=SENSOR_HELP),
-    sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt", metavar=SENSOR_OPT_METAVAR,
-                                                   help=SENSOR_OPT_HELP),
-    safety: Optional[List[str]] = typer.Option(None, "--safety", metavar=KEY_VALUE, help=SAFETY_HELP),
+    sensor: Optional[List[str]] = sensor_option(),
+    sensor_opt: Optional[List[str]] = sensor_opt_option(),
+    safety: Optional[List[str]] = safety_option(),
     pressure: Optional[float] = typer.Option(None, "--pressure", metavar="P",
                                              help="test pressure on every channel, in --unit, within the "
                                                   "channels' limits (default: 10 % of the upper limit, at most "
@@ -343,16 +362,14 @@ def _check_run(plant, target, steps: int, report: dict, progress=None):
     "softctl hw identify extensa --opt channels=8 --sensor sim-imu --out bench.toml"))
 def identify_cmd(
     model: choice(m for m in MODELS if m != "chain") = typer.Argument("extensa", help=MODEL_HELP),
-    controller: str = typer.Option("sim", "--controller", metavar="NAME", help=CONTROLLER_HELP),
+    controller: str = controller_option(),
     opt: Optional[List[str]] = typer.Option(None, "--opt", metavar=KEY_VALUE,
                                             help=f"{OPT_HELP}; channel_map=... is the map believed so far (not "
                                                  "applied)"),
-    sensor: Optional[List[str]] = typer.Option(None, "--sensor", metavar="NAME",
-                                               help=f"{SENSOR_HELP}: an IMU or tip tracker tells the bellows apart"),
-    sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt", metavar=SENSOR_OPT_METAVAR,
-                                                   help=SENSOR_OPT_HELP),
-    safety: Optional[List[str]] = typer.Option(None, "--safety", metavar=KEY_VALUE, help=SAFETY_HELP),
-    param: Optional[List[str]] = typer.Option(None, "--param", metavar=NAME_VALUE, help=PARAM_HELP),
+    sensor: Optional[List[str]] = sensor_option(f"{SENSOR_HELP}: an IMU or tip tracker tells the bellows apart"),
+    sensor_opt: Optional[List[str]] = sensor_opt_option(),
+    safety: Optional[List[str]] = safety_option(),
+    param: Optional[List[str]] = param_option(),
     params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
                                          help=f"{PARAMS_HELP}; its [wiring] table is the map believed so far"),
     pressure: Optional[float] = typer.Option(None, "--pressure", metavar="P",

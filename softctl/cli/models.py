@@ -9,9 +9,9 @@ import typer
 from ..io import PLOT_SUFFIXES
 from ..models import MODELS
 from ..units import PRESSURE_UNITS
-from .common import (CHAIN_HELP, FILE_TOML, FORCE_HELP, JSON_HELP, MODEL_HELP, NAME_VALUE, PARAM_HELP, PARAMS_HELP,
-                     PLOT_HELP, SEED_HELP, UNIT_HELP, check_outputs, choice, emit_json, examples, load_arm, no_effect,
-                     number, parse_floats)
+from .common import (FILE_TOML, FORCE_HELP, JSON_HELP, MODEL_HELP, PARAMS_HELP, PLOT_HELP, SEED_HELP, UNIT_HELP,
+                     chain_option, check_outputs, choice, emit_json, examples, load_arm, no_effect, number,
+                     param_option, parse_floats)
 
 #: model names of the commands that take any model
 ModelName = choice(MODELS)
@@ -98,9 +98,9 @@ def pose_cmd(
     payload_model: Optional[PayloadModel] = typer.Option(
         None, "--payload-model", help="payload equations: exact (eq. 19, the default) or approx (eqs. 20-21); "
                                       "extensa with --payload"),
-    param: Optional[List[str]] = typer.Option(None, "--param", metavar=NAME_VALUE, help=PARAM_HELP),
+    param: Optional[List[str]] = param_option(),
     params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML, help=PARAMS_HELP),
-    chain: Optional[str] = typer.Option(None, "--chain", metavar=FILE_TOML, help=CHAIN_HELP),
+    chain: Optional[str] = chain_option(),
     json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: one object per pressure row, one a line"),
 ):
     """Print the pose and tip for given channel pressures.
@@ -275,9 +275,9 @@ def workspace_cmd(
                                        "projection (default: none)"),
     force: bool = typer.Option(False, "--force", help=f"{FORCE_HELP} (--plot); without it an existing file is "
                                "an error"),
-    param: Optional[List[str]] = typer.Option(None, "--param", metavar=NAME_VALUE, help=PARAM_HELP),
+    param: Optional[List[str]] = param_option(),
     params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML, help=PARAMS_HELP),
-    chain: Optional[str] = typer.Option(None, "--chain", metavar=FILE_TOML, help=CHAIN_HELP),
+    chain: Optional[str] = chain_option(),
     json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: the summary as one object"),
 ):
     """Sample the tip workspace: bounding box, reach, and a plot.

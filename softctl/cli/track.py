@@ -11,11 +11,10 @@ from ..io import PLOT_SUFFIXES
 
 #: valve dead time of the tracking controller's prediction, s
 DEAD_TIME = 0.01
-from .common import (CHAIN_HELP, FILE_TOML, FORCE_HELP, JSON_HELP, KEY_VALUE, NAME_VALUE, PARAM_HELP, PARAMS_HELP,
-                     MODEL_HELP, PLOT_HELP, check_outputs, choice, emit_json, examples, load_arm, no_duplicates,
-                     no_effect, number, option_files, parse_kv, warn)
-from .hw import (CONTROLLER_HELP, OPT_HELP, SAFETY_HELP, SENSOR_HEALTH_HELP, SENSOR_HELP, SENSOR_OPT_HELP,
-                 SENSOR_OPT_METAVAR)
+from .common import (FILE_TOML, FORCE_HELP, JSON_HELP, KEY_VALUE, MODEL_HELP, PARAMS_HELP, PLOT_HELP,
+                     chain_option, check_outputs, choice, emit_json, examples, load_arm, no_duplicates, no_effect,
+                     number, option_files, param_option, parse_kv, warn)
+from .hw import OPT_HELP, SENSOR_HEALTH_HELP, controller_option, safety_option, sensor_opt_option, sensor_option
 
 #: models ``track`` drives (every model with a tip; a chain with --chain)
 TRACK_MODELS = ("extensa", "foldable", "manipulator", "module", "chain")
@@ -49,12 +48,11 @@ def track_cmd(
                                 "10 ms valve dead time in steps)"),
     solver: choice(SOLVERS) = typer.Option("rti", "--solver",
                                            help="rti (one QP per step: DAQP or OSQP) or ipopt (full NMPC)"),
-    controller: str = typer.Option("sim", "--controller", metavar="NAME", help=CONTROLLER_HELP),
+    controller: str = controller_option(),
     opt: Optional[List[str]] = typer.Option(None, "--opt", metavar=KEY_VALUE, help=OPT_HELP),
-    sensor: Optional[List[str]] = typer.Option(None, "--sensor", metavar="NAME", help=SENSOR_HELP),
-    sensor_opt: Optional[List[str]] = typer.Option(None, "--sensor-opt", metavar=SENSOR_OPT_METAVAR,
-                                                   help=SENSOR_OPT_HELP),
-    safety: Optional[List[str]] = typer.Option(None, "--safety", metavar=KEY_VALUE, help=SAFETY_HELP),
+    sensor: Optional[List[str]] = sensor_option(),
+    sensor_opt: Optional[List[str]] = sensor_opt_option(),
+    safety: Optional[List[str]] = safety_option(),
     payload: Optional[float] = typer.Option(None, "--payload", metavar="KG",
                                             help="payload the controller assumes, kg, >= 0 (extensa, chain; "
                                                  "default: 0, a chain's the file's payload)"),
@@ -75,10 +73,10 @@ def track_cmd(
     wait: Optional[choice(WAITS)] = typer.Option(
         None, "--wait", help="how a wall-clock step waits for its tick: auto (the default: spin at 500 Hz and "
                              "up, else sleep), sleep, or spin (a busy core, the tick on time)"),
-    param: Optional[List[str]] = typer.Option(None, "--param", metavar=NAME_VALUE, help=PARAM_HELP),
+    param: Optional[List[str]] = param_option(),
     params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
                                          help=f"{PARAMS_HELP}; its [wiring] table is the channel map"),
-    chain: Optional[str] = typer.Option(None, "--chain", metavar=FILE_TOML, help=CHAIN_HELP),
+    chain: Optional[str] = chain_option(),
     json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: the summary as one object"),
     backend: choice(BACKENDS) = typer.Option(
         "python", "--backend", help="RTI step in python (QP: DAQP or OSQP) or c (the generated C library; "
