@@ -581,7 +581,8 @@ def main(argv=None):
     inside = None
     if not args.skip_c:
         inside = c_inside(arm, traj, steps)
-        print(f"   C step timed inside C (bench_step, same figure-eight): {inside}")
+        shown = "\n      ".join(inside.splitlines()) if inside else inside
+        print(f"   C step timed inside C (bench_step, same figure-eight): {shown}")
         gaps = host_gaps()
         if gaps is not None:
             g20, g40, lost = gaps
@@ -625,8 +626,13 @@ def main(argv=None):
           f"LTV-OSQP (all steps) / RTI DAQP (7 knots): {R['ltv']['t']['median'] / d['t']['median']:.2f}x -- NOT the "
           f"same parameterisation (the knots are the RTI's own)")
     if "c" in R:
-        print(f"  C step through ctypes: median {R['c']['t']['median'] * 1e3:.1f} us; inside C: {inside} "
+        lines = (inside or "").splitlines()
+        mpc = next((ln for ln in lines if ln.startswith("mpc step")), inside)
+        ekf = [ln for ln in lines if ln.startswith("ekf step")]
+        print(f"  C step through ctypes: median {R['c']['t']['median'] * 1e3:.1f} us; inside C: {mpc} "
               f"(targets: median <= 20 us, p99 <= 60 us); RMS C / Python dense {R['c']['rms'] / d['rms']:.8f}")
+        if ekf:
+            print(f"  EKF step inside C: {'; '.join(ekf)} (target: median <= 5 us)")
     print(f"  knots' effect on tracking: RMS 7 knots / all steps (DAQP) {d['rms'] / R['dense_all']['rms']:.4f} "
           f"all, {d['rms50'] / R['dense_all']['rms50']:.4f} 50+; step time all steps / 7 knots "
           f"{R['dense_all']['t']['median'] / d['t']['median']:.2f}x")
