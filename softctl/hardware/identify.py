@@ -43,8 +43,8 @@ the predicted motion, arguments of :func:`identify`):
 Sensor sign and scale: ``gain = reading / (delivered x test pressure)`` with
 ``delivered`` the motion's share of the prediction (projection ratio). A negative
 gain is a sensor wired with the wrong sign; a gain off 1 by more than
-``scale_tolerance`` (20 %) is a mis-scaled sensor; either goes into the map's
-``pressure_gain`` (a sign flip as -1, a scale error as its value rounded to 0.01),
+``scale_tolerance`` (20 %) and more than its noise (below) is a mis-scaled sensor; either
+goes into the map's ``pressure_gain`` (a sign flip as -1, a scale error as its value rounded to 0.01),
 others count as 1 (the estimate is only as good as the model, about 10 % before a
 calibration). A channel without motion has no
 delivered pressure: its gain is not known.
@@ -53,16 +53,32 @@ The gain is a ratio of two averages over the holds, so it carries their noise: i
 error ``gain_se`` (delta method, ``se(g)^2 = g^2 ((se_r / r)^2 + (se_d / d)^2)``) combines the
 standard error of the reading's rise ``r`` (the sample variances of the channel's reading over
 the second half of the baseline and of the hold, each over its sample count) and of the
-delivered share ``d`` (the same for the motion, projected on the predicted direction). A
-scale error is written into the map only when it is clear, ``| |gain| - 1 | - scale_tolerance
-> SCALE_SIGMAS x gain_se`` (3 standard errors: for Gaussian noise a 0.13 % one-sided chance
-per channel that noise alone puts a gain that far beyond the tolerance); a gain beyond the
-tolerance by less is ``inconclusive`` (reported in the channel's note and the problems, "hold
-longer": the standard error falls as one over the square root of the hold's samples) and
-counts as 1, so that noise near the tolerance does not write a wrong map. The sign of a
-negative gain is written (a sign flip is far outside any noise). The standard error treats
-the hold's samples as independent (white sensor noise, as the simulated rig's); the bellows'
-own differences (a) are not noise and are not in it.
+delivered share ``d`` (the same for the motion, projected on the predicted direction). On the
+simulated rig it is the spread of the gains over the IMU's noise seeds (the samples are
+independent there); it does not contain the bellows' own differences (a) below: those do not
+vary from hold to hold, so no hold's samples can show them, and they are in the tolerance instead.
+
+The decision: a measured gain ``g = s x h x (1 + e)`` is the sensor's scale ``s`` times ``h``,
+the gain a sound sensor shows on that bellows (the model's motion per pascal over the bellows'
+own, which its area and spring rate set: ``|h - 1|`` up to ``scale_tolerance``, 20 %; the simulated
+rig's 5 % offsets give ``h`` a spread of 5.6 %, 0.87-1.17 over 40 rigs), times the noise ``e``
+(standard error ``gain_se``). The two are independent, so the margin a sound sensor (``s = 1``)
+can reach adds in quadrature: a scale error is written only when
+``| |g| - 1 | > hypot(scale_tolerance, SCALE_SIGMAS x gain_se)`` (:func:`scale_bound`; 3 standard
+errors). Reading the tolerance as the 3-sigma range of ``h``, that is 3 standard
+deviations of the sum, a 0.27 % two-sided chance per sound channel; whatever the tolerance
+covers (Gaussian differences and noise), a sound sensor is called an error no more often than
+the larger of 3-sigma noise and the tolerance alone with noise-free (long) holds, because
+``hypot(tolerance, 3 se) / hypot(sd(h), se) >= min(tolerance / sd(h), 3)``. Adding the two margins linearly (``tolerance + 3 x gain_se``) would assume the worst bellows
+and a 3-sigma noise excursion at once: at the default 1 s holds (``gain_se`` about 5 %, from the
+IMU) it would ask for a gain off by 35 %, and a sensor reading 0.6 x on a bellows with ``h = 1.16``
+(0.69 +- 0.05) would not be called an error.
+A gain beyond the tolerance but within the bound is ``inconclusive`` (reported in the channel's
+note and the problems, "hold longer": the standard error falls as one over the square root of
+the hold's samples, and the bound to the tolerance) and counts as 1, so that noise near the
+tolerance does not write a wrong map. The sign of a negative gain is written (a sign flip is
+far outside any noise). The standard error treats the hold's samples as independent (white
+sensor noise, as the simulated rig's).
 
 What the gain's spread is made of: offsets of the arm's pose (a rest-length difference
 that tilts the vented arm) cancel, because motion and reading are both differences from
@@ -114,9 +130,10 @@ class ChannelFinding:
     delivered : share of the predicted motion, ~1 for a sound channel (None: no motion)
     gain : pressure-sensor gain, reading / delivered pressure (None: unknown)
     gain_se : its standard error from the holds' samples (module docstring; None: unknown)
-    scale : ``"ok"`` (within ``scale_tolerance``), ``"error"`` (beyond it by more than
-        :data:`SCALE_SIGMAS` standard errors: written into the map), ``"inconclusive"`` (beyond
-        it by less: not written, hold longer) or None (no gain)
+    scale : ``"ok"`` (within ``scale_tolerance``), ``"error"`` (off 1 by more than
+        :func:`scale_bound`, the tolerance and :data:`SCALE_SIGMAS` standard errors in
+        quadrature: written into the map), ``"inconclusive"`` (between the two: not written, hold
+        longer) or None (no gain)
     """
 
     channel: int
@@ -516,8 +533,9 @@ def _classify(model, measured, p_test, source, keys, current, settle, motion_thr
             elif f.scale == "error":
                 f.note = f"pressure sensor reads {f.gain:.2f}{pm} x the pressure"
             if f.scale == "inconclusive":
-                why = (f"gain {abs(f.gain):.2f}{pm} is beyond the {scale_tolerance:.0%} tolerance by less than "
-                       f"{SCALE_SIGMAS:g} standard errors")
+                bound = scale_bound(f.gain_se, scale_tolerance)
+                why = (f"gain {abs(f.gain):.2f}{pm} is beyond the {scale_tolerance:.0%} tolerance but not beyond "
+                       f"{bound:.0%}, the tolerance and {SCALE_SIGMAS:g} standard errors combined")
                 f.note = (f"{f.note}; " if f.note else "") + f"scale inconclusive: hold longer ({why})"
                 problems_later.append(f"channel {f.channel + 1}: sensor scale inconclusive ({why}): not written "
                                       "(counted as 1); hold longer (--settle) to decide")
@@ -562,18 +580,27 @@ def _classify(model, measured, p_test, source, keys, current, settle, motion_thr
                           sensors=list(keys), settle=settle, problems=problems, current=current)
 
 
-#: standard errors by which a gain must lie beyond ``scale_tolerance`` to be a scale error
+#: standard errors of a gain that, with ``scale_tolerance`` in quadrature, make the distance from 1
+#: beyond which a gain is a scale error (:func:`scale_bound`)
 SCALE_SIGMAS = 3.0
+
+
+def scale_bound(se: float, tolerance: float, sigmas: float = SCALE_SIGMAS) -> float:
+    """How far from 1 a gain with standard error ``se`` must be to be a scale error:
+    ``hypot(tolerance, sigmas x se)`` (module docstring: the bellows' differences, which the
+    tolerance covers, and the noise are independent, so their margins add in quadrature)."""
+    return math.hypot(tolerance, sigmas * se)
 
 
 def scale_decision(gain: float, se: float | None, tolerance: float, sigmas: float = SCALE_SIGMAS) -> str:
     """``"ok"``, ``"error"`` or ``"inconclusive"`` for a measured sensor gain with standard
-    error ``se`` (module docstring): beyond ``tolerance`` by more than ``sigmas`` standard
-    errors is an error, beyond it by less inconclusive (no ``se``: beyond is an error)."""
-    excess = abs(abs(gain) - 1.0) - tolerance
-    if excess <= 0:
+    error ``se`` (module docstring): off 1 by at most ``tolerance`` is ok, by more than
+    :func:`scale_bound` (``hypot(tolerance, sigmas x se)``) an error, in between inconclusive
+    (no ``se``: beyond the tolerance is an error)."""
+    off = abs(abs(gain) - 1.0)
+    if off <= tolerance:
         return "ok"
-    if se is None or excess > sigmas * se:
+    if se is None or off > scale_bound(se, tolerance, sigmas):
         return "error"
     return "inconclusive"
 
