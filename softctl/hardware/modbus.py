@@ -66,7 +66,17 @@ driver tries once to vent (zeros to every set-point) and raises
 kept its set-points (it may have restarted with its outputs at 0): a write that needed a
 reconnect sends 0 Pa to every channel instead of its command, the driver counts the
 reconnection in ``reconnects``, and the safety layer, seeing that count change, vents and
-ramps up again from 0 Pa (:mod:`softctl.hardware.safety`, "Links that come back").
+ramps up again from 0 Pa (:mod:`softctl.hardware.safety`, "Links that come back"). The same
+holds across calls: after a call that failed (the link stayed down for its whole budget, or
+the terminal refused a request and the driver's fail-safe vent zeroed it), the terminal's
+set-points are unknown, so the next ``write`` or ``read`` that gets through counts as a
+reconnection too, and that ``write`` sends 0 Pa instead of its command.
+
+Stop requests: the run loop defers SIGINT/SIGTERM/SIGHUP to the end of the step
+(:func:`softctl.stopping.deferred`). A pending one ends an ``open``, ``write`` or ``read``
+that is retrying (and the VTEM start-up that polls for its slots) before its next try, with
+:class:`softctl.stopping.Interrupted`, so the process vents and exits at once instead of
+after the whole retry budget; vents and the shut-down are never cut short.
 
 pymodbus is imported when the driver connects, not at module import. The client calls
 use the ``device_id=`` keyword of pymodbus >= 3.10 (before 3.10 it was ``slave=``, before
@@ -83,6 +93,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import stopping
 from ..errors import HardwareError, LimitError, ParameterError
 from .protocols import VentOnExit
 from .options import check_setpoints, number as _opt_number, rated_limits
@@ -169,6 +180,17 @@ class _Rejected(Exception):
     """The terminal answered with a Modbus exception response (not a link problem)."""
 
 
+class _StopRequested(Exception):
+    """A stop request (SIGINT/SIGTERM/SIGHUP) is pending while a call retries or polls."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+#: operations a pending stop request cuts short (never a vent, never the shut-down)
+_STOPPABLE = ("open", "write", "read")
+
+
 def _quiet_pymodbus() -> None:
     """Give pymodbus's logger a NullHandler, as a library's logger should have.
 
@@ -249,6 +271,11 @@ class ModbusController(VentOnExit):
         self._sleep = time.sleep  # replaceable in tests to record the backoff
         self._lock = threading.Lock()  # one call at a time on the connection
         self._vent_gen = 0             # counts vents made on a second connection
+        # a call failed: the device's state is unknown (the link dropped, the terminal may have
+        # restarted, the fail-safe vent may have zeroed it), so the next call that gets through
+        # is a reconnection, counted as one; set by _fail, cleared by the next successful call
+        self._lost = False
+        self._operation = ""           # the call in progress on the connection, for _check_stop
 
     def _setup_map(self, n_channels, output_start, output_stride, input_start, input_stride,
                    inputs) -> None:
@@ -285,6 +312,7 @@ class ModbusController(VentOnExit):
     def open(self) -> None:
         """Connect and read the measurements once (checks the register map and unit id)."""
         self._opened = True
+        self._lost = False
         self._run("open", self._do_read, vent_on_failure=False)
 
     def close(self) -> None:
@@ -369,16 +397,21 @@ class ModbusController(VentOnExit):
             raise _Rejected(f"read returned {len(regs)} registers, expected {count}")
         return registers_to_pa(regs[::self.input_stride])
 
-    def _attempts(self, fn, connect, drop, abandon=None, retry_fn=None):
+    def _attempts(self, fn, connect, drop, abandon=None, retry_fn=None, stoppable=False):
         """Run ``fn(client)`` with the retry policy: (ok, result, attempts, last error);
-        the retries run ``retry_fn`` instead when given."""
+        the retries run ``retry_fn`` instead when given; ``stoppable``: a pending stop request
+        raises :class:`_StopRequested` before a retry."""
         from pymodbus.exceptions import ModbusException
 
         error = "not attempted"
         attempts = 0
         for attempt in range(self.retries + 1):
             if attempt:
+                if stoppable:
+                    self._check_stop()
                 self._sleep(min(self.backoff * 2 ** (attempt - 1), self.backoff_max))
+                if stoppable:
+                    self._check_stop()
                 if abandon is not None and abandon():
                     return False, None, attempts, f"{error}; abandoned: vented meanwhile"
             attempts += 1
@@ -402,20 +435,44 @@ class ModbusController(VentOnExit):
         with self._lock:
             gen = self._vent_gen
             vented_meanwhile = lambda: self._vent_gen != gen  # noqa: E731
-            ok, result, attempts, error = self._attempts(
-                fn, self._connect, self._drop,
-                abandon=vented_meanwhile if operation == "write" else None, retry_fn=retry)
+            # after a failed call the first try of this one is a reconnection as well: a write
+            # then sends 0 Pa too, and a read or write that gets through is counted
+            after_loss = self._lost and operation in ("write", "read")
+            self._operation = operation
+            try:
+                ok, result, attempts, error = self._attempts(
+                    retry if after_loss and retry is not None else fn, self._connect, self._drop,
+                    abandon=vented_meanwhile if operation == "write" else None, retry_fn=retry,
+                    stoppable=True)
+            except _StopRequested as e:
+                # retrying or polling on would only delay the vent that the stop brings
+                self._drop()
+                self._lost = True
+                self.last_fault = ModbusFault(operation, 0, "stop requested", False, None)
+                raise stopping.Interrupted(e.signum, f"during the {self.NAME} {operation} on "
+                                           f"{self.host}:{self.port} (abandoned it)") from None
+            finally:
+                self._operation = ""
             if ok and operation == "write" and vented_meanwhile():
                 # the set-points may have landed after the vent on the second connection
                 ok, error = False, "a vent ran on a second connection while this write was in flight"
             if ok:
-                if attempts > 1:
+                self._lost = False
+                if attempts > 1 or after_loss:
                     self.reconnects += 1
                     _log.info("%s %s:%s: %s succeeded after reconnecting (%d attempts)%s", self.NAME,
                               self.host, self.port, operation, attempts,
                               "; sent 0 Pa, not the command" if retry is not None else "")
                 return result
             self._fail(operation, attempts, error, vent_on_failure)
+
+    def _check_stop(self) -> None:
+        """Raise :class:`_StopRequested` when a stop request is pending (the run loop defers
+        one to the end of its step) and the call in progress is one a stop may cut short."""
+        if self._operation in _STOPPABLE:
+            signum = stopping.pending()
+            if signum is not None:
+                raise _StopRequested(signum)
 
     def _side_vent(self) -> None:
         """Vent on a second connection: another thread's call holds the first one.
@@ -455,6 +512,7 @@ class ModbusController(VentOnExit):
                                 f"after {attempts} attempt(s): {' '.join(error.split())}")
 
     def _fail(self, operation: str, attempts: int, error: str, vent: bool):
+        self._lost = True
         vent_ok = None
         if vent:
             self.vent_attempts += 1

@@ -15,7 +15,8 @@ port                 (required) device or pyserial URL: ``/dev/ttyACM0``, ``COM3
 baud                 115200     baud rate
 timeout              0.1        reply timeout per try, s
 retries              2          retransmissions of a request (same SEQ) before failing
-heartbeat_timeout    0.25       board watchdog timeout sent in HELLO, s
+heartbeat_timeout    0.25       board watchdog timeout sent in HELLO, s; open fails
+                                when the board's INFO reports a longer one, or none
 n_channels           6          channels expected; the board's INFO must agree
                                 (6: the default model, ExtenSA, has six bellows)
 p_min, p_max         -100e3,    limits, Pa gauge (scalar or comma list per channel); the
@@ -24,6 +25,10 @@ p_min, p_max         -100e3,    limits, Pa gauge (scalar or comma list per chann
                                 (-100 kPa .. 1 MPa; else ParameterError) and must lie
                                 within the board's own limits (INFO), else open fails
 ==================== ========== ===========================================================
+
+Every ACK must acknowledge the request it answers (its acked TYPE): an ACK of another type
+raises :class:`~softctl.errors.HardwareError`, so a VENT the board did not execute never
+passes for a vent.
 """
 from __future__ import annotations
 
@@ -137,6 +142,16 @@ class SerialBoard(VentOnExit):
         if info.n_channels != self.n_channels:
             raise HardwareError(f"serial: board on {self.port} has {info.n_channels} channels, "
                                 f"n_channels={self.n_channels} expected")
+        # the board's watchdog is what vents a host that stalls inside a call (the safety layer's
+        # vent waits for the request in progress): one longer than asked for, or none (0 ms), is
+        # not the guarantee the options promise (INFO counts whole ms: 1 ms of rounding)
+        hb = info.heartbeat_timeout
+        if not 0.0 < hb <= self.heartbeat_timeout + 1e-3:
+            raise HardwareError(
+                f"serial: board on {self.port} runs its heartbeat watchdog at {hb * 1000:g} ms"
+                f"{' (none)' if hb == 0 else ''}, not within the {self.heartbeat_timeout * 1000:g} ms "
+                "asked for in HELLO: it would not vent a stalled host in time; fix the firmware or "
+                "set the option heartbeat_timeout to what the board accepts")
         lo, hi = self.limits
         bad = np.flatnonzero((lo < info.p_min) | (hi > info.p_max))
         if bad.size:
@@ -197,6 +212,12 @@ class SerialBoard(VentOnExit):
         reply = self._transact(msg_type, payload, sp.MsgType.ACK)
         ack = sp.Ack.decode(reply.payload)
         self.last_ack = ack
+        if ack.acked != msg_type:
+            # an ACK of another request (a firmware that mixes up its replies): a VENT that the
+            # board did not execute must never pass for one that it did
+            name = sp.MsgType(msg_type).name
+            raise HardwareError(f"serial: {name} on {self.port} answered by an ACK of "
+                                f"{sp._type_name(ack.acked)}, not of {name}")
         return ack
 
     def _transact(self, msg_type: int, payload: bytes, expect: int, new_session: bool = False):

@@ -82,6 +82,8 @@ Start-up (``open``)
     never sends it) until then. The C++ sleeps 500 ms after acknowledging instead of
     polling; polling waits no longer than needed and notices a slot that stays not ready.
     A slot already running Motion App 03 counts as ready (its set-points were just zeroed).
+    A pending stop request (SIGTERM during the wait) ends the start-up at the next poll with
+    :class:`softctl.stopping.Interrupted`, after ending the app on every used slot.
 
 Shut-down (``close``)
     Set-points 0 while the app still runs, wait until every actual pressure is within
@@ -329,6 +331,7 @@ class VtemController(ModbusController):
                                 f"0x{self.status[s][2]:02x}) while waiting for {what}")
             if not pending:
                 return image
+            self._check_stop()   # a stop request ends the wait (the start-up may wait 20 s)
             if time.monotonic() >= deadline:
                 s = pending[0]
                 mode, state, _ = self.status[s]
