@@ -351,7 +351,10 @@ def load_model(name: str, params: list[str] | None = None, params_file: str | No
 
 def load_arm(model: str, param=None, params=None, chain=None, with_correction: bool = True):
     """The model of a command: ``--chain FILE`` for the model ``chain``, else
-    ``--params FILE`` then ``--param NAME=VALUE`` (:func:`load_model`)."""
+    ``--params FILE`` then ``--param NAME=VALUE`` (:func:`load_model`).
+
+    A ``--param`` the chain refuses (an unknown name, a value that is not a number or out of
+    its bounds) is an error naming the chain file it applies to and the assignment."""
     if model != "chain":
         if chain is not None:
             raise ParameterError(f"--chain is for the model name 'chain', not {model!r}")
@@ -365,7 +368,10 @@ def load_arm(model: str, param=None, params=None, chain=None, with_correction: b
     m = Chain.from_file(chain)
     if param:
         no_duplicates("--param", [str(p).split("=", 1)[0].strip() for p in param])
-        m = Chain(m.params.with_strings(param))
+        try:
+            m = Chain(m.params.with_strings(param))
+        except InputError as e:
+            raise type(e)(f"--param for the chain file {chain}: {e}") from None
     return m
 
 

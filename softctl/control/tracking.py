@@ -418,8 +418,8 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
         name_unused(p)
 
     def name_unused(p):
-        used = _consumed_keys(mpc, est)
         report = p.sensor_report()
+        used = _consumed_keys(mpc, est, {k for keys in report.values() for k in keys})
         for sname, keys in report.items():
             unused = [k for k in keys if k not in used and k not in named]
             if unused:
@@ -573,14 +573,26 @@ def limit_rows(model) -> list:
 METRIC_KEYS = ("x", "y", "z")
 
 
-def _consumed_keys(controller, estimator) -> set[str]:
+def _consumed_keys(controller, estimator, reported=None) -> set[str]:
     """Sensor keys something in the loop reads: the controller's ``measurement_keys`` (without
     them ``length``, ``alpha``, ``beta`` unless it says ``uses_pose_sensors = False``), the estimator's
     ``measurement_keys`` (an estimator without them passes all sensors to the controller),
-    and the metrics' tip tracker."""
+    and the metrics' tip tracker.
+
+    ``reported``: the keys the sensors report (None: not known). The controller reads the keys
+    its model reconstructs the tip from (:meth:`~softctl.models.base.ArmModel.measured_tip_keys`:
+    a chain's ``s<i>.length``, ``s<i>.alpha``, ``s<i>.beta``) only as a complete set
+    (:meth:`~softctl.models.base.ArmModel.measured_tip` is None without one of them): unless
+    every one of them is reported, none of them counts as read by the controller (an IMU-only
+    chain's ``s<i>.alpha``, ``s<i>.beta`` are then unused, unless the estimator reads them)."""
     used = set(METRIC_KEYS)
     keys = getattr(controller, "measurement_keys", None)       # the MPC's: what it reads, per model
     if keys is not None:
+        keys = set(keys)
+        tip_fn = getattr(getattr(controller, "model", None), "measured_tip_keys", None)
+        needed = set(tip_fn() or ()) if callable(tip_fn) else set()
+        if reported is not None and needed and needed <= keys and not needed <= set(reported):
+            keys -= needed - set(METRIC_KEYS)
         used.update(keys)
     elif getattr(controller, "uses_pose_sensors", True):
         used.update(("length", "alpha", "beta"))

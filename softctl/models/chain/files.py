@@ -4,7 +4,8 @@ from __future__ import annotations
 import math
 
 from ...errors import FileFormatError, GeometryError, InputError
-from .params import GRAVITY, ORIENTATIONS, ChainParams, Rigid, Segment, _rotation
+from .params import (GRAVITY, GRAVITY_MAX, MASS_MAX, ORIENTATIONS, ChainParams, Rigid, Segment, _rotation,
+                     above_limit, estimated_mass_error)
 from .segments import KINDS
 
 
@@ -13,10 +14,10 @@ FILE_FORMAT = """\
 payload = 0.5                  # kg at the tip (optional; --payload overrides it)
 [base]                         # optional
 orientation = "hanging"        # upright (default) | hanging | horizontal | [[..], [..], [..]] (base -> world)
-gravity = 9.81                 # m/s^2; 0 turns gravity off
+gravity = 9.81                 # m/s^2, 0 (no gravity) to 49.05 (5 g)
 [[segment]]                    # one table per segment, base first
 model = "extensa"              # extensa | foldable | module
-mass = 0.8                     # kg, optional (default: estimated from the parameters)
+mass = 0.8                     # kg, at most 50 (as every mass), optional (default: estimated)
 [segment.params]               # optional: the model's parameters, names as in `softctl models`
 radius = 0.11
 [segment.rigid]                # optional rigid section after this segment
@@ -36,11 +37,13 @@ def _unknown(path, where, table, known):
         raise FileFormatError(f"{path}: unknown key {where}{bad[0]}; known: {', '.join(sorted(known))}")
 
 
-def _number(path, key, v, lo=None) -> float:
+def _number(path, key, v, lo=None, hi=None, unit="") -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise FileFormatError(f"{path}: {key} = {v!r} must be a finite number")
     if lo is not None and v < lo:
         raise FileFormatError(f"{path}: {key} = {v!r} must be >= {lo}")
+    if hi is not None and v > hi:
+        raise FileFormatError(f"{path}: {above_limit(key, v, hi, unit)}")
     return float(v)
 
 
@@ -48,7 +51,10 @@ def load_chain(path) -> ChainParams:
     """Read a chain file (format: :data:`FILE_FORMAT`, README "Chains of modules").
 
     Every error is a :class:`~softctl.errors.FileFormatError` naming the file and the key
-    (segments are numbered from 1, base first).
+    (segments are numbered from 1, base first). ``[base] gravity`` is in ``[0, GRAVITY_MAX]``
+    (m/s^2), every mass (a segment's ``mass``, the one its ``[segment.params]`` give, a rigid
+    section's ``mass``) in ``[0, MASS_MAX]`` (kg): :mod:`softctl.models.chain.params` gives
+    the reasons.
     """
     from ...io import read_toml
     from ...params import params_from_table
@@ -70,7 +76,7 @@ def load_chain(path) -> ChainParams:
             _rotation(orientation)
         except GeometryError as e:
             raise FileFormatError(f"{path}: base.{e}") from None
-    gravity = _number(path, "base.gravity", base.get("gravity", GRAVITY), 0.0)
+    gravity = _number(path, "base.gravity", base.get("gravity", GRAVITY), 0.0, GRAVITY_MAX, "m/s^2")
     tables = data.get("segment")
     if not isinstance(tables, list) or not tables or not all(isinstance(t, dict) for t in tables):
         raise FileFormatError(f"{path}: no segments: give one [[segment]] table per segment, base first")
@@ -91,7 +97,10 @@ def load_chain(path) -> ChainParams:
             raise FileFormatError(f"{path}: {where}: params.gravity: a chain's gravity is set for the whole "
                                   "chain in [base] gravity")
         params = params_from_table(table, kind.params_class(), f"{path}: {where}", "params")
-        mass = _number(path, f"{where}: mass", t["mass"], 0.0) if "mass" in t else None
+        problem = estimated_mass_error(model, params, "params.")
+        if problem:
+            raise FileFormatError(f"{path}: {where}: {problem}")
+        mass = _number(path, f"{where}: mass", t["mass"], 0.0, MASS_MAX, "kg") if "mass" in t else None
         rigid = None
         if "rigid" in t:
             r = t["rigid"]
@@ -109,8 +118,11 @@ def load_chain(path) -> ChainParams:
                 tr = (0.0, 0.0, _number(path, f"{where}: rigid.length", r.get("length", 0.0), 0.0))
             rigid = Rigid(translation=tr,
                           twist=math.radians(_number(path, f"{where}: rigid.twist_deg", r.get("twist_deg", 0.0))),
-                          mass=_number(path, f"{where}: rigid.mass", r.get("mass", 0.0), 0.0))
-        segs.append(Segment(model, params, mass, rigid))
+                          mass=_number(path, f"{where}: rigid.mass", r.get("mass", 0.0), 0.0, MASS_MAX, "kg"))
+        try:
+            segs.append(Segment(model, params, mass, rigid))
+        except InputError as e:
+            raise FileFormatError(f"{path}: {where}: {e}") from None
     try:
         return ChainParams(segments=tuple(segs), orientation=orientation, gravity=gravity, payload=payload)
     except InputError as e:

@@ -9,11 +9,29 @@ from typing import Any
 
 import numpy as np
 
-from ...errors import GeometryError, ParameterError
+from ...errors import GeometryError, InputError, ParameterError
 from ..base import Params, check_payload
 from .segments import KINDS, _Kind
 
 GRAVITY = 9.81
+#: Largest gravitational acceleration of a chain (``gravity``, ``[base] gravity``), m/s^2: five
+#: times the Earth's. It covers every place a rig stands (the Moon's 1.6 m/s^2, Jupiter's
+#: 24.8 m/s^2 at 2.5 g) and the static load factor of a base on a vehicle or a swinging robot
+#: arm (a few g); no soft arm is run beyond that, and the papers' static models were checked
+#: at 1 g only. What it rejects is a unit slip (cm/s^2: 981) or a typo (1e6), which would
+#: otherwise fail deep inside the equilibrium solve or give a nonsense pose.
+GRAVITY_MAX = 5.0 * GRAVITY
+#: Largest mass of one part of a chain, kg: a segment's own mass (``s<i>.mass``, a chain
+#: file's segment ``mass``), the mass its parameters give when it has none (ExtenSA's
+#: ``arm_mass``, the foldable densities, the silicone ``linear_density``) and a rigid
+#: section's (``s<i>.rigid.mass``). The modules of the three papers weigh 0.15 kg (silicone,
+#: 150 mm), 0.57 kg (foldable, Table 1) and 0.8 kg (ExtenSA, Table I); the heaviest load any
+#: of them is tested with is ExtenSA's 20 kg (Table I). 50 kg is over 60 times the heaviest
+#: module and more than twice that load: no bellows, silicone or printed-nylon module these
+#: models describe (nor a flange or dead section between two of them) comes near it, so a
+#: larger value is a unit slip (g for kg: 800) or a typo. The payload (the model's input) is
+#: not one of these masses.
+MASS_MAX = 50.0
 
 _Q_UPRIGHT = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 _Q_HANGING = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0))
@@ -26,11 +44,40 @@ def _is_zero(x) -> bool:
     return isinstance(x, (int, float)) and x == 0
 
 
-def _check_number(name, v, lo=None):
+def _check_number(name, v, lo=None, hi=None, unit=""):
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise GeometryError(f"{name} = {v!r} must be a finite number")
     if lo is not None and v < lo:
         raise GeometryError(f"{name} = {v!r} must be >= {lo}")
+    if hi is not None and v > hi:
+        raise GeometryError(above_limit(name, v, hi, unit))
+
+
+def above_limit(name, v, hi, unit) -> str:
+    """The message of a value ``v`` of ``name`` above its limit ``hi`` (:data:`GRAVITY_MAX`,
+    :data:`MASS_MAX`), with the reason of the limit."""
+    why = ("five times the Earth's gravity, GRAVITY_MAX" if hi == GRAVITY_MAX else
+           "no soft module or rigid section weighs more, MASS_MAX" if hi == MASS_MAX else "")
+    return (f"{name} = {v!r} {unit} is above the limit {hi:g} {unit} of a chain"
+            + (f" ({why}: softctl.models.chain.params)" if why else ""))
+
+
+def estimated_mass_error(model: str, params, prefix: str = "") -> str | None:
+    """Why the mass that the parameters ``params`` of a ``model`` segment give (its mass
+    estimate, :mod:`softctl.models.chain`) is out of bounds, naming the parameters it is made
+    of (``prefix`` before each name); None when it is within ``[0, MASS_MAX]``."""
+    kind = KINDS[model]
+    total = float(sum(kind.masses(params).values()))
+    if total <= MASS_MAX:
+        return None
+    keys = kind.mass_keys
+    given = ", ".join(f"{prefix}{k} = {getattr(params, k)!r}" for k in keys)
+    if keys == ("arm_mass",):
+        return above_limit(f"{prefix}arm_mass", params.arm_mass, MASS_MAX, "kg")
+    verb = "give" if len(keys) > 1 else "gives"
+    return (f"{given} {verb} (with the segment's geometry) a mass of {total:.4g} kg, above the limit "
+            f"{MASS_MAX:g} kg of a chain "
+            "(no soft module or rigid section weighs more, MASS_MAX: softctl.models.chain.params)")
 
 
 @dataclass(frozen=True)
@@ -57,7 +104,7 @@ class Rigid:
             _check_number(f"rigid translation[{i}]", v)
         object.__setattr__(self, "translation", tuple(float(v) for v in t))
         _check_number("rigid twist", self.twist)
-        _check_number("rigid mass", self.mass, 0.0)
+        _check_number("rigid mass", self.mass, 0.0, MASS_MAX, "kg")
 
     def transform(self):
         """``(R, p)``: the section as a rigid transform (nested lists)."""
@@ -77,6 +124,9 @@ class Segment:
         :class:`~softctl.models.multidof.ModuleParams`); None: the defaults
     mass : kg, the segment's own mass; None: estimated from its parameters (module docstring)
     rigid : a rigid section after the segment, or None
+
+    ``mass``, the estimate from the parameters (whether ``mass`` replaces it or not) and the
+    rigid section's mass are at most :data:`MASS_MAX` (50 kg; its comment gives the reason).
     """
 
     model: str
@@ -94,7 +144,10 @@ class Segment:
             raise GeometryError(f"segment model {self.model!r} needs {kind.params_class.__name__}, "
                                 f"got {type(self.params).__name__}")
         if self.mass is not None:
-            _check_number("segment mass", self.mass, 0.0)
+            _check_number("segment mass", self.mass, 0.0, MASS_MAX, "kg")
+        problem = estimated_mass_error(self.model, self.params)
+        if problem:
+            raise GeometryError(problem)
         if self.rigid is not None and not isinstance(self.rigid, Rigid):
             raise GeometryError(f"segment rigid = {self.rigid!r} must be a Rigid")
 
@@ -148,6 +201,11 @@ class ChainParams(Params):
     Float parameters that may be made symbolic, batched or fitted are named
     ``gravity``, ``s<i>.<field>`` (segment ``i``, 1-based, a float field of its module),
     ``s<i>.mass`` and ``s<i>.rigid.mass``; ``payload`` is the model's scalar input instead.
+
+    ``gravity`` is in ``[0, GRAVITY_MAX]`` (five times the Earth's, 49.05 m/s^2) and every
+    mass in ``[0, MASS_MAX]`` (50 kg): the comments of :data:`GRAVITY_MAX` and
+    :data:`MASS_MAX` give the reasons. Beyond them a :class:`~softctl.errors.GeometryError`
+    names the parameter, its value and the limit.
     """
 
     segments: tuple = (Segment("extensa"),)
@@ -164,7 +222,7 @@ class ChainParams(Params):
             object.__setattr__(self, "orientation",
                                tuple(tuple(float(v) for v in row) for row in _rotation(self.orientation)))
         _rotation(self.orientation)
-        _check_number("gravity", self.gravity, 0.0)
+        _check_number("gravity", self.gravity, 0.0, GRAVITY_MAX, "m/s^2")
         check_payload(self.payload)
         for i, s in enumerate(segs):
             if s.model == "extensa" and s.params.gravity != GRAVITY:
@@ -283,17 +341,28 @@ class ChainParams(Params):
         top, per = self._split(changes)
         segs = list(self.segments)
         for i, o in enumerate(per):
-            s = segs[i]
-            mass = _float_arg(f"s{i + 1}.mass", o.pop("mass")) if "mass" in o else s.mass
-            rigid = s.rigid
-            if "rigid.mass" in o:
-                if rigid is None:
-                    raise ParameterError(f"s{i + 1}.rigid.mass: segment {i + 1} has no rigid section")
-                rigid = dataclasses.replace(rigid, mass=_float_arg(f"s{i + 1}.rigid.mass", o.pop("rigid.mass")))
-            params = s.params.with_strings([f"{k}={v}" for k, v in o.items()]) if o else s.params
-            segs[i] = Segment(s.model, params, mass, rigid)
+            if o:
+                segs[i] = _with_strings(i, segs[i], o)
         return dataclasses.replace(self, segments=tuple(segs),
                                    **{k: _float_arg(k, v) for k, v in top.items()})
+
+
+def _with_strings(i: int, s: Segment, changes: dict) -> Segment:
+    """Segment ``s`` (index ``i``, 0-based) with ``changes`` (field -> string) applied; an error
+    names the assignments as given (``s<i>.<name>=<value>``), whatever part refuses them."""
+    given = ", ".join(f"s{i + 1}.{k}={v}" for k, v in changes.items())
+    o = dict(changes)
+    try:
+        mass = _float_arg(f"s{i + 1}.mass", o.pop("mass")) if "mass" in o else s.mass
+        rigid = s.rigid
+        if "rigid.mass" in o:
+            if rigid is None:
+                raise ParameterError(f"s{i + 1}.rigid.mass: segment {i + 1} has no rigid section")
+            rigid = dataclasses.replace(rigid, mass=_float_arg(f"s{i + 1}.rigid.mass", o.pop("rigid.mass")))
+        params = s.params.with_strings([f"{k}={v}" for k, v in o.items()]) if o else s.params
+        return Segment(s.model, params, mass, rigid)
+    except InputError as e:
+        raise type(e)(f"{given}: {e}") from None
 
 
 def _float_arg(name, value) -> float:

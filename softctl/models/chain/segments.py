@@ -41,6 +41,8 @@ class _Kind:
     model_class: type = object
     #: single-model outputs passed through per segment (positions are re-expressed)
     outputs: tuple = ()
+    #: the parameters the mass estimate (:meth:`masses`) is made of (named in its errors)
+    mass_keys: tuple = ()
 
     def model(self, params):
         return self.model_class(params)
@@ -57,6 +59,7 @@ class _Extensa(_Kind):
     params_class = BellowsArmParams
     model_class = BellowsArm
     outputs = ("bend", "alpha", "beta", "length", "bellows_lengths")
+    mass_keys = ("arm_mass",)
 
     def masses(self, p):
         return {"base": 0.5 * p.arm_mass, "top": 0.5 * p.arm_mass, "arm": 0.0}
@@ -78,6 +81,7 @@ class _Foldable(_Kind):
     model_class = FoldableModule
     outputs = ("bend", "tilt", "slice_tilt", "bend_direction", "deflection", "margin",
                "elongations", "slice_lengths", "lateral_force")
+    mass_keys = ("bellows_areal_density", "plate_areal_density", "arm_linear_density")
 
     def masses(self, p):
         return module_masses(p)
@@ -98,6 +102,7 @@ class _Module(_Kind):
     params_class = ModuleParams
     model_class = Module
     outputs = ("length", "bend", "theta", "kappa", "phi", "channel_lengths")
+    mass_keys = ("linear_density",)
 
     def masses(self, p):
         m = p.linear_density * p.length
