@@ -90,6 +90,8 @@ from . import functional as fn
 
 #: measurement groups the EKF understands
 SENSORS = ("pressures", "length", "imu", "tip")
+#: payload models of the measurement model (:attr:`EKFConfig.payload_model`)
+PAYLOAD_MODELS = ("exact", "approx")
 
 
 @dataclass(frozen=True)
@@ -121,7 +123,7 @@ class EKFConfig:
     pressure_range: tuple = (-100e3, 300e3)  #: Pa, valid pressure sensor readings
     length_range: tuple = (0.05, 0.60)     #: m, valid length readings
     max_age: float | None = None           #: s, older sensor values are stale (needs ``<key>_t``)
-    payload_model: str = "exact"           #: model of the payload: exact (eq. 19) or approx
+    payload_model: str = "exact"           #: model of the payload: exact (eq. 19) or approx (eqs. 20-21)
     tip_noise: float = 1e-3                #: m, std per coordinate of a tip tracker
     param_states: tuple = ()               #: model float parameters to estimate (e.g. ``("s2.mass",)``)
     param_init_std: tuple = ()             #: their initial std, SI (empty: half the model's value, 1 if 0)
@@ -145,6 +147,12 @@ class EKFConfig:
             lo, hi = getattr(self, name)
             if not (_finite(lo) and _finite(hi) and lo < hi):
                 raise ParameterError(f"EKFConfig.{name} = {(lo, hi)!r} must be (low, high), low < high")
+        if self.payload_model not in PAYLOAD_MODELS:
+            # the model definition also knows "none" (the payload left out), which would leave the
+            # payload column of H zero: an estimate that stays at its prior without a word
+            raise ParameterError(f"EKFConfig.payload_model = {self.payload_model!r}; allowed: "
+                                 f"{', '.join(PAYLOAD_MODELS)} (the payload EKF needs a model in which the "
+                                 "payload acts)")
         if self.max_age is not None and not (_finite(self.max_age) and self.max_age > 0):
             raise ParameterError(f"EKFConfig.max_age = {self.max_age!r} must be > 0 s or None")
         names = tuple(self.param_states)
@@ -794,7 +802,7 @@ class PayloadEKF(ExtendedKalmanFilter):
                 elif not lo <= v <= hi:
                     st.rejected["length:range"] += 1
                     self._out_of_range(key, v, f"[{lo:g}, {hi:g}] m (EKFConfig.length_range)",
-                                       "is the encoder reporting metres (not mm)?")
+                                       _length_hint(v, lo, hi))
                 else:
                     self._range_only[key] = -1          # a good reading: later ones out of range are glitches
                     lengths.append((row, v))
@@ -809,7 +817,7 @@ class PayloadEKF(ExtendedKalmanFilter):
                     st.rejected["imu:nan"] += 1
                 elif not 0.0 <= a <= math.pi:
                     st.rejected["imu:range"] += 1
-                    self._out_of_range(ka, a, "[0, pi] rad", "is the IMU reporting radians (not degrees)?")
+                    self._out_of_range(ka, a, "[0, pi] rad", _alpha_hint(a))
                 else:
                     self._range_only[ka] = -1
                     imus.append((nl + 2 * j, a, b))
@@ -866,6 +874,26 @@ def stamp_fresh(y: Measurement, key: str, last: dict, stale: Counter, max_age: f
         return False
     last[key] = stamp
     return True
+
+
+def _length_hint(v: float, lo: float, hi: float) -> str:
+    """Why a length reading ``v`` (m) may lie outside ``[lo, hi]``: millimetres only when the
+    value read as mm is a length in range; else a reading no arm pose explains."""
+    if lo <= v * 1e-3 <= hi:
+        return "is the encoder reporting metres (not mm)?"
+    if v > hi:
+        return ("longer than the arm can stretch: a payload beyond what it can carry, or a faulty "
+                "encoder (a longer arm: widen EKFConfig.length_range)")
+    return "no pose of the arm is that short: check the encoder's zero, sign and wiring"
+
+
+def _alpha_hint(a: float) -> str:
+    """Why a bending angle ``a`` (rad) may lie outside ``[0, pi]``."""
+    if a < 0:
+        return "a bending angle is never negative: check the IMU's alpha (its sign and zero)"
+    if a <= 180.0:
+        return "is the IMU reporting radians (not degrees)?"
+    return "no bending angle is that large: check the IMU's alpha"
 
 
 def _block_diag(blocks) -> np.ndarray:
