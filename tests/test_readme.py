@@ -7,7 +7,7 @@ blocks is executed, in the README's order, in one scratch folder, and must exit 
   unlabelled blocks are printed output). ```` ```toml ```` blocks (file formats: a chain file, a
   ``[wiring]`` table, a design study, a plug-in's entry points) are read by what reads such a
   file (:func:`test_readme_toml_block_is_what_it_describes`); the ```` ```c ```` block outlines
-  the C API, whose calls the export tests compile and run (``tests/test_mpc_c.py``).
+  the C API, whose block ``tests/test_readme_c.py`` compiles and runs as printed.
 * The scratch folder is the repository as a user has it after ``make demo``: ``examples/``,
   ``design/`` and ``.venv`` (this interpreter's environment) linked in, and ``out/`` (which
   ``make demo`` creates) present. Commands write their outputs there, and later commands read
