@@ -21,7 +21,13 @@ and a model leaves out:
   unpressurised arm by about a degree), drawn from ``offset_seed``; solved per step by
   :func:`softctl.models.extensa.equilibrium_function` (the same Newton solve on the same
   residual, compiled: microseconds instead of the batched solve's hundreds), with the numpy
-  solve wherever that result is not finite or misses its tolerance. For the other
+  solve wherever that result is not finite, misses its tolerance or is not a pose of the
+  arm (a bellows of length <= 0 or alpha >= pi: a heavy payload's force balance has such
+  roots, which the plain Newton iteration from the unloaded pose can reach); the numpy
+  solve (a line search from eq. 20's loaded pose) must give a
+  converged physical pose, or the rig raises a HardwareError instead of reporting one the
+  arm cannot have. Payloads above :attr:`SimRig.payload_limit` (the arm stretched past
+  ``length_max`` even at its lowest pressures) are refused. For the other
   models (``"foldable"``, ``"manipulator"``, ``"chain"``, any name of
   :mod:`softctl.models`) the arm is the model's forward map with the float parameters
   named in ``perturb`` scaled by ``1 + s z`` (default: the model's
@@ -78,7 +84,7 @@ from collections import deque
 
 import numpy as np
 
-from ..errors import HardwareError, InputError, ParameterError
+from ..errors import HardwareError, InputError, LimitError, ParameterError
 from ..models.base import Params
 from .options import per_channel, rated_limits
 
@@ -142,7 +148,12 @@ class SimRig:
     ----------
     model : a model name (``softctl models``): "extensa", "foldable", "manipulator", ...
     payload : true payload at the end plate / chain tip, kg (models with a payload: extensa,
-        chain); None: the model's own default (a chain file's ``payload``; 0 for extensa)
+        chain); None: the model's own default (a chain file's ``payload``; 0 for extensa).
+        On extensa at most :attr:`payload_limit`, the payload that stretches the arm to its
+        ``length_max`` at its lowest pressures (461.8 kg for the default arm without offsets;
+        :meth:`_payload_limit`);
+        a heavier one, here, in ``payload_steps`` or through :meth:`set_payload`, is refused
+        with a :class:`~softctl.errors.LimitError` naming the value and the limit
     tau : valve time constant(s), s, scalar or comma-separated per channel
     dead_time : valve dead time(s), s, scalar or per channel
     pressure_noise : std of the pressure sensor noise, Pa
@@ -226,6 +237,10 @@ class SimRig:
         orng = np.random.default_rng([self.seed if offset_seed is None
                                       else _seed("sim", "offset_seed", offset_seed), 2])
         self._setup_offsets(orng, perturb)
+        self.payload_limit = self._payload_limit()
+        for what, m in [("payload", self._payload)] + [(f"payload_steps payload at {t:g} s", m)
+                                                       for t, m in self._schedule]:
+            self._check_payload_limit(m, what)
         self._groups = _sensor_groups(self._model)
         self._arm = None if model == "extensa" else _FastArm(self._model)
         self._physics: _ExtensaPhysics | None = None      # built by open() (or the first state())
@@ -271,6 +286,36 @@ class SimRig:
             self.true_params = p.with_strings([f"{k}={v!r}" for k, v in changes.items()]) if changes else p
             self._model = type(self._model)(self.true_params)
 
+    def _payload_limit(self) -> float:
+        """Heaviest payload (kg) the ExtenSA arm carries within its length; inf for the others.
+
+        Decision (MODELS.md sets no payload limit; Table I says "more than 20 kg" vertically):
+        the bellows are linear springs, so a physical equilibrium exists for any payload, but a
+        payload that stretches the arm past ``length_max`` at the lowest pressures the rig can
+        hold (every bellows at its rated ``p_min``, ``(1 - leak) p_min`` for a leaking channel,
+        0 for a dead one) leaves it past its mechanical stop whatever is commanded: the arm
+        cannot carry it. From the straight arm's axial force balance (eq. 21 with alpha = 0,
+        per bellows): ``m_max = (sum k_i (length_max - l0_i) - sum A_i p_low_i) / g``, 461.8 kg
+        with the default parameters and no offsets (449 kg with the default offsets, seed 0).
+        Bending does not shorten a loaded arm below that (it needs higher pressures), so beyond
+        ``m_max`` every pose is longer than ``length_max`` (tests).
+        """
+        if self.model_name != "extensa":
+            return math.inf
+        p = self.base_params
+        lo = self.limits[0]
+        low = np.array([0.0 if ch in self.dead else (1.0 - self.leak[ch]) * lo[ch] for ch in self.wiring])
+        m = (float(np.sum(self.stiffness * (p.length_max - self.rest_length)))
+             - float(np.sum(self.area * low))) / p.gravity
+        return max(m, 0.0)
+
+    def _check_payload_limit(self, kg: float, what: str = "payload") -> None:
+        if kg > self.payload_limit:
+            raise LimitError(
+                f"sim: {what} = {kg:g} kg is more than the arm can carry: even at its lowest pressures "
+                f"it would stretch the arm past length_max = {self.base_params.length_max:g} m (payload "
+                f"limit {self.payload_limit:.4g} kg)")
+
     # -- time ----------------------------------------------------------------------
     def clock(self) -> float:
         """Simulated time, s."""
@@ -286,8 +331,13 @@ class SimRig:
         return self._payload
 
     def set_payload(self, kg: float) -> None:
-        """Change the true payload (kg), e.g. a weight added during a run."""
-        self._payload = _nonneg(kg, "payload", "kg")
+        """Change the true payload (kg), e.g. a weight added during a run.
+
+        :class:`~softctl.errors.LimitError` above :attr:`payload_limit` (see
+        :meth:`_payload_limit`), as at construction."""
+        m = _nonneg(kg, "payload", "kg")
+        self._check_payload_limit(m)
+        self._payload = m
         self._state_cache = None
 
     def advance(self, dt: float) -> None:
@@ -643,7 +693,7 @@ class _ExtensaPhysics:
 
     def __init__(self, params, area, stiffness, rest_length, compile="auto"):
         from .._codegen import FastFunction
-        from ..models.extensa import balance_matrices
+        from ..models.extensa import balance_matrices, bellows_angles
 
         self.params, self.area, self.stiffness, self.rest_length = params, area, stiffness, rest_length
         self.fun = FastFunction(_equilibrium_casadi(int(params.n_bellows), compile), compile=False)
@@ -653,21 +703,44 @@ class _ExtensaPhysics:
         ins[3][...] = c.reshape(ins[3].shape)
         ins[4][...] = M.T
         self._out = self.fun.outputs[0].reshape(-1)
+        th = bellows_angles(params)
+        self._dirs = params.radius * np.stack([np.cos(th), np.sin(th)])      # (2, N), m
         self.fallbacks = 0
+
+    def _physical(self, length, bx, by) -> bool:
+        """:func:`~softctl.models.extensa.physical_pose` for one pose (every bellows longer than 0,
+        alpha < pi), on floats and the precomputed bellows directions: a tenth of its cost."""
+        shortest = length - float(np.max(bx * self._dirs[0] + by * self._dirs[1]))
+        return shortest > 0 and bx * bx + by * by < math.pi ** 2
 
     def state(self, P, payload) -> dict:
         """True pose at pressures ``P`` ((N,) Pa, bellows order) and ``payload`` (kg):
-        ``length`` (m), ``alpha``, ``beta`` (rad), ``bend`` (2,), ``tip`` (3,) m."""
+        ``length`` (m), ``alpha``, ``beta`` (rad), ``bend`` (2,), ``tip`` (3,) m.
+
+        The compiled solve's pose is taken when it is finite, converged and physical (the
+        plain Newton iteration from the unloaded pose can end on a root with a negative
+        length under a heavy payload); otherwise the numpy solve's (a line search from eq. 20's
+        loaded pose), which must be converged and physical too: if it is not,
+        :class:`~softctl.errors.HardwareError` names the pressures and the payload rather
+        than the rig reporting a pose the arm cannot have.
+        """
         ins = self.fun.inputs
         ins[0][...] = P
         ins[1][...] = payload * self.params.gravity
         self.fun()
         o = self._out[:10].tolist()       # floats: cheaper to test one by one than numpy scalars
-        if math.isfinite(o[8]) and o[8] < self.TOL * max(1.0, o[9]) and all(map(math.isfinite, o[:8])):
+        if math.isfinite(o[8]) and o[8] < self.TOL * max(1.0, o[9]) and all(map(math.isfinite, o[:8])) \
+                and self._physical(o[0], o[1], o[2]):
             return {"length": o[0], "alpha": o[3], "beta": o[4],
                     "bend": np.array(o[1:3]), "tip": np.array(o[5:8])}
         self.fallbacks += 1
         r = _extensa_equilibrium(self.params, P, payload, self.area, self.stiffness, self.rest_length)
+        if not (bool(r["converged"]) and bool(r["physical"])):
+            kpa = ", ".join(f"{v / 1e3:.4g}" for v in np.asarray(P, float).tolist())
+            raise HardwareError(
+                f"sim rig: no physical equilibrium of the arm at pressures [{kpa}] kPa with payload "
+                f"{payload:g} kg (force residual {float(r['residual']):.3g} N, length "
+                f"{float(r['length']):.4g} m, alpha {float(r['alpha']):.4g} rad)")
         return {"length": float(r["length"]), "alpha": float(r["alpha"]), "beta": float(r["beta"]),
                 "bend": np.asarray(r["bend"], float), "tip": np.asarray(r["tip"], float)}
 

@@ -186,13 +186,21 @@ def _phi(pressures, p):
     return phi_c, phi_s, phi_p
 
 
+def eq20_scale(c1, kload, l_free):
+    """Eq. 20, ``s = alpha'/alpha = C1 / (C1 + kload l_m / 2)`` with ``kload = m g / (A R)``
+    (``2 A R C1 / (2 A R C1 + m g l_m)``): the ``"approx"`` payload model's bend, the start of
+    the exact solve of eq. 19 and of the full force balance :func:`equilibrium`. Floats,
+    arrays or SX."""
+    return c1 / (c1 + 0.5 * kload * l_free)
+
+
 def _exact_scale(ops, c1, kload, l_free, a2, wl):
     """Solve eq. 19 for ``s = alpha'/alpha`` by unrolled Newton (smooth in alpha**2).
 
     ``c1``: C1; ``kload = m g / (A R)``; ``l_free``: unloaded length; ``a2``: alpha**2;
     ``wl = m g / (N k)``.
     """
-    s = c1 / (c1 + 0.5 * kload * l_free)            # eq. 20 as the start
+    s = eq20_scale(c1, kload, l_free)                # eq. 20 as the start
     for _ in range(_NEWTON_STEPS):
         y = s * s * a2
         f = kin.cosc_sq(ops, y)
@@ -233,7 +241,7 @@ def extensa_equations(ops, pressures, p, payload=0.0, payload_model="exact"):
         s, length = 1.0, l_free
     elif payload_model == "approx":
         kload = w / (p.area * p.radius)
-        s = c1 / (c1 + 0.5 * kload * l_free)
+        s = eq20_scale(c1, kload, l_free)
         length = l_free + w * kin.cos_sq(ops, a2) / (n * p.stiffness)
     else:
         kload = w / (p.area * p.radius)
@@ -467,17 +475,21 @@ EQUILIBRIUM_STEPS = 8
 
 
 def equilibrium_function(n: int, steps: int = EQUILIBRIUM_STEPS):
-    """The Newton solve of :func:`equilibrium` as one CasADi function, for one sample.
+    """A fast Newton solve of the force balance of :func:`equilibrium` as one CasADi function,
+    for one sample.
 
-    The same iteration from the same unloaded start, ``steps`` times unrolled, on the
-    residual of :func:`balance_residual` (its Jacobian by CasADi's AD rather than the
-    numpy solver's analytic one). Inputs: ``p`` (n,) Pa, ``mg`` (N), and ``WA`` (3, n),
+    Plain Newton steps (no line search) from the unloaded start, ``steps`` times unrolled, on
+    the residual of :func:`balance_residual` (its Jacobian by CasADi's AD rather than the
+    numpy solver's analytic one): where it converges to a physical pose
+    (:func:`physical_pose`) that is the root :func:`equilibrium` finds; with a heavy payload
+    on a bent arm it may not converge, or converge to a root that is not a pose of the arm,
+    so the caller checks both. Inputs: ``p`` (n,) Pa, ``mg`` (N), and ``WA`` (3, n),
     ``c`` (3,), ``M`` (3, 3) of :func:`balance_matrices` (so one function serves every
     offset draw of an arm with n bellows). Output ``out`` (10,): ``l_m`` (m), ``bx``,
     ``by``, ``alpha``, ``beta`` (rad), tip ``x, y, z`` (m), the largest residual after the
     last step (N), and ``max |b0|`` (N, the scale of the convergence test): the caller
     accepts the result when the residual is below ``tol * max(1, scale)``, as
-    :func:`equilibrium` does, and uses :func:`equilibrium` otherwise.
+    :func:`equilibrium` does, and the pose is physical, and uses :func:`equilibrium` otherwise.
     """
     import casadi as ca
 
@@ -505,6 +517,26 @@ def equilibrium_function(n: int, steps: int = EQUILIBRIUM_STEPS):
     return ca.Function("extensa_equilibrium", [P, mg, WA, c, M], [out], ["p", "mg", "WA", "c", "M"], ["out"])
 
 
+def physical_pose(params: BellowsArmParams, length, bend) -> np.ndarray:
+    """Whether poses are poses of the arm at all: every bellows longer than 0 and ``alpha < pi``.
+
+    ``length``: (batch,) m; ``bend``: (batch, 2) rad. A pose outside the mechanical limits
+    (:func:`pose_violations`) can be physical; one with a bellows of negative length (eq. 2:
+    ``l_i = l_m - R (bx cos theta_i + by sin theta_i)``) or bent by pi or more cannot. The force
+    balance with a heavy payload has such roots (the payload's moment changes sign with
+    ``l_m``), which :func:`equilibrium` must not land on. Returns (batch,) bool.
+    """
+    l = np.atleast_1d(np.asarray(length, float))
+    b = np.atleast_2d(np.asarray(bend, float))
+    th = bellows_angles(params)
+    shortest = l - params.radius * np.max(b[:, :1] * np.cos(th) + b[:, 1:2] * np.sin(th), axis=1)
+    return (shortest > 0) & (b[:, 0] * b[:, 0] + b[:, 1] * b[:, 1] < math.pi ** 2)
+
+
+#: halvings of the Newton step :func:`equilibrium` tries before it keeps the iterate
+_LINE_SEARCH_STEPS = 40
+
+
 def equilibrium(params: BellowsArmParams, pressures, payload: float = 0.0,
                 area=None, stiffness=None, rest_length=None, tol: float = 1e-12,
                 max_iter: int = 50):
@@ -520,32 +552,65 @@ def equilibrium(params: BellowsArmParams, pressures, payload: float = 0.0,
     the hanging payload's pull and moment (exact eq. 19 in vector form;
     :func:`balance_residual`, shared with the compiled single-sample solve
     :func:`equilibrium_function`). Without offsets it has the closed form of
-    :func:`extensa_equations`; it is solved here by Newton's method with the analytic
-    Jacobian, batched, from the unloaded (linear) solution.
+    :func:`extensa_equations`. Solved here, batched, by Newton's method with the analytic
+    Jacobian and a backtracking line search, from the unloaded (linear) solution with the
+    payload's effect applied as the closed form's exact solve starts: eq. 20's bend
+    (:func:`eq20_scale`) and eq. 19's length at that bend.
+
+    Why not the plain Newton iteration from the unloaded pose: with a heavy payload on a bent
+    arm (100 kg at a bend of 2 rad) the payload's moment there is far from the one at the
+    root, the full steps leave the arm's poses and either diverge or end on a root with a
+    negative length (e.g. -1.28 m and alpha 16.9 rad at 100 kg; -0.005 m and 2.3 rad at
+    500 kg). From that start Newton converges in about four steps over the whole
+    pressure box for payloads up to 500 kg (tests), past the 461.8 kg at which the default arm
+    hangs at ``length_max`` even with every bellows at ``p_min`` (the simulated rig refuses
+    heavier payloads). The line search halves a step until it lowers the
+    squared residual and, from a physical pose (:func:`physical_pose`), stays physical; the
+    full step is taken whenever it does, so where the plain iteration converged the root is
+    the same. ``physical`` in the result says whether the pose is one of the arm.
 
     Parameters
     ----------
     pressures : array (N,) or (batch, N), Pa
+    payload : kg
     area, stiffness, rest_length : arrays (N,) or None (use the uniform parameter)
+    tol : convergence test, largest residual below ``tol * max(1, max |b0|)`` (N)
+    max_iter : most Newton steps
 
     Returns
     -------
     dict with ``length`` (batch,), ``bend`` (batch, 2), ``alpha``, ``beta``, ``tip`` (batch, 3),
-    ``residual`` (batch,) the largest force residual (N).
+    ``residual`` (batch,) the largest force residual (N), ``converged`` (batch,) bool (the
+    residual passed ``tol``), ``physical`` (batch,) bool (:func:`physical_pose`).
     """
     n = params.n_bellows
     P, single = as_batch(pressures, n)
     WA, c, M = balance_matrices(params, area, stiffness, rest_length)
     b0 = P @ WA.T + c                                                      # (batch, 3)
     mg = payload * params.gravity
-    u = np.linalg.solve(M, -b0.T).T                                        # unloaded start
     ops = NUMPY
+    u = np.linalg.solve(M, -b0.T).T                                        # unloaded pose
+    if mg:
+        # eq. 20's bend and eq. 19's length at that bend, as the closed form's exact solve starts
+        # (eq. 21's cos of the unloaded alpha would shorten a strongly bent arm: a poor start)
+        s = eq20_scale(bending_constant(params), mg / (params.area * params.radius), u[:, 0])
+        y = s * s * (u[:, 1] ** 2 + u[:, 2] ** 2)
+        u = np.stack([u[:, 0] + mg * kin.cos_sq(ops, y) / (n * params.stiffness), s * u[:, 1], s * u[:, 2]],
+                     axis=1)
+
+    def residual(u):
+        return np.stack(balance_residual(ops, (u[:, 0], u[:, 1], u[:, 2]), b0.T, M, mg), axis=1)
+
+    res = residual(u)
+    limit = tol * max(1.0, float(np.max(np.abs(b0))))
     for _ in range(max_iter):
+        done = np.max(np.abs(res), axis=1) < limit
+        if np.all(done):
+            break
         l, bx, by = u[:, 0], u[:, 1], u[:, 2]
         y = bx * bx + by * by
         f = kin.cosc_sq(ops, y)
         df = kin.dcosc_sq(ops, y)
-        res = np.stack(balance_residual(ops, (l, bx, by), b0.T, M, mg), axis=1)
         J = np.broadcast_to(M, (u.shape[0], 3, 3)).copy()
         dcos = -(f + y * df)                 # d cos_sq / dy
         J[:, 0, 1] += mg * dcos * 2 * bx
@@ -557,14 +622,27 @@ def equilibrium(params: BellowsArmParams, pressures, payload: float = 0.0,
         J[:, 2, 1] += mg * l * by * df * 2 * bx
         J[:, 2, 2] += mg * l * (f + by * df * 2 * by)
         step = np.linalg.solve(J, res[..., None])[..., 0]
-        u = u - step
-        if np.max(np.abs(res)) < tol * max(1.0, float(np.max(np.abs(b0)))):
-            break
+        inside = physical_pose(params, u[:, 0], u[:, 1:])
+        norm = np.sum(res * res, axis=1)
+        t = np.ones(u.shape[0])
+        for _ in range(_LINE_SEARCH_STEPS):
+            trial = u - t[:, None] * step
+            rt = residual(trial)
+            # converged samples take the full step (rounding may raise their residual a little)
+            ok = (done | (np.sum(rt * rt, axis=1) <= (1 - 1e-4 * t) * norm)) & \
+                (physical_pose(params, trial[:, 0], trial[:, 1:]) | ~inside)
+            if np.all(ok):
+                break
+            t = np.where(ok, t, 0.5 * t)
+        u = np.where(ok[:, None], trial, u)
+        res = np.where(ok[:, None], rt, res)
     l, bx, by = u[:, 0], u[:, 1], u[:, 2]
     alpha, beta = kin.bend_angles(ops, bx, by)
     tip = np.stack(kin.cc_tip(ops, l, bx, by), axis=1)
     out = {"length": l, "bend": np.stack([bx, by], axis=1), "alpha": alpha, "beta": beta,
-           "tip": tip, "residual": np.max(np.abs(res), axis=1)}
+           "tip": tip, "residual": np.max(np.abs(res), axis=1),
+           "converged": np.max(np.abs(res), axis=1) < limit,
+           "physical": physical_pose(params, l, np.stack([bx, by], axis=1))}
     if single:
         out = {key: v[0] for key, v in out.items()}
     return out
