@@ -96,7 +96,11 @@ log. A stop request (SIGINT/Ctrl-C, SIGTERM, SIGHUP, when the loop runs in the
 main thread; :mod:`softctl.stopping`) first lets the current step finish, so its
 row is complete, and then stops the run with :class:`~softctl.stopping.Interrupted`
 (a :class:`KeyboardInterrupt`; the row's ``fault`` says which signal); a second
-request interrupts at once, for a driver call that hangs. Nothing interrupts the
+request interrupts at once, for a driver call that hangs. A request wins over a fault
+that came after it: a run that fails on its own while a stop is pending (an open that
+timed out, a step's exception) still ends as the stop, with exit status 128 + signal, the
+other fault named in its message (and in its step's row); only a failed vent stays the
+fault (the worse news; the stop is named in it). Nothing interrupts the
 vent. Bound: the vent is sent at most one step after the request, i.e. within
 ``dt`` plus the step's compute time (which ``overrun_limit`` caps) plus the
 driver's own call time. A vent that fails is tried again
@@ -627,7 +631,11 @@ class RunResult:
     wall_time : wall-clock duration of the run, s
     safety : the safety layer's counters (:meth:`SafeController.stats`)
     stop_signal : the signal that stopped the run (``"SIGTERM"``, ...; None otherwise)
-    vent_failure : message when every vent on shutdown failed (None: vented)
+    vent_failure : message when every vent on shutdown failed (None: vented, or nothing to vent)
+    opened : the controller opened (and was vented at open), so the shut-down vented it or
+        :attr:`vent_failure` says why not; False: its open (or the vent right after it) failed,
+        nothing was sent and the shut-down had nothing to vent (a one-line message should not
+        say "vented" then)
     sensor_rejects : non-finite sensor values left out
     sensor_rejects_by_key : ``{"<sensor>.<key>": count}`` of those
     log_rows : rows in the log file (None without a log)
@@ -662,6 +670,7 @@ class RunResult:
     fault_row_lost: bool = False
     recorded: dict = field(default_factory=dict)
     wait: str | None = None
+    opened: bool = True
 
     @property
     def miss_rate(self) -> float:
@@ -865,6 +874,7 @@ class _Run:
                          for c in dict.fromkeys(record)}
         self.misses = self.fallbacks = self.done = self.rows = 0
         self.fault_logged = False          # the exception that ended the run is in a row
+        self.opened = False                # the plant opened (the controller was vented at open)
         self.wall0 = time.perf_counter()
 
     def run(self) -> None:
@@ -880,6 +890,7 @@ class _Run:
             if frozen:
                 gc.unfreeze()
             raise
+        self.opened = True
         try:
             self.blank = self._blank_row()
             # an estimator that can say whether these sensors serve it (the payload EKF) does so
@@ -1047,7 +1058,8 @@ class _Run:
             vent_failure=plant.vent_failure, sensor_rejects=int(plant.sensor_rejects),
             sensor_rejects_by_key=rej, log_rows=None if logw is None else logw.rows,
             fault_row_lost=bool(logw is not None and logw.fault_row_lost),
-            recorded={c: a[:k] for c, a in self.recorded.items()})
+            recorded={c: a[:k] for c, a in self.recorded.items()},
+            opened=bool(getattr(plant, "controller_opened", self.opened)))
 
 
 def _fault_text(e: BaseException) -> str:
@@ -1149,12 +1161,14 @@ def run_loop(plant, controller, estimator=None, *, steps: int | None = None,
     log_path = None
     undo = stopping.install()
     stopping.take_pending()           # a request older than this run was acted on already
+    stopping.mark_stopped(False)
     try:
         with stopping.deferred():
             try:
                 run.run()
             except BaseException as e:
                 fault = e
+            fault = _stop_wins(fault, run)
             if isinstance(fault, VentFailed) and fault.__context__ is not None:
                 # the vent failed while the run was already stopping: report both, the vent first
                 first = fault.__context__
@@ -1170,6 +1184,8 @@ def run_loop(plant, controller, estimator=None, *, steps: int | None = None,
             if late is not None and fault is None:
                 fault = stopping.Interrupted(late, "while closing, after the last step")
     finally:
+        if isinstance(fault, KeyboardInterrupt):
+            stopping.mark_stopped()   # before undo(): a request from here on must not replace this stop
         undo()
     res = run.result(log_path, fault, logw)
     if fault is not None and (on_fault == "raise" or not isinstance(fault, Exception)
@@ -1180,6 +1196,35 @@ def run_loop(plant, controller, estimator=None, *, steps: int | None = None,
             pass
         raise fault
     return res
+
+
+def _stop_wins(fault: BaseException | None, run: _Run) -> BaseException | None:
+    """The fault a run ends with when a stop request is pending: the request, as
+    :class:`~softctl.stopping.Interrupted` (exit status 128 + signal), also when the run failed
+    on its own meanwhile (an open that timed out, a step's fault), since the user asked it to
+    stop; the other fault is its ``__context__`` and is named in its message. A failed vent
+    (:class:`~softctl.hardware.plant.VentFailed`) stays the fault: the worse news (the stop is
+    named in it); a stop that already raised stays as it is."""
+    from .hardware.plant import VentFailed
+
+    if fault is None or isinstance(fault, KeyboardInterrupt):
+        return fault
+    signum = stopping.take_pending()
+    if signum is None:
+        return fault
+    first = fault.__context__ if isinstance(fault, VentFailed) else fault
+    also = f"; the run had also failed meanwhile: {_fault_text(first)}" if first is not None else ""
+    if isinstance(fault, VentFailed):
+        stop = stopping.Interrupted(signum, f"(a stop request{also})")
+        stop.__context__ = first
+        fault.__context__ = stop
+        return fault
+    where = ("while the controller opened" if not run.opened else
+             "before the first step" if run.rows == 0 else f"after {run.rows} steps")
+    stop = stopping.Interrupted(signum, where + also)
+    stop.__context__ = fault
+    run.fault_logged = False          # the stop is not in a row yet: the final fault row names it
+    return stop
 
 
 def _finish_log(logw: StepLog, run: _Run, fault, plant):

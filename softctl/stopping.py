@@ -18,6 +18,10 @@ Three ways a request is handled, process-wide (signal handlers run in the main t
   length of the vent and hands a request that came meanwhile to the script's own handler
   once the vent is over.
 
+Once a run has stopped on a request (:func:`mark_stopped`, which the run loop calls before it
+raises), a further request is only recorded: a second Ctrl-C just after the first cannot replace
+the stop on its way out (with the run's result, the vent done) by a bare :class:`Interrupted`.
+
 Exit status of a command stopped this way: 128 + the signal number (130 for SIGINT, 143 for
 SIGTERM, 129 for SIGHUP), the shell's convention.
 """
@@ -76,6 +80,7 @@ class _State:
         self.shielding = 0
         self.pending: int | None = None
         self.installed = 0
+        self.stopped = False        # a run ended on a stop request: later requests are only recorded
 
 
 _STATE = _State()
@@ -92,7 +97,22 @@ def _handler(signum, frame):
             st.pending = signum
             return
         raise Interrupted(signum, ", a second request: interrupted at once")
+    if st.stopped:
+        # the run already stopped on a request and vented; its Interrupted is on its way out
+        # (the command's one line, its exit status): a further request must not replace it
+        if st.pending is None:
+            st.pending = signum
+        return
     raise Interrupted(signum)
+
+
+def mark_stopped(stopped: bool = True) -> None:
+    """Say that a run ended on a stop request (the run loop calls it before it raises that
+    :class:`Interrupted`): until cleared (the next run loop starts, or ``mark_stopped(False)``),
+    a further request in *at once* mode is only recorded, so the stop on its way out, with the
+    run's result and vent, is what the command reports, not a second bare :class:`Interrupted`
+    raised while it unwinds (a second Ctrl-C right after the first)."""
+    _STATE.stopped = bool(stopped)
 
 
 def install():
@@ -106,6 +126,8 @@ def install():
     previous = {s: signal.getsignal(s) for s in STOP_SIGNALS}
     for s in STOP_SIGNALS:
         signal.signal(s, _handler)
+    if not _STATE.installed:
+        _STATE.stopped = False          # the outermost install: no run has stopped in it yet
     _STATE.installed += 1
 
     def undo():

@@ -267,7 +267,9 @@ def _run_note(run) -> str:
     if run is None:
         return ""
     parts = [f"{run.steps} steps ran"]
-    if run.vent_failure is None:
+    if not getattr(run, "opened", True):
+        parts.append("the controller never opened: nothing sent, nothing vented")
+    elif run.vent_failure is None:
         parts.append("vented and closed")
     if run.log_path is not None:
         rows = run.log_rows if run.log_rows is not None else run.rows

@@ -3,10 +3,20 @@
 One channel per valve port. Set-points go to holding registers (function 16, write
 multiple registers), measured pressures come from input registers (function 4; or
 holding registers, function 3, with ``inputs=holding``). Both are **signed int16 in
-mbar** (two's complement in the 16-bit register; a negative value is vacuum), so the
-resolution is 100 Pa. The conversion and its range check happen here, at the edge: a
-value that is not representable raises :class:`~softctl.errors.LimitError`, it is
-never wrapped or clipped.
+mbar** by default (two's complement in the 16-bit register; a negative value is vacuum), so
+the resolution is 100 Pa. A board whose registers count another unit is set with
+``pressure_unit`` (:data:`PRESSURE_UNITS`): ``kPa`` (resolution 1 kPa, range +-32.7 MPa),
+``mbar`` (the default) or ``Pa`` (resolution 1 Pa, but int16 then spans only
+-32768 .. 32767 Pa, so ``p_min``/``p_max`` must narrow the limits to that, else the driver
+refuses to start). The scale applies to set-points and readings alike; a wrong one is a
+factor of 10 or more on every set-point, so check it against the board's manual (with
+``softctl hw check`` at a small pressure). ``bar`` is refused: a whole-bar count
+(100 kPa) is no resolution to control with, and rounding a set-point to it could
+exceed the limits by 50 kPa. Set-points are rounded to the nearest count (half a count:
+50 Pa in mbar, 500 Pa in kPa). The option is the generic driver's only: the ``vtem`` and
+``mpa`` drivers' units are fixed by the vendor's register map (mbar). The conversion
+and its range check happen here, at the edge: a value that is not representable raises
+:class:`~softctl.errors.LimitError`, it is never wrapped or clipped.
 
 Register map: addresses go on the wire **as written**, the number given here is the
 number in the request (pymodbus, like libmodbus, sends the address it is given). Do not
@@ -24,6 +34,7 @@ option         default   meaning
 host           (required) IP address or host name of the terminal
 port           502       TCP port
 unit           1         Modbus unit / device id (alias ``device_id``), 1..247
+pressure_unit  mbar      what one register count is: ``mbar``, ``kPa`` or ``Pa``
 n_channels     6         number of valve ports driven, channel i = i-th port
                          (6: the default model, ExtenSA, has six bellows)
 output_start   0         holding register of channel 0's set-point
@@ -101,8 +112,10 @@ from .options import check_setpoints, number as _opt_number, rated_limits
 #: operator messages (reconnects, retries, side vents): ``softctl -v``
 _log = logging.getLogger(__name__)
 
-#: Pa per register count (1 mbar)
+#: Pa per register count (1 mbar): the vendor maps' unit and the generic driver's default
 PA_PER_COUNT = 100.0
+#: ``pressure_unit`` of the generic driver: Pa per register count
+PRESSURE_UNITS = {"mbar": 100.0, "kPa": 1000.0, "Pa": 1.0}
 INT16_MIN, INT16_MAX = -32768, 32767
 #: rated range of the generic driver, Pa gauge: full vacuum .. 7 bar (see the module docstring)
 RATED = (-100e3, 700e3)
@@ -111,7 +124,7 @@ UNIT_RANGE = (1, 247)
 
 _OPTIONS = ("host", "port", "unit", "device_id", "n_channels", "output_start", "output_stride",
             "input_start", "input_stride", "inputs", "timeout", "retries", "backoff",
-            "backoff_max", "p_min", "p_max")
+            "backoff_max", "p_min", "p_max", "pressure_unit")
 
 
 def check_unit(driver: str, unit) -> int:
@@ -130,30 +143,45 @@ def check_unit(driver: str, unit) -> int:
     return u
 
 
-def pa_to_registers(pressures) -> list[int]:
-    """Pa gauge (n,) -> register words (0..65535): mbar as two's-complement int16.
+def check_pressure_unit(driver: str, value) -> str:
+    """``pressure_unit`` as a key of :data:`PRESSURE_UNITS` (case does not matter: ``kpa`` is
+    ``kPa``); anything else raises :class:`ParameterError` naming the value and the allowed ones."""
+    text = str(value).strip()
+    for name in PRESSURE_UNITS:
+        if text.casefold() == name.casefold():
+            return name
+    why = (" (a whole-bar count resolves only 100 kPa; a board in 0.01 bar counts is kPa, "
+           "one in 0.001 bar counts is mbar)" if text.casefold() == "bar" else "")
+    raise ParameterError(f"{driver}: option pressure_unit={value!r} is not allowed{why}; "
+                         f"allowed: {', '.join(PRESSURE_UNITS)}")
 
-    Rounds to the nearest mbar. NaN/inf or a value outside -3276800 .. 3276700 Pa
-    raises :class:`LimitError` (never wrapped).
+
+def pa_to_registers(pressures, pa_per_count: float = PA_PER_COUNT, unit: str = "mbar") -> list[int]:
+    """Pa gauge (n,) -> register words (0..65535): counts of ``unit`` (``pa_per_count`` Pa
+    each; default mbar) as two's-complement int16.
+
+    Rounds to the nearest count. NaN/inf or a value outside the int16 range (mbar:
+    -3276800 .. 3276700 Pa) raises :class:`LimitError` (never wrapped).
     """
     p = np.asarray(pressures, dtype=float)
     if not np.all(np.isfinite(p)):
         raise LimitError(f"modbus: pressures must be finite, got {p.tolist()}")
-    counts = np.rint(p / PA_PER_COUNT)
+    counts = np.rint(p / pa_per_count)
     bad = np.flatnonzero((counts < INT16_MIN) | (counts > INT16_MAX))
     if bad.size:
         i = int(bad[0])
-        raise LimitError(f"modbus: set-point {p.flat[i]:g} Pa is not representable as int16 mbar "
-                         f"({INT16_MIN * PA_PER_COUNT:g} .. {INT16_MAX * PA_PER_COUNT:g} Pa)")
+        raise LimitError(f"modbus: set-point {p.flat[i]:g} Pa is not representable as int16 {unit} "
+                         f"({INT16_MIN * pa_per_count:g} .. {INT16_MAX * pa_per_count:g} Pa)")
     return [int(c) & 0xFFFF for c in counts.ravel()]
 
 
-def registers_to_pa(words) -> np.ndarray:
-    """Register words (0..65535), two's-complement int16 mbar -> Pa gauge, float array."""
+def registers_to_pa(words, pa_per_count: float = PA_PER_COUNT) -> np.ndarray:
+    """Register words (0..65535), two's-complement int16 counts of ``pa_per_count`` Pa (default
+    mbar) -> Pa gauge, float array."""
     w = np.asarray(words, dtype=np.int64)
     if np.any((w < 0) | (w > 0xFFFF)):
         raise HardwareError(f"modbus: register values {w.tolist()} outside 0..65535")
-    return np.where(w >= 0x8000, w - 0x10000, w).astype(float) * PA_PER_COUNT
+    return np.where(w >= 0x8000, w - 0x10000, w).astype(float) * pa_per_count
 
 
 @dataclass(frozen=True)
@@ -204,7 +232,8 @@ def _quiet_pymodbus() -> None:
 
 
 class ModbusController(VentOnExit):
-    """Generic Modbus TCP valve terminal: int16 mbar set-points and readings at configurable registers.
+    """Generic Modbus TCP valve terminal: int16 set-points and readings (mbar, or ``pressure_unit``)
+    at configurable registers.
 
     A :class:`~softctl.hardware.PressureController`. Parameters: see the module docstring
     (all accept strings, as ``--opt`` gives them).
@@ -225,6 +254,10 @@ class ModbusController(VentOnExit):
     NAME = "modbus"
     #: accepted options, for the message on an unknown one
     OPTIONS = _OPTIONS
+    #: what one register count is, and its size in Pa (the vendor maps: mbar; the generic
+    #: driver: option ``pressure_unit``)
+    pressure_unit = "mbar"
+    pa_per_count = PA_PER_COUNT
 
     # The annotations tell the plug-in loader (softctl.hardware.plugins) to hand strings
     # through where a plain type would reject a valid value ("5e4,6e4"); this class
@@ -235,8 +268,11 @@ class ModbusController(VentOnExit):
                  input_start: int | str = 0, input_stride: int | str = 1, inputs: str = "input",
                  timeout: float | str = 0.5, retries: int | str = 3, backoff: float | str = 0.1,
                  backoff_max: float | str = 2.0, p_min: float | str | None = None,
-                 p_max: float | str | None = None, device_id: int | str | None = None, **unknown):
+                 p_max: float | str | None = None, device_id: int | str | None = None,
+                 pressure_unit: str = "mbar", **unknown):
         self._setup_link(host, port, unit, device_id, timeout, retries, backoff, backoff_max, unknown)
+        self.pressure_unit = check_pressure_unit(self.NAME, pressure_unit)
+        self.pa_per_count = PRESSURE_UNITS[self.pressure_unit]
         self._setup_map(n_channels, output_start, output_stride, input_start, input_stride, inputs)
         self._setup_limits(RATED, p_min, p_max)
 
@@ -302,6 +338,15 @@ class ModbusController(VentOnExit):
         self.rated = (np.broadcast_to(np.asarray(rated[0], float), (self.n_channels,)).copy(),
                       np.broadcast_to(np.asarray(rated[1], float), (self.n_channels,)).copy())
         pa_to_registers(np.concatenate([self.rated[0], self.rated[1]]))  # a rated range must fit int16 mbar
+        if self.pa_per_count != PA_PER_COUNT:
+            # the limits (the commands the safety layer lets through) must fit this unit's int16
+            reach = (INT16_MIN * self.pa_per_count, INT16_MAX * self.pa_per_count)
+            for name, a, bad in (("p_min", lo, lo < reach[0]), ("p_max", hi, hi > reach[1])):
+                if np.any(bad):
+                    c = int(np.flatnonzero(bad)[0])
+                    raise ParameterError(f"{self.NAME}: {name} = {a[c]:g} Pa (channel {c + 1}) is not representable "
+                                         f"with pressure_unit={self.pressure_unit} (int16: {reach[0]:g} .. "
+                                         f"{reach[1]:g} Pa); give p_min/p_max within that range")
         self.limits = (lo, hi)
 
     def __repr__(self):
@@ -322,7 +367,7 @@ class ModbusController(VentOnExit):
 
     def write(self, pressures) -> None:
         """Send set-points, Pa, shape (n_channels,); NaN, wrong shape or beyond limits raise."""
-        words = pa_to_registers(self._check(pressures))
+        words = pa_to_registers(self._check(pressures), self.pa_per_count, self.pressure_unit)
         self._run("write", lambda c: self._do_write(c, words))
 
     def read(self) -> np.ndarray:
@@ -395,7 +440,7 @@ class ModbusController(VentOnExit):
         regs = list(resp.registers)
         if len(regs) != count:
             raise _Rejected(f"read returned {len(regs)} registers, expected {count}")
-        return registers_to_pa(regs[::self.input_stride])
+        return registers_to_pa(regs[::self.input_stride], self.pa_per_count)
 
     def _attempts(self, fn, connect, drop, abandon=None, retry_fn=None, stoppable=False):
         """Run ``fn(client)`` with the retry policy: (ok, result, attempts, last error);

@@ -64,6 +64,29 @@ safety layer's limits hold them there), and the measured pressures are picked ba
 in model order, pressure-sensor gains divided out. Without a map the two sides are
 the same.
 
+Shut-down time (:meth:`HardwarePlant.close`): the vent is tried by three layers, the driver
+(the Modbus drivers: ``retries + 1`` tries of ``timeout`` each, 4 x 0.5 s and their backoff
+by default), the safety layer (:data:`~softctl.hardware.safety.VENT_TRIES` = 2) and the
+plant (:data:`VENT_PAUSES`, then the close's own vent). Multiplied out against a hung
+device (one that accepts the connection and never answers) that was 8 driver vents of
+2.7 s each: with the default Modbus options on a loopback peer the close took 23 s, and
+30 s passed from the hang to the exit, for an answer (exit status 3, VENT FAILED) that the
+first failed vent had already given (with the limit: 3.8 s and 8 s, the rest being the
+driver's own budget for the failing write and the safety layer's re-vent after it,
+bounded by the watchdog period). The retries after a failed vent are kept,
+because they are what saves a vent that fails fast and then works (a plug-in whose link
+drops and comes back, a serial board that missed one frame): against such a failure they
+cost milliseconds. They are not kept against a vent that failed *slowly*: a
+:class:`~softctl.errors.VentError` from the safety layer already means the driver's whole
+retry budget was spent, twice, and a hung device fails the next try the same way after the
+same time. So the shut-down has a time limit, :data:`SHUTDOWN_TIME` (3 s; ``shutdown_time``):
+the first vent try is always made, and a later try only when it would end within the limit,
+judged by the slowest failed try so far (:attr:`SafeController.vent_try_time`). The
+shut-down's vents then take at most the limit, or one driver vent call when that alone
+takes longer (a driver configured with a long retry budget), plus the difference between
+one try and the next; the fault that started the shut-down (a write that spent its retry
+budget) comes before that.
+
 Sensor keys: a sensor may declare the names it reports (``keys``); one that does not
 is read once when the plant opens (a *probe*, before anything is pressurised), and
 its keys are learned from what it returns, then from every later reading. That
@@ -92,8 +115,15 @@ _log = logging.getLogger(__name__)
 RATE_RANGE = (50.0, 1000.0)
 
 #: attempts to vent when the plant closes, and the pause before each (s): a vent that fails
-#: (a dropped connection, a plug-in whose vent raises) is tried again before it is reported
+#: (a dropped connection, a plug-in whose vent raises) is tried again before it is reported,
+#: as long as the attempt fits in :data:`SHUTDOWN_TIME`
 VENT_PAUSES = (0.0, 0.05, 0.2)
+#: s: the time limit of the shut-down's vent tries (:meth:`HardwarePlant.close`). The first try
+#: is always made; a further one (the plant's retries, the safety layer's second try, the
+#: close's own vent) only when it would end within this limit, judged by the slowest failed try
+SHUTDOWN_TIME = 3.0
+#: allowed range of ``shutdown_time``, s
+SHUTDOWN_TIME_RANGE = (0.05, 60.0)
 
 
 #: how a wall-clock step waits for its tick (module docstring)
@@ -238,6 +268,8 @@ class HardwarePlant:
     channel_map : :class:`~softctl.hardware.wiring.ChannelMap` (default: one to one). With a
         bare driver the safety layer is built with the unused channels' limits narrowed to
         0 Pa; an already wrapped ``controller`` must have them so (else :class:`InputError`).
+    shutdown_time : s, the time limit of the vent tries when the plant closes (module
+        docstring, "Shut-down time"), within :data:`SHUTDOWN_TIME_RANGE`
 
     Attributes
     ----------
@@ -250,6 +282,8 @@ class HardwarePlant:
     sensor_rejects : count of non-finite sensor values left out
     rejects : ``{sensor name: {key: count}}`` of those values
     vent_failure : message of the last shutdown whose vents all failed (None if it vented)
+    controller_opened : the last :meth:`open` opened the controller and vented it (False: the
+        controller's open, or the vent that follows it, failed: nothing was sent, nothing vented)
     driver_pressures : the last pressure reading of every driver channel, Pa, (driver channels,)
     """
 
@@ -259,9 +293,17 @@ class HardwarePlant:
                  wall_clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep,
                  channel_map: ChannelMap | None = None, health: SensorHealth | None = None,
-                 wait: str = "auto"):
+                 wait: str = "auto", shutdown_time: float = SHUTDOWN_TIME):
         if wait not in WAITS:
             raise InputError(f"wait = {wait!r}; allowed: {', '.join(WAITS)}")
+        lo, hi = SHUTDOWN_TIME_RANGE
+        try:
+            st = float(shutdown_time)
+        except (TypeError, ValueError):
+            raise InputError(f"shutdown_time = {shutdown_time!r} must be a number (s)") from None
+        if not (math.isfinite(st) and lo <= st <= hi):
+            raise LimitError(f"shutdown_time = {shutdown_time!r} s is outside [{lo:g}, {hi:g}] s")
+        self.shutdown_time = st
         if isinstance(controller, SafeController):
             self.safe = controller
             if channel_map is not None:
@@ -318,6 +360,7 @@ class HardwarePlant:
         self._same: dict[str, list] = {}
         self.vent_failure: str | None = None
         self.vent_attempts = 0
+        self.controller_opened = False
         self._opened_sensors: list = []
         self.driver_pressures = np.full(self.safe.n_channels, np.nan)
         # keys learned from what each sensor returned, in first-seen order
@@ -372,7 +415,9 @@ class HardwarePlant:
     # -- lifecycle ---------------------------------------------------------------------
     def open(self) -> None:
         """Open the controller (vented) and the sensors; start the clock."""
+        self.controller_opened = False
         self.safe.open()
+        self.controller_opened = True
         self._probe.clear()
         try:
             for _, s in self.sensors:
@@ -410,13 +455,21 @@ class HardwarePlant:
 
         with vent_guard():
             was_open = self.safe.is_open
-            vent_error = self._vent_retrying()
+            deadline = self.safe.wall_now() + self.shutdown_time
+            vent_error = self._vent_retrying(deadline)
             close_error = None
+            # the close's own vent is one more try: made unless it would end past the deadline
+            vent_again = vent_error is None or not self._past(deadline, 0.0)
             try:
-                self.safe.close()          # vents once more, then closes the driver (always)
+                if vent_again:
+                    self.safe.close(deadline=deadline)   # vents once more, then closes the driver
+                else:
+                    self.safe._close(vent=False)         # closes the driver (always)
+                    _log.info("no vent on close: it would end past the shut-down time limit of %g s",
+                              self.shutdown_time)
             except BaseException as e:  # noqa: BLE001 - reported below
                 close_error = e
-            if vent_error is not None and close_error is None and was_open:
+            if vent_error is not None and vent_again and close_error is None and was_open:
                 # the close's own vent went through (it raises VentError otherwise): vented after all
                 _log.info("vented on close after %d failed vent attempts", self.vent_attempts)
                 vent_error, self.vent_failure = None, None
@@ -434,26 +487,38 @@ class HardwarePlant:
         if errors and not failing:
             raise HardwareError(f"closing a sensor failed: {errors[0]}") from errors[0]
 
-    def _vent_retrying(self) -> BaseException | None:
-        """Vent until one succeeds or :data:`VENT_PAUSES` is used up; returns the last error."""
+    def _past(self, deadline: float, pause: float) -> bool:
+        """A vent try started after ``pause`` s would end past ``deadline`` (judged by the
+        slowest failed try, :attr:`SafeController.vent_try_time`)."""
+        return self.safe.wall_now() + pause + self.safe.vent_try_time > deadline
+
+    def _vent_retrying(self, deadline: float) -> BaseException | None:
+        """Vent until one succeeds, :data:`VENT_PAUSES` is used up or the next attempt would end
+        past ``deadline`` (the first is always made); returns the last error."""
         self.vent_failure = None
         self.vent_attempts = 0
         if not self.safe.is_open:
             return None
         error = None
-        for pause in VENT_PAUSES:
+        cut_short = False
+        for i, pause in enumerate(VENT_PAUSES):
+            if i and self._past(deadline, pause):
+                cut_short = True
+                break
             if pause:
                 self._sleep(pause)
             self.vent_attempts += 1
             try:
-                self.safe.vent()
+                self.safe.vent(deadline=deadline)
                 return None
             except BaseException as e:  # noqa: BLE001 - a vent must be retried, whatever it raised
                 error = e
                 _log.info("vent attempt %d of %d failed (%s: %s)", self.vent_attempts, len(VENT_PAUSES),
                           type(e).__name__, e)
+        short = (f"; no further attempt: it would end past the shut-down time limit of {self.shutdown_time:g} s"
+                 if cut_short else "")
         self.vent_failure = (f"VENT FAILED, the device may still be pressurised: {self.vent_attempts} "
-                             f"attempts to vent failed (last: {type(error).__name__}: {error})")
+                             f"attempts to vent failed (last: {type(error).__name__}: {error}){short}")
         return error
 
     def __enter__(self) -> "HardwarePlant":

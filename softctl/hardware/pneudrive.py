@@ -55,6 +55,24 @@ Plausibility (the frame has no CRC and no counter)
     board's DMA stopped refreshing its buffer: a fault. An IMU whose quaternion did not
     change since the previous transfer has nothing new (``spi_node.cpp`` ``ActiveIMU``
     compares the four components the same way); the IMU sensor then reports nothing.
+Vented at open (the firmware's unit)
+    The plausibility window cannot tell the two firmware versions apart: a board running
+    the kPa-absolute version sends about 101 counts at atmosphere, which this driver reads
+    as 101 hPa absolute, ``10.1 kPa - ambient`` = about -91 kPa gauge, a vacuum the
+    sensors can measure; every reading of that firmware (0 .. ~400 kPa absolute) lands at
+    -101 .. -61 kPa gauge, inside :data:`PLAUSIBLE`. One frame cannot tell either: an arm
+    left at -91 kPa by a run that crashed reads the same. What does tell is venting:
+    ``open`` sends 0 hPa gauge to every bellows and repeats the transfer until every used
+    channel reads within :data:`VENTED` (-50 .. +50 kPa gauge), for at most ``open_settle``
+    seconds (default 2 s); a channel still outside then fails ``open`` with a message naming
+    it, its reading and the window. Below the window, the message names the kPa-absolute
+    firmware (or a wrong ``ambient``): no atmosphere on Earth's surface reads below -50 kPa
+    gauge with the default ``ambient`` (50 kPa absolute is 5500 m up), while the
+    kPa-absolute firmware reads below -90 kPa at any atmosphere above 10 kPa; above it,
+    the valves did not vent. This assumes the kPa-absolute firmware vents on a 0 command
+    or at least does not report near 0 gauge, which the stored sources do not settle; it does
+    not need to know the firmware's command unit, since nothing but zeros is sent before
+    the check.
 Rated range
     -100 kPa .. +300 kPa gauge: the range of the bellows' pressure sensors on the
     ExtenSA rig (paper 003, sec. V: "pressure sensors with a gauge range from -100KPa to
@@ -75,6 +93,7 @@ segments       0                segments used, 0..8: ``0``, ``0,1``, ``0-2``
 speed_hz       5000000          SPI clock, Hz
 mode           1                SPI mode (CPOL, CPHA)
 ambient        101325           subtracted from the reported absolute pressure, Pa
+open_settle    2.0              s ``open`` waits for every channel to read vented, 0.05..30
 retries        2                repeated transfers after an implausible reply
 stale_timeout  1.0              a reply unchanged this long is a fault, s (0: off)
 p_min, p_max   rated            limits, Pa gauge, within -100 kPa .. 300 kPa
@@ -125,9 +144,13 @@ RATED = (-100e3, 300e3)
 #: readings outside this window are implausible, Pa gauge: 20 kPa below full vacuum (more than
 #: any sensor offset), 20 % of the sensors' span above their top
 PLAUSIBLE = (RATED[0] - 20e3, RATED[1] + 0.2 * (RATED[1] - RATED[0]))
+#: what every used channel must read at open once vented, Pa gauge (module docstring)
+VENTED = (-50e3, 50e3)
+#: s between the transfers while ``open`` waits for the vented readings
+OPEN_POLL = 0.01
 
 _OPTIONS = ("device", "segments", "speed_hz", "mode", "ambient", "retries", "stale_timeout",
-            "p_min", "p_max", "transport")
+            "p_min", "p_max", "transport", "open_settle")
 
 
 def encode_commands(hpa) -> bytes:
@@ -262,7 +285,8 @@ class PneuDrive(VentOnExit):
                  speed_hz: int | str = 5_000_000, mode: int | str = 1,
                  ambient: float | str = 101325.0, retries: int | str = 2,
                  stale_timeout: float | str = 1.0, p_min: float | str | None = None,
-                 p_max: float | str | None = None, transport=None, **unknown):
+                 p_max: float | str | None = None, transport=None, open_settle: float | str = 2.0,
+                 **unknown):
         if unknown:
             raise ParameterError(f"pneudrive: unknown option {sorted(unknown)[0]!r}; "
                                  f"known: {', '.join(_OPTIONS)}")
@@ -271,6 +295,7 @@ class PneuDrive(VentOnExit):
         self.ambient = number("pneudrive", "ambient", ambient, float, 0.0, 200e3)
         self.retries = number("pneudrive", "retries", retries, int, 0, 100)
         self.stale_timeout = number("pneudrive", "stale_timeout", stale_timeout, float, 0.0, 3600.0)
+        self.open_settle = number("pneudrive", "open_settle", open_settle, float, 0.05, 30.0)
         speed = number("pneudrive", "speed_hz", speed_hz, int, 1, 100_000_000)
         spi_mode = number("pneudrive", "mode", mode, int, 0, 3)
         if transport is None:
@@ -314,7 +339,7 @@ class PneuDrive(VentOnExit):
             self._last_raw = None
             self._last_quat = None
             try:
-                self._exchange("open")
+                self._check_vented(self._exchange("open"))
             except BaseException:
                 self.close()
                 raise
@@ -359,6 +384,35 @@ class PneuDrive(VentOnExit):
     def _require_open(self, what: str) -> None:
         if not self._open:
             raise HardwareError(f"pneudrive: {what} before open()")
+
+    def _check_vented(self, frame: PneuDriveFrame) -> None:
+        """Repeat the zero-command transfer until every used channel reads within
+        :data:`VENTED`, for at most ``open_settle`` s; else :class:`HardwareError` (module
+        docstring, "Vented at open")."""
+        start = time.monotonic()
+        lo, hi = VENTED
+        while True:
+            p = frame.pressure[self._seg, self._node]
+            out = np.flatnonzero((p < lo) | (p > hi))
+            if not out.size:
+                return
+            waited = time.monotonic() - start
+            if waited >= self.open_settle:
+                break
+            time.sleep(min(OPEN_POLL, max(0.0, self.open_settle - waited)))
+            # a reply that stays the same is what is waited out here (open_settle bounds it),
+            # not a frozen board: the stale check restarts with each of these transfers
+            self._last_raw = None
+            frame = self._exchange("open")
+        c = int(out[0])
+        where = f"channel {c + 1} (segment {self._seg[c]}, bellows {self._node[c]})"
+        why = (f"a board that counts kPa absolute (the kPa-absolute firmware, SoftArm.cpp 1120e5e) reads "
+               f"about {(101325 / 1000 * PA_PER_COUNT - self.ambient) / 1e3:.0f} kPa here; this driver needs "
+               f"the hPa-absolute firmware (cf34834), or check ambient={self.ambient:g} Pa"
+               if p[c] < lo else "the valves did not vent")
+        raise HardwareError(f"pneudrive: open: {where} reads {p[c] / 1e3:.1f} kPa gauge after {waited:.2g} s "
+                            f"of 0 hPa commands; a vented board reads {lo / 1e3:g} .. {hi / 1e3:g} kPa gauge "
+                            f"(open_settle {self.open_settle:g} s): {why}")
 
     def _transfer_once(self) -> bytes:
         tx = encode_commands(self._hpa)

@@ -86,7 +86,12 @@ next call. Each trip is recorded in :attr:`SafeController.last_trip`.
 A failed vent is never silent: the layer tries :data:`VENT_TRIES` times, then
 records a :class:`VentFailure` in :attr:`SafeController.vent_failures` and raises
 :class:`~softctl.errors.VentError`; a vent that failed in the watchdog thread is
-retried by the thread and raised by the next call. :func:`shutdown` raises it even
+retried by the thread and raised by the next call. A caller with a time limit (the
+plant's shut-down, :data:`softctl.hardware.plant.SHUTDOWN_TIME`) gives ``vent`` and
+``close`` a ``deadline``: the first try is always made, a further one only when it
+would end by the deadline, judged by the slowest failed try since the last vent that
+went through (:attr:`SafeController.vent_try_time`). Against a hung device every try
+fails after the driver's whole retry budget, so a retry there only adds that budget again. :func:`shutdown` raises it even
 while another exception is propagating (that one becomes its ``__context__``).
 :meth:`SafeController.trip` latches a fault and has the thread vent at once; it takes
 no lock, so a signal handler or another thread may call it.
@@ -266,15 +271,19 @@ class VentFailure:
     reason : why the layer vented ("close", "watchdog", "open", "request", ...)
     tries : attempts made
     error : the driver's last exception, as ``Type: message``
+    cut_short : fewer than :data:`VENT_TRIES` tries were made because another would have
+        ended past the caller's deadline (the plant's shut-down time limit)
     """
 
     wall_time: float
     reason: str
     tries: int
     error: str
+    cut_short: bool = False
 
     def message(self, driver: str = "the controller") -> str:
-        return (f"venting {driver} failed {self.tries} times ({self.reason}): {self.error}; "
+        short = "; no further try: it would end past the shut-down time limit" if self.cut_short else ""
+        return (f"venting {driver} failed {self.tries} times ({self.reason}): {self.error}{short}; "
                 "the device may still be pressurised")
 
 
@@ -413,6 +422,7 @@ class SafeController:
         self._trip_requested: str | None = None
         self._vent_pending: str | None = None
         self._last_vent_try = -math.inf
+        self._slowest_vent_try = 0.0       # s, the slowest failed driver vent since one went through
         self._gen = 0                      # vent generation: bumped by every vent
         self._last_cmd_wall: float | None = None
         self._ref = np.zeros(n)            # slew reference: the set-point now
@@ -596,19 +606,20 @@ class SafeController:
             self._thread = threading.Thread(target=self._watch, name="softctl-watchdog", daemon=True)
             self._thread.start()
 
-    def close(self) -> None:
-        """Vent (:data:`VENT_TRIES` tries), then close the driver. Idempotent; the driver is
-        closed even if venting fails (then :class:`~softctl.errors.VentError` is raised)."""
-        self._close(vent=True)
+    def close(self, *, deadline: float | None = None) -> None:
+        """Vent (:data:`VENT_TRIES` tries; ``deadline`` as for :meth:`vent`), then close the
+        driver. Idempotent; the driver is closed even if venting fails (then
+        :class:`~softctl.errors.VentError` is raised)."""
+        self._close(vent=True, deadline=deadline)
 
-    def _close(self, vent: bool) -> None:
+    def _close(self, vent: bool, deadline: float | None = None) -> None:
         self._stop_thread()
         with self._lock:
             if not self._open:
                 return
             try:
                 if vent:
-                    self._vent("close")
+                    self._vent("close", deadline)
             finally:
                 self._open = False
                 self._inner.close()
@@ -741,13 +752,26 @@ class SafeController:
             raise HardwareError(f"garbled pressure reading: channel {c + 1} = {p[c]} is not finite")
         return p
 
-    def vent(self, reason: str = "request") -> None:
+    def vent(self, reason: str = "request", *, deadline: float | None = None) -> None:
         """All channels to 0 Pa gauge (allowed whenever the driver is open); a vent that fails
         :data:`VENT_TRIES` times raises :class:`~softctl.errors.VentError` (``reason`` goes into
-        its message and the :class:`VentFailure` record)."""
+        its message and the :class:`VentFailure` record). ``deadline`` (s, on
+        :meth:`wall_now`'s clock): no try after the first that would end past it (module
+        docstring)."""
         with self._lock:
             if self._open:
-                self._vent(reason)
+                self._vent(reason, deadline)
+
+    def wall_now(self) -> float:
+        """The layer's wall clock now, s (``time.monotonic`` unless one was injected): the
+        clock of a ``deadline``."""
+        return self._wall()
+
+    @property
+    def vent_try_time(self) -> float:
+        """s: the slowest failed try of the driver's ``vent()`` since the last vent that went
+        through (0 when none failed): what the next try is expected to take."""
+        return self._slowest_vent_try
 
     @property
     def simulated(self) -> bool:
@@ -872,12 +896,15 @@ class SafeController:
             self._trip_locked("watchdog", emergency=True)
 
     def _revent_locked(self) -> None:
+        """The vent after a command that was in flight during an emergency vent: its retry
+        only when it ends within the watchdog period (the shut-down that follows tries again)."""
         self.revents += 1
         self._tripped = True
-        self._vent(self._trip_reason or "re-vent")
+        self._vent(self._trip_reason or "re-vent", self._wall() + self._watchdog)
 
-    def _vent(self, reason: str) -> None:
+    def _vent(self, reason: str, deadline: float | None = None) -> None:
         """Vent with retries; the slew reference is 0 Pa from now on, whatever the outcome.
+        ``deadline``: no try after the first that would end past it (module docstring).
 
         Called with the lock held, except by the watchdog thread's emergency vent.
         """
@@ -886,13 +913,21 @@ class SafeController:
         self._ref_t = self._clock_or(self._ref_t)
         self._ref_wall = self._wall()
         err = None
-        for _ in range(VENT_TRIES):
-            self._last_vent_wall = self._last_vent_try = self._wall()
+        tries = 0
+        cut_short = False
+        for i in range(VENT_TRIES):
+            if i and deadline is not None and self._wall() + self._slowest_vent_try > deadline:
+                cut_short = True
+                break
+            self._last_vent_wall = self._last_vent_try = start = self._wall()
+            tries += 1
             try:
                 self._inner.vent()
             except Exception as e:  # noqa: BLE001 - retried, then reported
                 err = e
+                self._slowest_vent_try = max(self._slowest_vent_try, self._wall() - start)
                 continue
+            self._slowest_vent_try = 0.0
             self.vents += 1
             self._vent_pending = None
             self._reconnects = self._reconnect_count()   # the vent's own reconnects need no second vent
@@ -900,7 +935,7 @@ class SafeController:
             # vents (open, close) at debug level (-vv), the faults' own message is info (-v)
             _log.debug("safety layer: vented every channel (%s)", reason)
             return
-        failure = VentFailure(self._wall(), reason, VENT_TRIES, f"{type(err).__name__}: {err}")
+        failure = VentFailure(self._wall(), reason, tries, f"{type(err).__name__}: {err}", cut_short)
         self.vent_failures.append(failure)
         self._vent_pending = reason
         raise VentError(failure.message(f"controller {type(self._inner).__name__}")) from err
