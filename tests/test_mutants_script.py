@@ -32,3 +32,11 @@ def test_the_list_is_curated_enough():
     for m in mutants.MUTANTS:
         assert m.kill.split("::")[0] in m.tests, m.key
         assert (_PATH.parents[1] / m.path).exists(), m.key
+
+
+def test_every_pattern_applies_to_the_tree_as_it_is():
+    """A refactor that moves a mutated line fails here, in the suite, naming the mutant (not only
+    in ``make mutants`` after it)."""
+    for m in mutants.MUTANTS:
+        mutated = mutants.mutate((_PATH.parents[1] / m.path).read_text(), m)
+        assert mutated != (_PATH.parents[1] / m.path).read_text(), m.key
