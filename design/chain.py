@@ -44,7 +44,9 @@ module at the loaded sag pose, which the chain's weight compresses (the model ne
 loaded-pose metrics, never a sag); ``fit_margin`` (m): the single module's bellows
 clearance; ``curl_margin`` (rad): a full turn less the module's largest top-plate tilt over
 its pressure box (the foldable problem's curl limit: past a full turn the slices pass through
-one another). The variables' meaningful ranges are the single module's
+one another); ``mass_margin`` (kg): the chain model's bound on one module's mass
+(:data:`softctl.models.chain.params.MASS_MAX`, 50 kg) less the module's mass (a wide module of
+many slices can weigh more: the chain model refuses such a module, so no design may have one). The variables' meaningful ranges are the single module's
 (:meth:`design.metrics.FoldableDesign.upper_limits`: e.g. a radius of at most 1 m).
 
 Chain length (decision): ``n_segments`` <= :data:`MAX_SEGMENTS` = 8. Measured on the
@@ -68,6 +70,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from softctl.backend import CASADI, NUMPY
+from softctl.models.chain.params import MASS_MAX
 
 from .metrics import (PROBLEMS, DesignProblem, FoldableDesign, MetricSpec, VariableSpec, _batch_ops, _reduce_max,
                       _reduce_min)
@@ -97,7 +100,8 @@ class ChainDesign(DesignProblem):
         "mass": MetricSpec("mass", "kg", "the chain's own mass estimate"),
         "valve_count": MetricSpec("valve_count", "-", "four valves per module"),
     }
-    margins = {"validity_margin": "m^2", "slice_length_margin": "m", "fit_margin": "m", "curl_margin": "rad"}
+    margins = {"validity_margin": "m^2", "slice_length_margin": "m", "fit_margin": "m", "curl_margin": "rad",
+               "mass_margin": "kg"}
     settings = {
         "payload": (0.0, "kg", "payload at the chain's tip in the sag pose"),
         "gravity": (9.81, "m/s^2", "gravitational acceleration of the sag pose"),
@@ -107,6 +111,13 @@ class ChainDesign(DesignProblem):
         "arm_fold_ratio": (0.2 / 0.442, "-", "folded over deployed straight-arm length"),
     }
     paper_model_error: ClassVar[dict[str, dict[str, float]]] = {}
+
+    @classmethod
+    def params_set_by(cls, names):
+        """As the single module's (:meth:`FoldableDesign.params_set_by`), but the chain's
+        masses take the module's densities from ``[params]`` (the chain model's own
+        estimate; the chain has no density settings)."""
+        return {k: v for k, v in FoldableDesign.params_set_by(names).items() if not k.endswith("_density")}
 
     def __init__(self, base_params, settings: dict[str, float] | None = None):
         from softctl.errors import LimitError
@@ -214,6 +225,9 @@ class ChainDesign(DesignProblem):
         }
         masses = [sum(s.masses.values()) for s in pv.segments]
         out["mass"] = sum(masses)
+        # the chain model's bound on one module's mass (every module is the same): a heavier
+        # one is refused by softctl.models.chain (a unit slip there), so no design may have one
+        out["mass_margin"] = MASS_MAX - masses[0]
         rows = list(loaded.get("limits", [])) + list(straight.get("limits", []))
         # the module driven over its whole pressure box (weightless, as the foldable problem:
         # D is convex in the pressures, so the corners bound it): a chain of modules that

@@ -150,7 +150,7 @@ def run_cmd(
     no design is feasible (what rules the designs out is listed).
     """
     from softctl.cli.common import check_outputs, emit_json, no_effect, number
-    from softctl.errors import InputError
+    from softctl.errors import InputError, SoftctlError
     from softctl.io import PLOT_SUFFIXES
     from softctl.progress import Progress
 
@@ -185,6 +185,12 @@ def run_cmd(
             Path(outputs[option]).unlink(missing_ok=True)        # no half-written file left behind
             failed.append(f"{option.split(' ')[0]} {path}: could not be written ({e.strerror or e}); the study "
                           "ran and its summary is above")
+        except SoftctlError as e:
+            # the model refuses to build the chosen design for its workspace (e.g. a chain
+            # module above the chain model's mass limit): the study's answer still stands
+            Path(outputs[option]).unlink(missing_ok=True)
+            failed.append(f"{option.split(' ')[0]} {path}: not written: the model refuses the chosen design "
+                          f"({e}); the study ran and its summary is above")
 
     if out:
         write("--out", out, result.to_csv)
@@ -198,7 +204,8 @@ def run_cmd(
                                 "(what rules the designs out is listed)")
     feasible = sum(r["feasible"] for r in result.rows)
     if json:
-        emit_json(result.summary())
+        # every file written is named in the output, in JSON as in text
+        emit_json({**result.summary(), "written": [str(p) for p in written]})
         if failed:
             raise InputError(failed[0])
         if not feasible:

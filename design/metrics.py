@@ -307,6 +307,13 @@ class DesignProblem:
     def n_pressures(self, params) -> int:
         raise TypeError(f"{type(self).__name__} must define n_pressures()")
 
+    @classmethod
+    def params_set_by(cls, names) -> dict[str, str]:
+        """Model parameters a study's ``[params]`` may not set, because the design problem
+        sets them from its variables or settings (``names``: the variables the study
+        mentions): parameter -> what sets it. A value there would be silently replaced."""
+        return {}
+
     def bound_limits(self, ints: dict[str, int], lower: dict[str, float],
                      upper: dict[str, float]) -> list[tuple[str, float, str]]:
         """Geometric validity limits a study's bounds must leave room for.
@@ -429,6 +436,12 @@ class ExtensaDesign(DesignProblem):
         b = self.base
         return {"n_bellows": b.n_bellows, "radius": b.radius, "area": b.area,
                 "rest_length": b.rest_length, "stiffness": b.stiffness}
+
+    @classmethod
+    def params_set_by(cls, names):
+        """``arm_mass``: the metric ``mass`` is the problem's own estimate (module docstring)."""
+        return {"arm_mass": "the metric mass (bellows walls and end plates: [metrics].bellows_areal_density, "
+                            "plate_areal_density)"}
 
     # -- shared helpers -------------------------------------------------------------
     def arm_params(self, ints: dict[str, int]):
@@ -886,6 +899,28 @@ class FoldableDesign(DesignProblem):
         over.update(arm_length_full=full, arm_length=full,
                     arm_length_empty=self.opts["arm_fold_ratio"] * full)
         return params.view(**over)
+
+    @classmethod
+    def params_set_by(cls, names):
+        """``d_out`` and ``arm_length_empty`` always (from ``d_in`` and ``arm_length`` by the
+        settings ``outer_diameter_ratio``, ``arm_fold_ratio``); ``side``, ``d_in`` and
+        ``arm_length_full`` when the study sets ``radius``, ``diameter`` / ``area`` or
+        ``arm_length`` (otherwise the parameter is the variable's default); the mass densities
+        (``mass`` takes them from ``[metrics]``)."""
+        names = set(names)
+        out = {"d_out": "[metrics].outer_diameter_ratio (d_out = ratio d_in)",
+               "arm_length_empty": "[metrics].arm_fold_ratio (L_empty = ratio L_full)"}
+        # the module's mass metric takes its densities from the settings of the same names
+        for k in ("bellows_areal_density", "plate_areal_density", "arm_linear_density"):
+            out[k] = f"[metrics].{k} (the mass metric's density)"
+        if "radius" in names:
+            out["side"] = "[variables].radius (a = sqrt(3) R)"
+        for v in ("diameter", "area"):
+            if v in names:
+                out["d_in"] = f"[variables].{v}" + (" (S = pi d_in^2 / 4)" if v == "area" else "")
+        if "arm_length" in names:
+            out["arm_length_full"] = "[variables].arm_length (L_full)"
+        return out
 
     def bound_limits(self, ints, lower, upper):
         """The bellows fit (``fit_margin``) and the paper's validity ``D <= a^2`` at the

@@ -294,7 +294,10 @@ def epsilon_levels(study, states) -> list[dict[str, float]]:
     axes = []
     for i in range(1, len(objs)):
         lo, hi = float(front[:, i].min()), float(front[:, i].max())
-        axes.append(np.linspace(lo, hi, int(study.optimiser["epsilon_points"])))
+        # an objective constant on the front (a fixed design, valve_count of one bellows
+        # count) has one level, not epsilon_points copies of it: copies would multiply the
+        # NLP solves (epsilon_points ** (k - 1) identical ones) and the designs reported
+        axes.append(np.unique(np.linspace(lo, hi, int(study.optimiser["epsilon_points"]))))
     names = [m for m, _ in objs[1:]]
     return [dict(zip(names, lv)) for lv in itertools.product(*axes)]
 
@@ -823,8 +826,8 @@ def finish(study, rows: list[dict], objectives=None, report: bool = True) -> Stu
         norm = (Fp - Fp.min(axis=0)) / np.where(span > 0, span, 1.0)
         chosen = pareto[int(np.argmin(np.linalg.norm(norm, axis=1)))]
     if report:
-        todo = _report_groups(study, rows, pareto)
-        for key, idx in todo.items():
+        pending = _report_groups(study, rows, pareto)
+        for key, idx in pending.items():
             _apply_report(rows, idx, report_stage(study, dict(zip(study.integer_names, key)),
                                                   [rows[i] for i in idx]))
     for i in pareto:

@@ -19,7 +19,9 @@ def _axis(study, metric):
 def plot_pareto(result, path=None):
     """Evaluated designs (infeasible grey, feasible by integer combination), the Pareto
     front (line, each design labelled with its integer combination) and the chosen design
-    (star, labelled with its variables), in the first two objectives.
+    (star, labelled with its variables), in the first two objectives. With three or more
+    objectives the Pareto designs are circles, not a line (their projection is no curve),
+    and the legend and the title name the objectives not shown.
 
     Returns the figure; writes it to ``path`` if given.
     """
@@ -36,7 +38,7 @@ def plot_pareto(result, path=None):
     fx, lx = _axis(study, mx)
     fy, ly = _axis(study, my)
     rows = result.rows
-    fig, ax = plt.subplots(figsize=(8, 6))
+    fig, ax = plt.subplots(figsize=(8, 7.5))
     bad = [r for r in rows if not r["feasible"]]
     if bad:
         ax.scatter([r[mx] * fx for r in bad], [r[my] * fy for r in bad], s=6, c="0.8",
@@ -56,9 +58,18 @@ def plot_pareto(result, path=None):
     ax.scatter([], [], s=10, c="0.5", label=f"sampled designs, {study.optimiser.get('sampling', 'grid')} (dots)")
     ax.scatter([], [], s=26, c="0.5", marker="^", edgecolors="k", label="NLP solutions (triangles)")
     par = result.pareto_rows()
-    if par:
+    rest = study.objectives[2:]
+    if par and not rest:
         ax.plot([r[mx] * fx for r in par], [r[my] * fy for r in par], "r-", lw=1.5, zorder=5,
                 label=f"Pareto front ({len(par)})")
+    elif par:
+        # three or more objectives: the Pareto set is a surface, and its designs in the first
+        # two objectives are no curve (a line through them zigzags as the others trade off)
+        others = ", ".join(f"{m} {s}" for m, s in rest)
+        ax.plot([r[mx] * fx for r in par], [r[my] * fy for r in par], "o", ls="none", ms=8,
+                mfc="none", mec="r", mew=1.5, zorder=5,
+                label=f"Pareto set ({len(par)}; also {others}, not shown)")
+    if par:
         # label each run of the front that shares an integer combination once, at its first
         # design: the same text at every design piles up where front designs are close
         last = None
@@ -73,7 +84,7 @@ def plot_pareto(result, path=None):
         ch = rows[result.chosen]
         desc = ", ".join([f"{n}={ch[n]}" for n in names] + [f"{n}={ch[n]:.4g}" for n in study.free_names])
         ax.plot([ch[mx] * fx], [ch[my] * fy], "r*", ms=16, mec="k", zorder=6,
-                label=f"chosen design ({desc})")
+                label="chosen design" + (f" ({desc})" if desc else ""))   # nothing free: no "()"
     ok = [r for r in rows if r["feasible"]]
     if ok:   # frame the feasible designs; infeasible ones may lie far outside
         for setlim, key, f in ((ax.set_xlim, mx, fx), (ax.set_ylim, my, fy)):
@@ -83,11 +94,16 @@ def plot_pareto(result, path=None):
     ax.set_xlabel(lx)
     ax.set_ylabel(ly)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="best", ncol=2)
-    ax.set_title(f"{study.name}: {len(rows)} designs evaluated")
+    # below the axes: inside, "best" still hides front designs and their labels where the
+    # evaluated designs fill the plot
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2)
+    title = f"{study.name}: {len(rows)} designs evaluated"
+    if rest:
+        title += f"\nfirst two of {len(study.objectives)} objectives"
+    ax.set_title(title)
     fig.tight_layout()
     if path is not None:
-        fig.savefig(path, dpi=120)
+        fig.savefig(path, dpi=120, bbox_inches="tight")
         plt.close(fig)
     return fig
 
@@ -107,7 +123,7 @@ def plot_design_workspace(result, index, path=None):
     if hasattr(model, "workspace_overlay"):     # foldable: the hexagon's vertex poses
         overlay, _ = model.workspace_overlay()
         label = "tips at the Table 2 vertex pressure sets (p_min / p_max)"
-    title = f"{study.name}: chosen design ({desc})"
+    title = f"{study.name}: chosen design" + (f" ({desc})" if desc else "")
     cp = getattr(model, "params", None)
     if getattr(cp, "segments", None) is not None:     # a chain: say under which load the tips are
         orient = cp.orientation if isinstance(cp.orientation, str) else "rotated"

@@ -90,7 +90,8 @@ def _margin_meaning(problem) -> dict[str, str]:
            "curl_margin": ("a full turn of top-plate tilt: the slices pass through one another" if full
                            else "half a turn of bending"),
            "validity_margin": "model validity D <= a^2",
-           "slice_length_margin": "a bellows slice crushed to L_i <= 0 by the chain's weight"}
+           "slice_length_margin": "a bellows slice crushed to L_i <= 0 by the chain's weight",
+           "mass_margin": "a module heavier than the chain model's 50 kg bound (MASS_MAX)"}
     if hasattr(b, "alpha_max"):
         out["alpha_margin"] = f"bending limit alpha_max = {math.degrees(b.alpha_max):.4g} deg"
         out["bellows_length_min_margin"] = f"a bellows at length_min = {b.length_min:.4g} m"

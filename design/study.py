@@ -241,8 +241,10 @@ def _with_unit(src, key, text, unit):
         value = float(parts[0])
     except (ValueError, IndexError):
         raise _err(src, f"{key} = {text!r}: write a number and a unit, e.g. \"90 deg\"") from None
-    if len(parts) == 1 or not math.isfinite(value):
+    if len(parts) == 1:
         raise _err(src, f"{key} = {text!r}: write a number and a unit, e.g. \"90 deg\"")
+    if not math.isfinite(value):     # "1e400 m" overflows, "nan m": a number was written
+        raise _err(src, f"{key} = {text!r} must be a finite number")
     given = parts[1].strip()
     same = [u for u, (_, si) in UNITS.items() if si == unit]
     if given not in UNITS or UNITS[given][1] != unit:
@@ -309,6 +311,12 @@ def parse_study(data: dict, source: str = "<study>") -> Study:
     clash = sorted(set(params) & set(cls.variables))
     if clash:
         raise _err(src, f"[params].{clash[0]} is a design variable; set it in [variables]")
+    set_by = cls.params_set_by(data.get("variables", {}))
+    taken = [k for k in params if k in set_by]
+    if taken:
+        k = taken[0]
+        raise _err(src, f"[params].{k} = {params[k]!r} would be ignored: the design problem sets {k} "
+                        f"from {set_by[k]}; set that instead")
     if "angles" in params:
         raise _err(src, "[params].angles: the design problem places the bellows evenly (n_bellows is a "
                         "design variable); only angle_offset may be set")

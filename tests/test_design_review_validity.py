@@ -38,10 +38,11 @@ def test_chain_design_with_an_80_m_radius_gets_no_sag_and_says_the_slices_are_cr
     problem = cls(cls.default_params(), {"payload": 0.05})
     vals = {"radius": np.array([0.08, 80.0]), "arm_length": np.array([0.44, 0.44])}
     out = problem.numeric({"n_segments": 1}, vals)
-    # the chain model itself (numeric, raising path) refuses the 80 m module in the sag pose
-    crushed = problem.model({"n_segments": 1}, {"radius": 80.0, "arm_length": 0.44})
-    with pytest.raises(GeometryError, match=r"slice length L\d = -[0-9.e-]+ m .* must be > 0"):
-        crushed.evaluate(np.zeros(3))
+    # the chain model itself refuses the 80 m module: it weighs 2.8e5 kg, above the 50 kg bound
+    # of a module (and its slices would be crushed in the sag pose)
+    with pytest.raises(GeometryError, match=r"mass of [0-9.e+]+ kg, above the limit 50 kg"):
+        problem.model({"n_segments": 1}, {"radius": 80.0, "arm_length": 0.44})
+    assert out["mass_margin"][1] < 0 < out["mass_margin"][0]
     fine = problem.model({"n_segments": 1}, {"radius": 0.08, "arm_length": 0.44})
     fine.evaluate(np.zeros(3))
     # the 80 m design: no sag, no deflection (was -0.00049 m), a negative slice margin
