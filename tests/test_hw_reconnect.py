@@ -29,10 +29,11 @@ def restartable():
         yield make(n=3)
 
 
-def _pressurised(t):
+def _pressurised(t, retries=4, backoff=0.01):
+    """A safety layer over a Modbus driver on the terminal ``t``, ramped to 150 kPa."""
     clock = FakeClock()
-    drv = ModbusController(host="127.0.0.1", port=t.port, n_channels=3, timeout=0.2, retries=4,
-                           backoff=0.01)
+    drv = ModbusController(host="127.0.0.1", port=t.port, n_channels=3, timeout=0.2, retries=retries,
+                           backoff=backoff)
     safe = SafeController(drv, SafetyConfig(slew_rate=SLEW), clock=clock)
     safe.open()
     for _ in range(8):                               # 8 steps of 10 ms: up to 150 kPa
@@ -42,12 +43,17 @@ def _pressurised(t):
     return safe, drv, clock
 
 
-def _power_cycle(t):
-    t.stop()
+def _restart_empty(t):
+    """The terminal (stopped) starts again with its outputs at 0."""
     t.holding.clear()
     t.measured.clear()
     t._pending.clear()
     t.start()
+
+
+def _power_cycle(t):
+    t.stop()
+    _restart_empty(t)
 
 
 def test_a_read_that_reconnects_vents_and_the_next_command_ramps_from_zero(restartable):

@@ -10,12 +10,11 @@ import logging
 import numpy as np
 import pytest
 
-from _hw_doubles import FakeClock
 from _modbus_peer import started
 from softctl.errors import HardwareError
-from softctl.hardware import SafeController, SafetyConfig
-from softctl.hardware.modbus import ModbusController
 from test_hw_modbus import LoopbackTerminal
+import test_hw_reconnect as reconnect
+from test_hw_reconnect import _restart_empty
 
 pytest.importorskip("pymodbus")
 SLEW = 2e6
@@ -29,23 +28,7 @@ def terminal():
 
 
 def _pressurised(t):
-    clock = FakeClock()
-    drv = ModbusController(host="127.0.0.1", port=t.port, n_channels=3, timeout=0.2, retries=1,
-                           backoff=0.0)
-    safe = SafeController(drv, SafetyConfig(slew_rate=SLEW), clock=clock)
-    safe.open()
-    for _ in range(8):                                # 8 steps of 10 ms: up to 150 kPa
-        clock.advance(0.01)
-        safe.write(np.full(3, 150e3))
-    assert t.words([0, 1, 2]) == [1500] * 3
-    return safe, drv, clock
-
-
-def _restart_empty(t):
-    t.holding.clear()
-    t.measured.clear()
-    t._pending.clear()
-    t.start()
+    return reconnect._pressurised(t, retries=1, backoff=0.0)
 
 
 def test_a_write_after_a_failed_call_is_a_reconnection_and_sends_zero(terminal):

@@ -44,13 +44,14 @@ class OpenHitBySigterm(ProtocolOnly):
         raise ConnectionError("no answer from the valve terminal")
 
 
-class FailsAfterSigterm:
-    """A sensor (Protocol only): read ``at`` gets SIGTERM, then fails on its own."""
+class SignalAt:
+    """A sensor (Protocol only): read ``at`` gets ``signum`` (the loop records it), then fails on
+    its own when ``fails`` (an encoder bus error), else reads on."""
 
     keys = ("length",)
 
-    def __init__(self, at):
-        self.at, self.n = at, 0
+    def __init__(self, at, signum=signal.SIGTERM, fails=True):
+        self.at, self.n, self.signum, self.fails = at, 0, signum, fails
 
     def open(self):
         pass
@@ -61,8 +62,9 @@ class FailsAfterSigterm:
     def read(self):
         self.n += 1
         if self.n == self.at:
-            signal.raise_signal(signal.SIGTERM)
-            raise RuntimeError("encoder bus error")
+            signal.raise_signal(self.signum)
+            if self.fails:
+                raise RuntimeError("encoder bus error")
         return {"length": 0.2 + 1e-4 * self.n}
 
 
@@ -87,7 +89,7 @@ def test_sigterm_during_a_failing_open_ends_the_run_as_sigterm_and_nothing_was_v
 
 def test_sigterm_during_a_step_that_then_fails_ends_the_run_as_sigterm_after_venting(tmp_path):
     drv = ProtocolOnly(3)
-    sensor = FailsAfterSigterm(at=4)
+    sensor = SignalAt(at=4)
     with pytest.raises(stopping.Interrupted) as ei:
         run_loop(_plant(drv, [("enc", sensor)]), Const(np.full(3, 5e3)), steps=20, log=tmp_path / "s.csv")
     e = ei.value
@@ -147,27 +149,6 @@ def test_softctl_track_stopped_while_the_driver_opens_a_hung_peer_exits_143(hung
     assert "vented and closed" not in lines[0], err
 
 
-class SigintAt:
-    """A sensor (Protocol only) whose read ``at`` gets SIGINT (recorded: the loop defers it)."""
-
-    keys = ("length",)
-
-    def __init__(self, at):
-        self.at, self.n = at, 0
-
-    def open(self):
-        pass
-
-    def close(self):
-        pass
-
-    def read(self):
-        self.n += 1
-        if self.n == self.at:
-            signal.raise_signal(signal.SIGINT)
-        return {"length": 0.2}
-
-
 def test_a_request_after_a_run_stopped_does_not_replace_its_stop(tmp_path):
     # as the softctl command has it: the stop handlers installed around the run loop; a second
     # Ctrl-C arriving once the run has stopped (vented) and its Interrupted is unwinding must
@@ -177,7 +158,7 @@ def test_a_request_after_a_run_stopped_does_not_replace_its_stop(tmp_path):
     try:
         with pytest.raises(stopping.Interrupted) as ei:
             try:
-                run_loop(_plant(drv, [("enc", SigintAt(at=3))]), Const(np.full(3, 5e3)), steps=50)
+                run_loop(_plant(drv, [("enc", SignalAt(at=3, signum=signal.SIGINT, fails=False))]), Const(np.full(3, 5e3)), steps=50)
             finally:
                 signal.raise_signal(signal.SIGINT)      # the second press, while unwinding
         assert ei.value.run_result.stop_signal == "SIGINT"
