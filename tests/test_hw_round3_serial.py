@@ -5,14 +5,12 @@ behaviour changed each, the way a firmware bug would change it.
 """
 from __future__ import annotations
 
-import os
-import tty
-
 import pytest
 
 from softctl.errors import HardwareError
 from softctl.hardware import serial_protocol as sp
 from softctl.hardware.serialboard import SerialBoard
+from test_hw_serial import board_on_pty  # noqa: F401 - the fixture
 
 pytest.importorskip("serial")
 
@@ -44,43 +42,27 @@ class AcksTheWrongType(sp.BoardEmulator):
         return super()._execute(f, now)
 
 
-@pytest.fixture
-def on_pty():
-    made = []
-
-    def make(cls, **kw):
-        master, slave = os.openpty()
-        tty.setraw(slave)
-        emu = cls(master, n_channels=3, **kw).start()
-        made.append((emu, master, slave))
-        return emu, os.ttyname(slave)
-
-    yield make
-    for emu, master, slave in made:
-        emu.stop()
-        os.close(master)
-        os.close(slave)
 
 
 @pytest.mark.parametrize("own", [2.0, 0.0])
-def test_a_board_whose_heartbeat_watchdog_is_longer_than_asked_or_off_is_refused_at_open(on_pty, own):
-    emu, path = on_pty(OwnHeartbeat, own=own)
+def test_a_board_whose_heartbeat_watchdog_is_longer_than_asked_or_off_is_refused_at_open(board_on_pty, own):
+    emu, path = board_on_pty(OwnHeartbeat, own=own)
     b = SerialBoard(port=path, n_channels=3, timeout=0.1, heartbeat_timeout=0.25)
     with pytest.raises(HardwareError, match=r"heartbeat watchdog at .* not within the 250 ms"):
         b.open()
     assert b._serial is None                          # the port is closed again
 
 
-def test_a_board_that_shortens_the_heartbeat_is_accepted(on_pty):
-    emu, path = on_pty(OwnHeartbeat, own=0.1)
+def test_a_board_that_shortens_the_heartbeat_is_accepted(board_on_pty):
+    emu, path = board_on_pty(OwnHeartbeat, own=0.1)
     b = SerialBoard(port=path, n_channels=3, timeout=0.1, heartbeat_timeout=0.25)
     b.open()
     assert b.info.heartbeat_timeout == 0.1
     b.close()
 
 
-def test_a_vent_answered_by_the_ack_of_another_request_is_not_taken_for_a_vent(on_pty):
-    emu, path = on_pty(AcksTheWrongType)
+def test_a_vent_answered_by_the_ack_of_another_request_is_not_taken_for_a_vent(board_on_pty):
+    emu, path = board_on_pty(AcksTheWrongType)
     b = SerialBoard(port=path, n_channels=3, timeout=0.1)
     b.open()
     try:

@@ -224,14 +224,15 @@ def test_board_duplicates_gaps_and_nacks():
 
 @pytest.fixture
 def board_on_pty():
-    """Factory: ``make(**emulator_options) -> (emulator, pty path)``; the emulator runs in a thread."""
+    """Factory: ``make(emulator=BoardEmulator, **emulator_options) -> (emulator, pty path)``;
+    the emulator (the reference board, or a subclass that changes one behaviour) runs in a thread."""
     made = []
 
-    def make(**kw):
+    def make(emulator=sp.BoardEmulator, **kw):
         kw.setdefault("n_channels", 3)
         master, slave = os.openpty()
         tty.setraw(slave)
-        emu = sp.BoardEmulator(master, **kw).start()
+        emu = emulator(master, **kw).start()
         made.append((emu, master, slave))
         return emu, os.ttyname(slave)
 
