@@ -45,7 +45,8 @@ class Estimate:
     pressures : (n_channels,) estimated gauge pressures, Pa
     payload : estimated payload, kg
     payload_std : standard deviation of ``payload``, kg (nan when not estimated)
-    sensors : latest sensor values (passed through for offset-free correction)
+    sensors : the sensor values the estimator accepted this step (readings it rejected left out),
+        passed on for the offset-free correction
     extra : further named estimates (e.g. ``rest_length_offset`` in m)
     """
 

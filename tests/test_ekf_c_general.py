@@ -123,6 +123,8 @@ def lockstep(py, cc, script):
         worst["mass"] = max(worst["mass"], abs(e1.extra["s2.mass"] - e2.extra["s2.mass"]))
         worst["mass_std"] = max(worst["mass_std"],
                                 abs(e1.extra["s2.mass_std"] - e2.extra["s2.mass_std"]) / e1.extra["s2.mass_std"])
+        # the same readings passed on to the controller (the rejected and gated ones left out)
+        assert e1.sensors == e2.sensors, (y.t, set(e1.sensors) ^ set(e2.sensors))
         n1, n2 = e1.extra["nis"], e2.extra["nis"]
         if math.isnan(n1) or math.isnan(n2):
             assert math.isnan(n1) and math.isnan(n2), (y.t, n1, n2)
@@ -132,10 +134,14 @@ def lockstep(py, cc, script):
     return worst, nan_nis, e1, e2
 
 
-def rejected_per_kind(py):
+def rejected_per_kind(py, reasons=("nan", "range")):
+    """Python's rejections per kind, for the given reasons (the C step counts NaN/inf and out of
+    range together, gated readings apart)."""
     out = Counter()
     for key, v in py.rejected.items():
-        out[key.split(":")[0]] += v
+        kind, reason = key.split(":")
+        if reason in reasons:
+            out[kind] += v
     return out
 
 
@@ -167,6 +173,9 @@ def test_c_ekf_matches_python_on_a_chain_with_every_sensor_and_a_parameter_state
     assert {k: c[k] for k in ("pressure", "length", "imu", "tip")} == {k: rej[k] for k in
                                                                        ("pressure", "length", "imu", "tip")}
     assert rej == Counter(pressure=2, length=2, imu=3, tip=1)      # the script's cases, each counted once
+    kinds = ("pressure", "length", "imu", "tip")
+    assert c["gate"] == {k: py.rejected[f"{k}:gate"] for k in kinds}
+    assert c["reopened"] == {k: py.stats.reopened[k] for k in kinds}
     assert cc.stale == py.stats.stale and set(cc.stale) == {"s1.length", "s2.alpha", "x"}
     # and the filter does its job on this run (the truth is independent of both)
     assert e2.payload == pytest.approx(M_TRUE, abs=0.15)
@@ -261,7 +270,7 @@ int main(void) {
         y.has_length[SOFTCTL_EKF_SENSOR_S2_LENGTH] = k % 2;
         y.length[SOFTCTL_EKF_SENSOR_S2_LENGTH] = k == 5 ? 2.0 : 0.27;
         softctl_ekf_step(&e, &y, &est);
-        if (k == 3) dz = est.dim_z;
+        if (k == 3) dz = est.dim_valid;
         for (i = 0; i < SOFTCTL_EKF_NP; i++) p[i] = 0.8 * p[i] + 0.2 * u[i];
     }
     softctl_ekf_counters(&e, c);
@@ -292,7 +301,9 @@ def test_cli_export_of_a_chain_with_the_ekf_builds_and_runs(tmp_path):
     lp = subprocess.run(["./loop_example", "0.2"], cwd=out, capture_output=True, text=True, timeout=60)
     assert lp.returncode == 0 and "steps 20 at 100 Hz" in lp.stdout, lp.stdout + lp.stderr
     # user code on the general API, by the generated index defines: no heap in the steps; the
-    # out-of-range encoder value at step 5 rejected; pressures (12) and both lengths at step 3
+    # out-of-range encoder value at step 5 rejected; pressures (12) and both lengths valid at step 3 (the
+    # gate may drop the fixed 0.27 m lengths, which disagree with the rising pressures: dim_valid counts
+    # them before it)
     (out / "user.c").write_text(C_USER)
     r = subprocess.run([find_compiler(), "-O2", "-Wall", "-I.", "-Idaqp/include", "user.c", "libsoftctl.a", "-lm",
                         "-o", "user"], cwd=out, capture_output=True, text=True)

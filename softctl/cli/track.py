@@ -28,6 +28,14 @@ WAITS = ("auto", "sleep", "spin")
 LOG_SUFFIXES = (".csv", ".parquet", ".pq", ".mcap")
 #: samples of the trajectory the workspace check solves at most (a coarser grid on long runs)
 WORKSPACE_CHECK_SAMPLES = 20_000
+#: help of ``--ekf-opt``
+EKF_OPT_HELP = ("payload EKF option NAME=VALUE, repeatable (with --estimate-payload): a float field of "
+                "softctl.estimation.EKFConfig in SI units, e.g. length_noise=0.002 (m), length_resolution (m), "
+                "pressure_noise (Pa), alpha_noise (rad), tip_noise (m), payload_process_noise (kg/sqrt(s)), "
+                "gate_probability (0: no innovation gate); it wins over what the sensors declare; an unknown "
+                "name lists them all (default: the sensors' figures, else EKFConfig's defaults)")
+#: EKFConfig float fields --ekf-opt may not set, and what sets them
+EKF_OPT_ELSEWHERE = {"dt": "--rate (the EKF steps with the loop)", "payload_init": "--payload"}
 
 
 def register(app: typer.Typer) -> None:
@@ -59,6 +67,7 @@ def track_cmd(
     estimate_payload: bool = typer.Option(False, "--estimate-payload",
                                           help="estimate the payload with the EKF (pressures + the --sensor "
                                                "values) and give it to the MPC; --payload is its start value"),
+    ekf_opt: Optional[List[str]] = typer.Option(None, "--ekf-opt", metavar=KEY_VALUE, help=EKF_OPT_HELP),
     log: Optional[str] = typer.Option(None, "--log", metavar="FILE",
                                       help="write the run's log to FILE (.csv, .parquet or .mcap; default: none)"),
     plot: Optional[str] = typer.Option(None, "--plot", metavar="FILE",
@@ -140,6 +149,9 @@ def track_cmd(
         no_effect("--wait", "the simulated rig runs in simulated time without --realtime")
     if sensor_health and not sensor:
         no_effect("--sensor-health", "no --sensor is given")
+    ekf_overrides = ekf_options(ekf_opt)
+    if ekf_opt and not estimate_payload:
+        no_effect("--ekf-opt", "no --estimate-payload is given")
     dt = 1.0 / rate
     from ..control.prediction import discretise_lag
 
@@ -167,7 +179,7 @@ def track_cmd(
     if estimate_payload:
         from ..estimation.ekf import PayloadEKF
 
-        estimator = lambda plant: PayloadEKF.for_plant(m, plant, payload=payload)   # noqa: E731
+        estimator = lambda plant: PayloadEKF.for_plant(m, plant, payload=payload, **ekf_overrides)   # noqa: E731
     mpc = None
     if backend != "python":
         from ..control.mpc import make_controller
@@ -233,6 +245,44 @@ def plant_options(m, model: str, controller: str, opt) -> dict:
 
         return sim_options(m, **options)
     return options
+
+
+def ekf_options(items) -> dict:
+    """``--ekf-opt NAME=VALUE`` items as :class:`~softctl.estimation.ekf.EKFConfig` overrides
+    (floats, SI). An unknown name, a value that is not a finite number, or one the config
+    refuses is a :class:`~softctl.errors.ParameterError` naming the item (and, for a name, the
+    allowed ones)."""
+    from ..errors import ParameterError
+
+    raw = parse_kv(items, "--ekf-opt")
+    if not raw:
+        return {}
+    import dataclasses
+
+    from ..estimation.ekf import EKFConfig
+
+    names = [f.name for f in dataclasses.fields(EKFConfig)
+             if f.type in ("float", "float | None") and f.name not in EKF_OPT_ELSEWHERE]
+    out = {}
+    for name, text in raw.items():
+        if name in EKF_OPT_ELSEWHERE:
+            raise ParameterError(f"--ekf-opt {name}: set by {EKF_OPT_ELSEWHERE[name]}, not here; allowed: "
+                                 f"{', '.join(names)}")
+        if name not in names:
+            raise ParameterError(f"--ekf-opt {name}: unknown EKF option; allowed: {', '.join(names)}")
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not math.isfinite(value):
+            raise ParameterError(f"--ekf-opt {name}={text}: not a finite number (SI units); allowed names: "
+                                 f"{', '.join(names)}")
+        try:
+            EKFConfig(**{name: value})
+        except ParameterError as e:
+            raise ParameterError(f"--ekf-opt {name}={text}: {e}") from None
+        out[name] = value
+    return out
 
 
 def _health(items):
@@ -304,6 +354,10 @@ def _report(res, report, outputs, estimate_payload, json, model, trajectory, rat
     if estimate_payload and math.isfinite(s["payload_estimate_kg"]):
         typer.echo(f"  payload estimate at the end: {s['payload_estimate_kg']:.3f} kg "
                    f"(2 sigma {2 * s['payload_std_kg']:.3f} kg)")
+    if s.get("ekf_rejects"):
+        typer.echo(f"  readings the payload EKF left out: {s['ekf_rejects']} "
+                   f"({', '.join(f'{k} {v}' for k, v in s['ekf_rejects_by_reason'].items())}; gate: an "
+                   "outlier past the innovation gate)")
     if s.get("sensor_rejects"):
         typer.echo(f"  sensor values rejected (not finite): {s['sensor_rejects']} "
                    f"({', '.join(f'{k} {v}' for k, v in s['sensor_rejects_by_key'].items())})")

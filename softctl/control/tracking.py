@@ -27,6 +27,12 @@ through ``notify`` (the CLI prints it on stderr; it stays in the log as
 ``sens_<key>``). A payload estimate that sits at its bound (0 kg) for the run is
 flagged (:attr:`TrackingResult.payload_at_bound`) and named through ``notify``.
 
+What the estimator rejected: an estimator that counts its rejected readings (the payload
+EKF's ``rejected``, per ``"<sensor>:<reason>"``: ``nan``, ``range``, ``gate``) has them in
+:attr:`TrackingResult.estimator_rejects`, and the summary then carries ``ekf_rejects`` (their
+total) and ``ekf_rejects_by_reason``, apart from ``sensor_rejects`` (the non-finite values the
+plant left out before any estimator saw them).
+
 Memory: the run keeps no rows. The loop streams every row to the log and records, per
 step, only the float columns the result needs (:data:`RECORDED`, preallocated before the
 run: about 70 bytes a step for six bellows); constraint violations are counted as the
@@ -62,6 +68,8 @@ class TrackingResult:
     constraint_violations : count (module docstring)
     disturbance_rejects : measured tips the controller's offset-free correction rejected as
         implausible (``MPCSettings.innovation_max``: a glitching tip tracker or pose sensor)
+    estimator_rejects : the estimator's rejected readings per ``"<sensor>:<reason>"`` (the
+        payload EKF's ``rejected``); None for an estimator that does not count them
     lo, hi : (n,) pressure bounds, Pa
     workspace : the pre-run :class:`~softctl.control.workspace_check.WorkspaceReport`
     run : the loop's :class:`~softctl.loop.RunResult`
@@ -89,18 +97,27 @@ class TrackingResult:
     wall: np.ndarray | None = None          #: (T,) s, wall-clock time at the start of each step
     fault: str | None = None
     disturbance_rejects: int = 0
+    estimator_rejects: dict | None = None
 
     #: fraction of the steps after the first second at which the estimate must be at its
     #: bound for :attr:`payload_at_bound`
     AT_BOUND_FRACTION = 0.9
+    #: an estimate within this fraction of its standard deviation of 0 kg is at its bound
+    AT_BOUND_STD = 0.05
 
     @property
     def payload_at_bound(self) -> bool:
-        """True when the payload estimate sat at its lower bound (0 kg) for at least 90 % of the
-        steps after the first second: the measurements gave no evidence of a payload, or the
-        model is off (calibrate) -- an estimate that tells nothing."""
+        """True when the payload estimate sat at its lower bound (0 kg, or within 0.05 of its
+        standard deviation of it) for at least 90 % of the steps after the first second: the measurements gave no evidence of a payload, or the
+        model is off (calibrate) -- an estimate that tells nothing.
+
+        The claim qualifies the estimate the run ends with (the summary's
+        ``payload_estimate_kg``, the last step's): a run whose last step has no estimate (it
+        stopped early, before the estimator ran) makes no claim (False)."""
         m = self.payload_est
         if m is None or self.payload_std is None or not np.any(np.isfinite(self.payload_std)):
+            return False
+        if not (m.size and math.isfinite(float(m[-1]))):
             return False
         t = np.asarray(self.t)
         sel = np.isfinite(m) & (t >= t[0] + 1.0) if t.size else np.isfinite(m)
@@ -108,7 +125,12 @@ class TrackingResult:
             sel = np.isfinite(m)
         if not sel.any():
             return False
-        return bool(np.mean(m[sel] <= 1e-9) >= self.AT_BOUND_FRACTION)
+        # at the bound: within a twentieth of its std of 0 kg (the innovation gate may drop the
+        # encoder's readings that would project it onto exactly 0, while the pressure readings,
+        # correlated with it, still nudge it by grams)
+        s = np.asarray(self.payload_std, float)
+        near = m[sel] <= np.maximum(self.AT_BOUND_STD * np.nan_to_num(s[sel], nan=0.0), 1e-9)
+        return bool(np.mean(near) >= self.AT_BOUND_FRACTION)
 
     @property
     def tip_error(self) -> np.ndarray:
@@ -142,7 +164,16 @@ class TrackingResult:
             "fault": self.fault,
             **(self.run.timing_summary() if self.run is not None else {}),
             **(self.run.stop_summary() if self.run is not None else {}),
+            **self._estimator_summary(),
         }
+
+    def _estimator_summary(self) -> dict:
+        """``ekf_rejects`` (total) and ``ekf_rejects_by_reason`` (``{"<sensor>:<reason>": n}``,
+        sorted) when the estimator counts its rejections; else nothing."""
+        if self.estimator_rejects is None:
+            return {}
+        by = {k: int(v) for k, v in sorted(self.estimator_rejects.items()) if v}
+        return {"ekf_rejects": sum(by.values()), "ekf_rejects_by_reason": by}
 
     def plot(self, path):
         """Write :meth:`figure` to ``path`` (PNG, PDF or SVG by the extension)."""
@@ -444,7 +475,8 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
             channel_map=None if plant.channel_map.is_identity else plant.channel_map,
             input_names=list(getattr(model, "input_names", [])), unused_measurements=sorted(named),
             notices=notices, fault=fault, wall=np.asarray(r["wall"], float),
-            disturbance_rejects=int(getattr(mpc, "disturbance_rejects", 0)))
+            disturbance_rejects=int(getattr(mpc, "disturbance_rejects", 0)),
+            estimator_rejects=_rejects_of(est))
 
     reference = (lambda times: trajectory.at(times))
     try:
@@ -466,6 +498,15 @@ def run_tracking(model, trajectory, *, solver: str = "rti", settings: MPCSetting
             f"({', '.join(plant.sensor_keys()) or 'pressures only'}) showed no payload, or the model is "
             "off (calibrate it); the estimate says nothing about the payload")
     return out
+
+
+def _rejects_of(estimator) -> dict | None:
+    """A copy of the estimator's rejection counts (``rejected``: a mapping
+    ``"<sensor>:<reason>" -> count``, the payload EKF's), or None when it keeps none."""
+    rej = getattr(estimator, "rejected", None)
+    if rej is None or not hasattr(rej, "items"):
+        return None
+    return {str(k): int(v) for k, v in rej.items()}
 
 
 def recorded_columns(n: int) -> list[str]:

@@ -60,6 +60,72 @@ are all out of range is an :class:`~softctl.errors.InputError` instead (a length
 in mm, an IMU in degrees: every reading would be dropped and the estimate would stay at
 its start without a word).
 
+Innovation gate (outliers). Every pose sensor's reading is tested on its own before the
+update: a length encoder (1 row), an IMU pair (2 rows), the tip tracker (3 rows); with
+``"pressures"`` in :attr:`EKFConfig.gate_sensors` each pressure channel too (1 row). The
+pressure sensors are not gated by default: they measure a state directly, and a large
+pressure innovation is far more often a valve model that is off (lag, dead time) than a
+glitch, which would then drop good readings; their glitches (NaN, out of range) are caught
+by the range check.
+
+A reading is tested against its prediction given all the other readings of the step (its
+deletion residual): with ``y = z - h(x)``, ``S = H P H^T + R`` of all the step's rows and
+``w = S^-1 y``, its ``nis = w_u^T ((S^-1)_uu)^-1 w_u`` over its rows ``u``
+(:func:`~softctl.estimation.functional.deletion_nis`) is the normalised innovation squared its
+rows would have in an update after one with all the others. Against the prior alone the
+pressures' prior variance (their process noise) would widen a length gate tenfold, although the
+pressure sensors of the same step pin them; and a true change seen by two sensors (a payload
+step: the length and the bend) is tested by each given the other, which agrees with it, where
+a glitch of one disagrees with all the rest. When the model holds, ``nis`` is chi-square with
+``d`` degrees of freedom; a reading with ``nis`` above the chi-square quantile ``1 -
+gate_probability`` for its ``d`` (:meth:`EKFConfig.gate_thresholds`) is left out of the step
+and counted in :attr:`PayloadEKF.rejected` as ``"<sensor>:gate"`` (``length:gate``,
+``imu:gate``, ``tip:gate``, ``pressure:gate``); the update then runs on the rest.
+
+The default probability :data:`GATE_PROBABILITY` (1.5e-23, a 10-sigma deviation: thresholds
+100, 105, 109 for d = 1, 2, 3; about 6 mm for the 1 mm encoder) is a glitch gate, not a statistical
+test. A +30 mm encoder spike has ``nis`` in the thousands, and any spike that would move the
+payload by more than its own std has ``nis`` above ~100, so the far-tail threshold loses nothing
+against them. A tighter one drops honest readings: the nominal chi-square understates real
+innovations, which under the model errors of a real arm (per-bellows offsets; the simulated
+rig's hidden ones, a model a few mm off) are correlated and wider. At 1e-6 (4.9 sigma) a 10 s
+figure-8 on the default simulated rig with 0.5 kg dropped 150 of its 500 honest length
+readings, and the lab design study's closed-loop payload compensation fell from 0.83 to 0.52
+(six bellows) and from 0.88 to 0.40 (eight); at the default none is dropped and both are as
+without a gate. ``gate_probability = 0`` turns the gate off.
+
+Start-up: a sensor's first valid reading is used without the gate, and the gate applies from
+its second. Until then the filter has only its prior for what that sensor sees, and with the
+pressures measured that prior is narrow: the payload's ``payload_init_std`` (1 kg: 0.9 mm of
+length) alone, which a real payload of several kg exceeds (8 kg: 7 mm, 6 sigma). The
+first reading moves the estimate most of the way, and the readings after it are within the
+gate; a first reading that is itself a glitch is undone by the rule below.
+
+A sensor whose readings fail the gate :attr:`EKFConfig.gate_patience` times in a row is no
+longer treated as glitching: a true change the filter's random walks have not followed
+(weights added to the payload, a rest length that moved) looks exactly like that, and so does
+a model that is off by more than the gate (which no state may absorb: a payload >= 0 cannot
+explain a length that reads short). From its next reading on the sensor is believed: its
+readings are used, gate or not, until one passes the gate again (then it is gated as before).
+On the first of them the variances of the slowly varying states it depends on (payload,
+rest-length drift, parameter states; a pressure sensor: its channel's pressure) are raised to
+at least their initial values (``payload_init_std^2`` ...), so that the estimate jumps to the
+new value instead of creeping toward it; these re-openings are counted in
+:attr:`EKFStats.reopened` per sensor kind. A spike shorter than ``gate_patience`` readings
+never reaches the state; a fault that persists is, after ``gate_patience`` readings, taken for
+a real change (no filter can tell the two apart from that sensor alone). The default
+10 readings (0.2 s at 50 Hz) outlasts a glitch burst and is short next to how long a gate that
+never gives in holds an old payload: until the payload's random walk has widened it again
+(~1 s for a 0.5 kg step seen by a 0.05 mm encoder on the simulated rig).
+
+What the Estimate passes on: :attr:`~softctl.interfaces.Estimate.sensors` is the measurement's
+sensor values without the readings the EKF judged and did not use in this step (stale, NaN/inf,
+out of range, gated: every key of that sensor, e.g. both of an IMU pair). Keys the EKF does not
+judge (not in :attr:`PayloadEKF.measurement_keys`, stamps ``<key>_t``) pass unchanged, and an
+accepted reading passes as measured. So a consumer of the estimate (the MPC's offset-free
+correction) sees a rejected glitch as a missing value, which it already handles, and the EKF's
+verdict on a reading is made once, in the EKF.
+
 Constraint ``m >= 0``: after each update a negative payload mean is projected onto
 ``m = 0`` in the metric of ``P^-1`` (estimate projection, Simon & Chia 2002):
 ``x' = x - P e_m x_m / P_mm``; the covariance is kept (conservative). The Estimate's
@@ -90,6 +156,9 @@ from . import functional as fn
 
 #: measurement groups the EKF understands
 SENSORS = ("pressures", "length", "imu", "tip")
+#: the innovation gate's default tail probability: a 10-sigma Gaussian deviation (two-sided),
+#: so the threshold of a one-row reading is nis = 100 (module docstring, "Innovation gate")
+GATE_PROBABILITY = math.erfc(10.0 / math.sqrt(2.0))
 #: payload models of the measurement model (:attr:`EKFConfig.payload_model`)
 PAYLOAD_MODELS = ("exact", "approx")
 
@@ -128,6 +197,14 @@ class EKFConfig:
     param_states: tuple = ()               #: model float parameters to estimate (e.g. ``("s2.mass",)``)
     param_init_std: tuple = ()             #: their initial std, SI (empty: half the model's value, 1 if 0)
     param_process_noise: tuple = ()        #: their random walk, SI/sqrt(s) (empty: 0, constant)
+    #: probability that a reading that fits the model fails the innovation gate (its chi-square
+    #: tail; 0: no gate); module docstring
+    gate_probability: float = GATE_PROBABILITY
+    #: readings of one sensor gated in a row, after which it is believed (used, the covariance
+    #: re-opened once) until a reading passes the gate again: a true change; module docstring
+    gate_patience: int = 10
+    #: measurement groups the gate tests (any subset of :data:`SENSORS`); module docstring
+    gate_sensors: tuple = ("length", "imu", "tip")
 
     def __post_init__(self):
         for name in ("dt", "tau", "pressure_noise", "length_resolution", "alpha_noise",
@@ -139,6 +216,16 @@ class EKFConfig:
             v = getattr(self, name)
             if not _finite(v) or v < 0:
                 raise ParameterError(f"EKFConfig.{name} = {v!r} must be finite and >= 0")
+        p = self.gate_probability
+        if not _finite(p) or not 0 <= p < 1:
+            raise ParameterError(f"EKFConfig.gate_probability = {p!r} must be in [0, 1) (0: no innovation gate)")
+        k = self.gate_patience
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+            raise ParameterError(f"EKFConfig.gate_patience = {k!r} must be an integer >= 1 (readings)")
+        bad = [s for s in self.gate_sensors if s not in SENSORS]
+        if bad or isinstance(self.gate_sensors, str):
+            raise ParameterError(f"EKFConfig.gate_sensors = {self.gate_sensors!r}; choose a subset of "
+                                 f"{', '.join(SENSORS)}")
         bad = [s for s in self.sensors if s not in SENSORS]
         if bad or not self.sensors:
             raise ParameterError(
@@ -182,6 +269,16 @@ class EKFConfig:
         """m^2: quantisation (``q^2/12``) plus noise variance of the length encoder."""
         return self.length_resolution ** 2 / 12.0 + self.length_noise ** 2
 
+    def gate_thresholds(self) -> np.ndarray:
+        """(4,) NIS thresholds of the innovation gate by a reading's dimension ``d`` (index
+        1, 2, 3; index 0 unused): the chi-square quantile ``1 - gate_probability`` with ``d``
+        degrees of freedom; ``inf`` (no gate) when ``gate_probability`` is 0."""
+        if self.gate_probability == 0:
+            return np.full(4, math.inf)
+        from scipy.stats import chi2
+
+        return np.array([math.inf] + [float(chi2.isf(self.gate_probability, d)) for d in (1, 2, 3)])
+
     @property
     def dead_steps(self) -> int:
         """Whole steps of the dead time (``floor(dead_time / dt)``)."""
@@ -212,7 +309,9 @@ class EKFStats:
     steps : number of ``make_step`` calls
     updates : steps with at least one measurement used
     used : per sensor group, measurements used
-    rejected : per ``"<sensor>:<reason>"`` (reason ``nan`` or ``range``), values rejected
+    rejected : per ``"<sensor>:<reason>"`` (reason ``nan``, ``range`` or ``gate``), values rejected
+    reopened : per sensor kind, readings used after ``gate_patience`` gated ones in a row
+        (the covariance re-opened; module docstring)
     stale : per sensor key, values skipped as stale
     nis : normalised innovation squared of each update (when ``record_nis``)
     dof : its degrees of freedom (measurement dimension)
@@ -222,6 +321,7 @@ class EKFStats:
     updates: int = 0
     used: Counter = field(default_factory=Counter)
     rejected: Counter = field(default_factory=Counter)
+    reopened: Counter = field(default_factory=Counter)
     stale: Counter = field(default_factory=Counter)
     nis: list = field(default_factory=list)
     dof: list = field(default_factory=list)
@@ -352,6 +452,19 @@ class PayloadEKF(ExtendedKalmanFilter):
         self._Rl = np.full(len(self._length_rows), cfg.length_variance)
         self._Rt = np.full(3, cfg.tip_noise ** 2)
         self._build_measurement_model(compile)
+        # one slot per sensor for the innovation gate, in the C step's order: the pressure
+        # channels, the length encoders, the IMU pairs, the tip tracker
+        nl, ni = len(self._length_rows), len(self._imu_rows)
+        self._slot_keys = [()] * N + [(k,) for k, _ in self._length_rows] + \
+            [tuple(pair) for pair, _ in self._imu_rows] + ([tuple(self._tip_keys)] if self._tip_keys else [])
+        self._slot_kind = ["pressure"] * N + ["length"] * nl + ["imu"] * ni + ["tip"] * bool(self._tip_keys)
+        self._streak = np.zeros(len(self._slot_keys), int)    # gated in a row, per slot (patience + 1: believed)
+        self._seen = np.zeros(len(self._slot_keys), bool)     # a reading of that sensor used
+        self._gate_thr = cfg.gate_thresholds()
+        self._slot_gated = np.array([{"pressure": "pressures"}.get(k, k) in cfg.gate_sensors
+                                     for k in self._slot_kind], bool)
+        self._gate_on = bool(np.isfinite(self._gate_thr[1])) and bool(self._slot_gated.any())
+        self._dropped: list = []          # keys of this step's readings judged and not used
 
     def _setup_sensors(self, model, cfg) -> None:
         """The model's sensor keys (:meth:`~softctl.models.base.ArmModel.sensor_outputs`) as
@@ -622,11 +735,14 @@ class PayloadEKF(ExtendedKalmanFilter):
         self.x_prior = self.x
         self.P_prior = self.P
 
-    def _lean_update(self, z, hx, H, R):
-        PHt = self.P @ H.T
-        S = H @ PHt
-        S += R
-        Si = np.linalg.inv(S)
+    def _lean_update(self, z, hx, H, R, pre=None):
+        if pre is not None:                    # P H^T, S, S^-1 from the gate
+            PHt, S, Si = pre
+        else:
+            PHt = self.P @ H.T
+            S = H @ PHt
+            S += R
+            Si = np.linalg.inv(S)
         K = PHt @ Si
         y = z - hx
         self.x = self.x + K @ y
@@ -652,7 +768,9 @@ class PayloadEKF(ExtendedKalmanFilter):
         :class:`~softctl.interfaces.Estimate` with pressures (Pa), payload (kg, >= 0),
         payload_std (kg); ``extra`` holds ``nis`` and, if estimated, ``rest_length_offset``
         and ``rest_length_offset_std`` (m) and every parameter of ``param_states`` by its name
-        (and ``<name>_std``), SI units.
+        (and ``<name>_std``), SI units; ``sensors`` are ``y``'s without the readings this step
+        judged and did not use (stale, NaN/inf, out of range, gated; module docstring), so a
+        controller's offset-free correction never sees a reading the EKF rejected.
         """
         if u is not None:
             self.set_command(u)
@@ -666,14 +784,17 @@ class PayloadEKF(ExtendedKalmanFilter):
             self._initialise(y)
         else:
             self.predict()
-        z, hx, H, R, groups = self._collect(y)
+        z, hx, H, R, groups, slots = self._collect(y)
         nis = math.nan
+        pre = None
+        if z is not None and self._gate_on:
+            z, hx, H, R, groups, pre = self._gate(z, hx, H, R, groups, slots)
         if z is not None:
             if self.backend == "filterpy":
                 nis = fn.nis(z, hx, H, self.P, R)
                 ExtendedKalmanFilter.update(self, z, lambda x: H, lambda x: hx, R=R)
             else:
-                nis = self._lean_update(z, hx, H, R)
+                nis = self._lean_update(z, hx, H, R, pre)
             if self.x[self.i_payload] < 0:
                 self.x = fn.project_nonnegative(self.x, self.P, self.i_payload)
             self.stats.updates += 1
@@ -685,7 +806,9 @@ class PayloadEKF(ExtendedKalmanFilter):
         return self.estimate(y, nis)
 
     def estimate(self, y: Measurement | None = None, nis: float = math.nan) -> Estimate:
-        """The current estimate as an :class:`~softctl.interfaces.Estimate`."""
+        """The current estimate as an :class:`~softctl.interfaces.Estimate`; its ``sensors``
+        are ``y``'s without the readings the last step judged and did not use (module
+        docstring)."""
         N = self.n_pressures
         extra = {"nis": nis}
         if self.i_rest is not None:
@@ -694,16 +817,20 @@ class PayloadEKF(ExtendedKalmanFilter):
         for name, i in zip(self.param_names, self.i_params):
             extra[name] = float(self.x[i])
             extra[f"{name}_std"] = float(math.sqrt(max(self.P[i, i], 0.0)))
+        sensors = dict(y.sensors) if y is not None else {}
+        if y is not None and self._dropped:
+            for k in self._dropped:
+                sensors.pop(k, None)
         return Estimate(t=float(y.t) if y is not None else math.nan,
                         pressures=self.x[:N].copy(),
                         payload=float(max(self.x[N], 0.0)),
                         payload_std=float(math.sqrt(max(self.P[N, N], 0.0))),
-                        sensors=dict(y.sensors) if y is not None else {},
+                        sensors=sensors,
                         extra=extra)
 
     @property
     def rejected(self) -> Counter:
-        """Rejected values per ``"<sensor>:<reason>"`` (reason ``nan`` or ``range``)."""
+        """Rejected values per ``"<sensor>:<reason>"`` (reason ``nan``, ``range`` or ``gate``)."""
         return self.stats.rejected
 
     # -- internals -----------------------------------------------------------------------
@@ -735,8 +862,9 @@ class PayloadEKF(ExtendedKalmanFilter):
             H = np.zeros((k + nl, n))
             H[:k] = self._Hp
             R = np.diag(np.r_[self._Rp, self._Rl])
-            buf = self._fast = (np.zeros(k + nl), np.zeros(k + nl), H, R)
-        z, hx, H, R = buf
+            slots = np.r_[self._channels, self.n_pressures + np.arange(nl)].astype(int)
+            buf = self._fast = (np.zeros(k + nl), np.zeros(k + nl), H, R, slots)
+        z, hx, H, R, slots = buf
         z[:k] = pz
         z[k:] = zl
         hx[:k] = ph
@@ -744,7 +872,7 @@ class PayloadEKF(ExtendedKalmanFilter):
         self._eval_length()
         hx[k:] = self._hlbuf
         H[k:] = self._Hlbuf.T
-        return z, hx, H, R, ["pressures", "length"]
+        return z, hx, H, R, ["pressures", "length"], slots
 
     def _imu_noise(self, a, b):
         """2 x 2 covariance of an IMU's bend vector at alpha ``a``, beta ``b`` (module docstring)."""
@@ -766,8 +894,12 @@ class PayloadEKF(ExtendedKalmanFilter):
                              f"of its first {n + 1} readings: {hint}")
 
     def _collect(self, y: Measurement):
+        """The rows of this step's valid, fresh readings: ``(z, hx, H, R, groups, slots)``,
+        ``slots`` (rows,) the gate slot of each row's sensor; records in :attr:`_dropped` the
+        keys of the readings judged and not used (stale, NaN/inf, out of range)."""
         cfg, N, st = self.config, self.n_pressures, self.stats
-        zs, hs, Hs, Rs, groups = [], [], [], [], []
+        zs, hs, Hs, Rs, groups, slots = [], [], [], [], [], []
+        drop = self._dropped = []
         if len(self.pressure_channels):
             meas = _pressures_of(y, N)
             if meas is not None:
@@ -789,47 +921,60 @@ class PayloadEKF(ExtendedKalmanFilter):
                     Hs.append(Hp)
                     Rs.append(np.diag(Rp))
                     groups.append("pressures")
+                    slots.append(idx)
         sensors = y.sensors
-        lengths, imus = [], []              # (row of h, value) and (row, alpha, beta)
+        lengths, imus = [], []              # (row of h, value) and (row, alpha, beta, IMU index)
+        nl = len(self._length_rows)
         if self._use_length:
             lo, hi = cfg.length_range
             for row, (key, _) in enumerate(self._length_rows):
-                if key not in sensors or (f"{key}_t" in sensors and not self._fresh(y, key)):
+                if key not in sensors:
+                    continue
+                if f"{key}_t" in sensors and not self._fresh(y, key):
+                    drop.append(key)
                     continue
                 v = _as_float(sensors[key])
                 if not math.isfinite(v):
                     st.rejected["length:nan"] += 1
+                    drop.append(key)
                 elif not lo <= v <= hi:
                     st.rejected["length:range"] += 1
+                    drop.append(key)
                     self._out_of_range(key, v, f"[{lo:g}, {hi:g}] m (EKFConfig.length_range)",
                                        _length_hint(v, lo, hi))
                 else:
                     self._range_only[key] = -1          # a good reading: later ones out of range are glitches
                     lengths.append((row, v))
         if self._use_imu:
-            nl = len(self._length_rows)
             for j, ((ka, kb), _) in enumerate(self._imu_rows):
-                if ka not in sensors or kb not in sensors or (
-                        f"{ka}_t" in sensors and not self._fresh(y, ka)):
+                if ka not in sensors or kb not in sensors:
+                    continue
+                if f"{ka}_t" in sensors and not self._fresh(y, ka):
+                    drop += [ka, kb]
                     continue
                 a, b = _as_float(sensors[ka]), _as_float(sensors[kb])
                 if not (math.isfinite(a) and math.isfinite(b)):
                     st.rejected["imu:nan"] += 1
+                    drop += [ka, kb]
                 elif not 0.0 <= a <= math.pi:
                     st.rejected["imu:range"] += 1
+                    drop += [ka, kb]
                     self._out_of_range(ka, a, "[0, pi] rad", _alpha_hint(a))
                 else:
                     self._range_only[ka] = -1
-                    imus.append((nl + 2 * j, a, b))
+                    imus.append((nl + 2 * j, a, b, j))
         tip = None
         keys = self._tip_keys
-        if keys is not None and all(k in sensors for k in keys) and (
-                f"{keys[0]}_t" not in sensors or self._fresh(y, keys[0])):
-            t = np.array([_as_float(sensors[k]) for k in keys])
-            if not math.isfinite(float(t.sum())):
-                st.rejected["tip:nan"] += 1
+        if keys is not None and all(k in sensors for k in keys):
+            if f"{keys[0]}_t" in sensors and not self._fresh(y, keys[0]):
+                drop += list(keys)
             else:
-                tip = t
+                t = np.array([_as_float(sensors[k]) for k in keys])
+                if not math.isfinite(float(t.sum())):
+                    st.rejected["tip:nan"] += 1
+                    drop += list(keys)
+                else:
+                    tip = t
         if (lengths and not imus and tip is None and groups == ["pressures"]
                 and len(zs[0]) == len(self._channels) and len(lengths) == len(self._length_rows)):
             return self._fast_layout(zs[0], hs[0], np.array([v for _, v in lengths]))
@@ -842,11 +987,13 @@ class PayloadEKF(ExtendedKalmanFilter):
                 Hs.append(H[rows])
                 Rs.append(np.diag(self._Rl[: len(rows)]))
                 groups.append("length")
-            for row, a, b in imus:
+                slots.append(N + np.array(rows, int))
+            for row, a, b, j in imus:
                 zs.append(np.array([a * math.cos(b), a * math.sin(b)]))
                 hs.append(h[row:row + 2])
                 Hs.append(H[row:row + 2])
                 Rs.append(self._imu_noise(a, b))
+                slots.append(np.full(2, N + nl + j))
             if imus:
                 groups.append("imu")
         if tip is not None:
@@ -856,11 +1003,84 @@ class PayloadEKF(ExtendedKalmanFilter):
             Hs.append(Ht)
             Rs.append(np.diag(self._Rt))
             groups.append("tip")
+            slots.append(np.full(3, N + nl + len(self._imu_rows)))
         if not zs:
-            return None, None, None, None, groups
+            return None, None, None, None, groups, None
+        slots = np.concatenate(slots).astype(int)
         if len(zs) == 1:
-            return zs[0], hs[0], Hs[0], Rs[0], groups
-        return (np.concatenate(zs), np.concatenate(hs), np.vstack(Hs), _block_diag(Rs), groups)
+            return zs[0], hs[0], Hs[0], Rs[0], groups, slots
+        return (np.concatenate(zs), np.concatenate(hs), np.vstack(Hs), _block_diag(Rs), groups, slots)
+
+    def _gate(self, z, hx, H, R, groups, slots):
+        """The innovation gate (module docstring) on the rows of :meth:`_collect`: the rows of
+        the readings it passes (and the groups left), with ``P H^T``, ``S`` and ``S^-1`` of
+        those rows (None when the update must recompute them); may re-open the covariance."""
+        P, N, st = self.P, self.n_pressures, self.stats
+        PHt = P @ H.T
+        S = H @ PHt
+        S += R
+        Si = np.linalg.inv(S)
+        cache = self.__dict__.get("_gate_layout")
+        if cache is not None and cache[0] is slots:     # the fast layout's buffer: the same rows
+            ib, us, starts, dims = cache[1:]
+        else:
+            ib = np.flatnonzero(self._slot_gated[slots])
+            sb = slots[ib]
+            starts = np.flatnonzero(np.r_[True, sb[1:] != sb[:-1]]) if ib.size else ib
+            dims = np.diff(np.r_[starts, ib.size])
+            us = sb[starts]
+            self._gate_layout = (slots, ib, us, starts, dims)
+        if not ib.size:
+            return z, hx, H, R, groups, (PHt, S, Si)
+        w = Si @ (z - hx)
+        if len(us) == 1 and dims[0] == 1:             # one encoder (the common step): on floats
+            r, slot = int(ib[0]), int(us[0])
+            fail = bool(self._seen[slot]) and w[r] * w[r] / Si[r, r] > self._gate_thr[1]
+            self._seen[slot] = True
+            if not fail:
+                self._streak[slot] = 0
+                return z, hx, H, R, groups, (PHt, S, Si)
+            over = np.ones(1, bool)
+        else:
+            nis = np.array([w[ib[i]] ** 2 / Si[ib[i], ib[i]] if k == 1 else fn.deletion_nis(w, Si, ib[i:i + k])
+                            for i, k in zip(starts, dims)])
+            over = (nis > self._gate_thr[dims]) & self._seen[us]       # a sensor's first reading: no gate
+            self._seen[us] = True
+            if not over.any():
+                self._streak[us] = 0
+                return z, hx, H, R, groups, (PHt, S, Si)
+        keep = np.ones(len(z), bool)
+        opened = False
+        self._streak[us[~over]] = 0
+        for u in np.flatnonzero(over):
+            slot, rows = us[u], ib[starts[u]:starts[u] + dims[u]]
+            kind = self._slot_kind[slot]
+            if self._streak[slot] >= self.config.gate_patience:
+                # a true change, not a glitch: the sensor is believed until a reading passes
+                # again; on the first, re-open the variances of the slow states it sees (a
+                # pressure sensor: its channel's)
+                if self._streak[slot] == self.config.gate_patience:
+                    self._streak[slot] += 1
+                    st.reopened[kind] += 1
+                    seen = np.any(H[rows] != 0.0, axis=0)
+                    if kind != "pressure":
+                        seen[:N] = False
+                    j = np.flatnonzero(seen)
+                    P[j, j] = np.maximum(P[j, j], self._p0[j])
+                    opened = True
+            else:
+                self._streak[slot] += 1
+                st.rejected[f"{kind}:gate"] += 1
+                keep[rows] = False
+                self._dropped.extend(self._slot_keys[slot])
+        if not keep.any():
+            return None, None, None, None, [], None
+        if keep.all() and not opened:
+            return z, hx, H, R, groups, (PHt, S, Si)
+        kinds = {self._slot_kind[s] for s in slots[keep]}
+        groups = [g for g in groups if (g[:-1] if g == "pressures" else g) in kinds]
+        z, hx, H, R = z[keep], hx[keep], H[keep], R[np.ix_(keep, keep)]
+        return z, hx, H, R, groups, None
 
 
 def stamp_fresh(y: Measurement, key: str, last: dict, stale: Counter, max_age: float | None) -> bool:

@@ -90,6 +90,25 @@ def nis(z, hx, H, P, R) -> float:
     return float(y @ np.linalg.solve(S, y))
 
 
+def deletion_nis(w, Si, rows) -> float:
+    """Normalised innovation squared of the rows ``rows`` given all the other rows of the same
+    update (the innovation gate of :class:`~softctl.estimation.ekf.PayloadEKF`).
+
+    ``w_u^T ((S^-1)_uu)^-1 w_u`` with ``w = S^-1 y``: the NIS those rows would have in an
+    update after one with the other rows alone (the sequential form of the same linear
+    update), from the full inverse, which the update needs anyway.
+
+    Parameters
+    ----------
+    w : (d,) ``S^-1 (z - h(x))``; Si : (d, d) ``S^-1``, ``S = H P H^T + R``
+    rows : indices of the rows of one sensor
+    """
+    rows = np.asarray(rows, int)
+    wu = np.asarray(w, float)[rows]
+    L = np.asarray(Si, float)[np.ix_(rows, rows)]
+    return float(wu @ np.linalg.solve(L, wu))
+
+
 def project_nonnegative(x, P, index: int) -> np.ndarray:
     """Project the mean onto ``x[index] >= 0`` in the metric of ``P^-1`` (estimate projection).
 

@@ -309,6 +309,11 @@ def _ekf_tables(ekf):
         _scalar("softctl_ekf_p_lo", cfg.pressure_range[0]), _scalar("softctl_ekf_p_hi", cfg.pressure_range[1]),
         _scalar("softctl_ekf_l_lo", cfg.length_range[0]), _scalar("softctl_ekf_l_hi", cfg.length_range[1]),
         _array("softctl_ekf_dims", dims, "int"), _strings("softctl_ekf_keys", keys),
+        # the innovation gate: NIS threshold by a reading's rows (1, 2, 3; index 0 unused)
+        _array("softctl_ekf_gate", cfg.gate_thresholds()),
+        _scalar("softctl_ekf_gate_patience", cfg.gate_patience, "int"),
+        _array("softctl_ekf_gate_kind", [int(k in cfg.gate_sensors) for k in ("pressures", "length", "imu", "tip")],
+               "int"),
     ]
     return defines, items
 

@@ -64,6 +64,8 @@ class CPayloadEKF:
         self.tip_keys = tuple(keys[nl + 2 * ni:nl + 2 * ni + 3 * tip])
         self.param_names = tuple(keys[nl + 2 * ni + 3 * tip:])
         self.stale: Counter = Counter()
+        self._dropped: list = []
+        self._n_len, self._n_imu = nl, ni
         self._last_stamp: dict[str, float] = {}
         nl1, ni1, np1 = max(nl, 1), max(ni, 1), max(npar, 1)
 
@@ -79,9 +81,13 @@ class CPayloadEKF:
                             ("has_imu", ctypes.c_int), ("length", real), ("alpha", real), ("beta", real)]
             params = []
 
+        self._nslot = self.n + nl + ni + tip
+
         class Est(ctypes.Structure):
             _fields_ = [("pressures", real * self.n), ("payload", real), ("payload_std", real),
-                        ("rest_length_offset", real), ("nis", real), ("dim_z", ctypes.c_int)] + params
+                        ("rest_length_offset", real), ("nis", real), ("dim_z", ctypes.c_int),
+                        ("dim_valid", ctypes.c_int)] + params + \
+                       [("accepted", ctypes.c_int * self._nslot)]
 
         self._y, self._e = Meas(), Est()
         self._mem = ctypes.create_string_buffer(lib.softctl_ekf_sizeof() + 64)
@@ -92,10 +98,15 @@ class CPayloadEKF:
         lib.softctl_ekf_set_command.argtypes = [vp, vp]
         lib.softctl_ekf_step.argtypes = [vp, vp, vp]
         lib.softctl_ekf_counters.argtypes = [vp, vp]
+        lib.softctl_ekf_gate_counters.argtypes = [vp, vp]
         lib.softctl_ekf_init(self._h)
         self._p = np.zeros(self.n, self.dtype)
         self._u = np.zeros(self.n, self.dtype)
         self._counters = (ctypes.c_long * 6)()
+        self._gate_counters = (ctypes.c_long * 8)()
+        # gate slot -> sensor keys (softctl_ekf.h, SOFTCTL_EKF_NSLOT): pressures have none
+        self._slot_keys = [()] * self.n + [(k,) for k in keys[:nl]] + \
+            list(zip(keys[nl:nl + 2 * ni:2], keys[nl + 1:nl + 2 * ni:2])) + ([self.tip_keys] if tip else [])
         self._step = lib.softctl_ekf_step
         self._yp, self._ep = ctypes.addressof(self._y), ctypes.addressof(self._e)
 
@@ -111,12 +122,16 @@ class CPayloadEKF:
     def _fresh(self, y: Measurement, keys) -> bool:
         """Every key of ``keys`` in ``y.sensors`` and the first one's value fresh (the rule of
         :class:`~softctl.estimation.ekf.PayloadEKF`: a ``<key>_t`` stamp repeating the
-        previous one, or older than ``max_age``, is stale)."""
+        previous one, or older than ``max_age``, is stale; its keys are then dropped from the
+        estimate's sensors)."""
         s = y.sensors
         if not all(k in s for k in keys):
             return False
         key = keys[0]
-        return f"{key}_t" not in s or stamp_fresh(y, key, self._last_stamp, self.stale, self.max_age)
+        if f"{key}_t" not in s or stamp_fresh(y, key, self._last_stamp, self.stale, self.max_age):
+            return True
+        self._dropped.extend(keys)
+        return False
 
     def make_step(self, y: Measurement, u=None) -> Estimate:
         """Predict with the command, update with the fresh values of ``y`` (as PayloadEKF):
@@ -124,6 +139,7 @@ class CPayloadEKF:
         if u is not None:
             self.set_command(u)
         m = self._y
+        self._dropped = []
         p = _pressures_of(y, self.n)
         if p is not None:
             self._p[:] = p
@@ -152,17 +168,35 @@ class CPayloadEKF:
                 m.alpha, m.beta = _as_float(s[self.imu_keys[0][0]]), _as_float(s[self.imu_keys[0][1]])
         self._step(self._h, self._yp, self._ep)
         e = self._e
+        # as PayloadEKF: the estimate carries the sensor values without those judged and not used
+        n, pose = self.n, len(self._slot_keys) - self.n
+        if self.general:
+            flagged = list(m.has_length[:len(self.length_keys)]) + [0] * (self._n_len - len(self.length_keys)) \
+                + list(m.has_imu[:len(self.imu_keys)]) + [0] * (self._n_imu - len(self.imu_keys)) \
+                + ([m.has_tip] if self.tip_keys else [])
+        else:
+            flagged = [m.has_length] * self._n_len + [m.has_imu] * self._n_imu
+        for i in range(pose):
+            if flagged[i] and not e.accepted[n + i]:
+                self._dropped.extend(self._slot_keys[n + i])
+        sens = dict(s)
+        for k in self._dropped:
+            sens.pop(k, None)
         extra = {"nis": float(e.nis) if e.dim_z else math.nan, "rest_length_offset": float(e.rest_length_offset)}
         for i, name in enumerate(self.param_names):
             extra[name] = float(e.params[i])
             extra[f"{name}_std"] = float(e.params_std[i])
         return Estimate(t=float(y.t), pressures=np.array(e.pressures[:], float), payload=float(e.payload),
-                        payload_std=float(e.payload_std), sensors=dict(s), extra=extra)
+                        payload_std=float(e.payload_std), sensors=sens, extra=extra)
 
     @property
     def counters(self) -> dict:
         """The C step's counters: ``steps``, ``updates`` and rejected values per kind
-        (``pressure``, ``length``, ``imu``, ``tip``; NaN/inf and out of range together)."""
+        (``pressure``, ``length``, ``imu``, ``tip``; NaN/inf and out of range together); ``gate``
+        and ``reopened``: per kind, readings the innovation gate dropped, and readings used after
+        ``gate_patience`` gated ones in a row."""
         self.lib.softctl_ekf_counters(self._h, self._counters)
-        c = list(self._counters)
-        return {"steps": c[0], "updates": c[1], **{k: v for k, v in zip(KINDS, c[2:])}}
+        self.lib.softctl_ekf_gate_counters(self._h, self._gate_counters)
+        c, g = list(self._counters), list(self._gate_counters)
+        return {"steps": c[0], "updates": c[1], **{k: v for k, v in zip(KINDS, c[2:])},
+                "gate": dict(zip(KINDS, g[:4])), "reopened": dict(zip(KINDS, g[4:]))}

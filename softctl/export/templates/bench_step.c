@@ -106,7 +106,7 @@ int main(int argc, char **argv) {
             t0 = now();
             softctl_ekf_step(&ekf, &y, &est);
             te[k] = now() - t0;
-            ekf_rows = est.dim_z;
+            ekf_rows = est.dim_valid;   /* the rows given to the step, before its gate */
         }
 #endif
         for (j = 0; j < SOFTCTL_N; j++) {

@@ -19,6 +19,11 @@
 #define IM SOFTCTL_EKF_NP   /* index of the payload */
 #define IREST (SOFTCTL_EKF_NP + 1)   /* index of the rest-length drift (SOFTCTL_EKF_REST) */
 #define IPAR (SOFTCTL_EKF_NP + 1 + SOFTCTL_EKF_REST)   /* index of the first parameter state */
+#define NSLOT SOFTCTL_EKF_NSLOT
+/* gate slot of each sensor: the pressure channels, the length encoders, the IMUs, the tip */
+#define SLOT_L (SOFTCTL_EKF_NP)
+#define SLOT_I (SOFTCTL_EKF_NP + SOFTCTL_EKF_NL)
+#define SLOT_T (SOFTCTL_EKF_NP + SOFTCTL_EKF_NL + SOFTCTL_EKF_NI)
 
 /* the measurement's fields: arrays in the general layout, scalars in the single one */
 #if SOFTCTL_EKF_GENERAL
@@ -54,7 +59,20 @@ void softctl_ekf_counters(const softctl_ekf *e, long *c) {
     c[5] = e->rejected_tip;
 }
 
+void softctl_ekf_gate_counters(const softctl_ekf *e, long *c) {
+    int k;
+    for (k = 0; k < 4; k++) {
+        c[k] = e->gated[k];
+        c[4 + k] = e->reopened[k];
+    }
+}
+
 int softctl_ekf_sizeof(void) { return (int)sizeof(softctl_ekf); }
+
+/* kind of a gate slot: 0 pressure, 1 length, 2 IMU, 3 tip (the counters' order) */
+static int slot_kind(int s) {
+    return s < SLOT_L ? 0 : s < SLOT_I ? 1 : s < SLOT_T ? 2 : 3;
+}
 
 int softctl_ekf_set_command(softctl_ekf *e, const softctl_real *u) {
     int c, d = SOFTCTL_EKF_DEAD, cap = SOFTCTL_EKF_DEAD + 2;
@@ -107,6 +125,116 @@ static int invert(const softctl_real *S, softctl_real *Si, softctl_real *tmp, in
         }
     }
     return 0;
+}
+
+/* R of the d rows collected: diagonal but for the 2 x 2 block of each IMU pair */
+static void build_r(softctl_ekf *e, int d) {
+    int i, k;
+    for (i = 0; i < d; i++) {
+        for (k = 0; k < d; k++) e->R[i * d + k] = 0;
+        e->R[i * d + i] = e->rdiag[i];
+    }
+    for (i = 0; i + 1 < d; i++)
+        if (e->roff[i] != 0) e->R[i * d + i + 1] = e->R[(i + 1) * d + i] = e->roff[i];
+}
+
+/* PHt = P H' (NXS x d); S = H PHt + R */
+static void build_s(softctl_ekf *e, int d) {
+    int i, j, k;
+    const softctl_real *P = e->P;
+    for (i = 0; i < NXS; i++)
+        for (k = 0; k < d; k++) {
+            softctl_real s = 0;
+            for (j = 0; j < NXS; j++) s += P[i * NXS + j] * e->H[k * NXS + j];
+            e->PHt[i * d + k] = s;
+        }
+    for (i = 0; i < d; i++)
+        for (k = 0; k < d; k++) {
+            softctl_real s = e->R[i * d + k];
+            for (j = 0; j < NXS; j++) s += e->H[i * NXS + j] * e->PHt[j * d + k];
+            e->S[i * d + k] = s;
+        }
+}
+
+/* The innovation gate (softctl.estimation.ekf, module docstring) on the d rows collected
+   (PHt, S built). Each sensor of a gated kind (softctl_ekf_gate_kind) is tested given all the
+   other rows: with Si = S^-1 and w = Si (z - hx), its NIS is w_u' ((Si)_uu)^-1 w_u over its
+   rows u. A sensor's first reading passes; later, one whose NIS exceeds
+   softctl_ekf_gate[its rows] is dropped and counted, unless it was gated
+   softctl_ekf_gate_patience times in a row: then it is used until a reading passes again, and
+   on the first of those the variances of the slow states it sees (a pressure sensor: its
+   channel) are raised to at least their initial ones. Returns the rows left (compacted in
+   place; R, PHt and S rebuilt when anything changed). */
+static int gate(softctl_ekf *e, int d) {
+    int i, k, r, j, p, u, changed = 0, n = 0, nb = 0;
+    int ib[SOFTCTL_EKF_NZ];
+    softctl_real blk[9], bin[9], tmp[9];
+    for (r = 0; r < d; r++) {
+        e->keep[r] = 1;
+        if (softctl_ekf_gate_kind[slot_kind(e->slot[r])]) ib[nb++] = r;
+    }
+    if (nb == 0) return d;
+    if (invert(e->S, e->Si, e->R, d) != 0) return d;   /* R (d x d, built into S): the work space */
+    for (p = 0; p < d; p++) {
+        softctl_real s = 0;
+        for (k = 0; k < d; k++) s += e->Si[p * d + k] * (e->z[k] - e->hx[k]);
+        e->yc[p] = s;
+    }
+    for (i = 0; i < nb; i = u) {
+        int sl = e->slot[ib[i]], kind = slot_kind(sl), rows;
+        softctl_real nis = 0;
+        for (u = i; u < nb && e->slot[ib[u]] == sl; u++) {}
+        rows = u - i;
+        if (rows == 1) {
+            nis = e->yc[ib[i]] * e->yc[ib[i]] / e->Si[ib[i] * d + ib[i]];
+        } else {
+            for (r = 0; r < rows; r++)
+                for (k = 0; k < rows; k++) blk[r * rows + k] = e->Si[ib[i + r] * d + ib[i + k]];
+            if (invert(blk, bin, tmp, rows) != 0) nis = INFINITY;
+            else
+                for (r = 0; r < rows; r++)
+                    for (k = 0; k < rows; k++) nis += e->yc[ib[i + r]] * bin[r * rows + k] * e->yc[ib[i + k]];
+        }
+        if (!e->seen[sl] || !(nis > softctl_ekf_gate[rows])) {   /* a sensor's first reading: no gate */
+            e->seen[sl] = 1;
+            e->streak[sl] = 0;
+        } else if (e->streak[sl] >= softctl_ekf_gate_patience) {
+            /* believed until a reading passes again; on the first, re-open the slow states */
+            if (e->streak[sl] == softctl_ekf_gate_patience) {
+                e->streak[sl] += 1;
+                e->reopened[kind] += 1;
+                for (j = kind == 0 ? 0 : NP; j < NXS; j++) {
+                    int seen = 0;
+                    for (r = i; r < u; r++) seen |= e->H[ib[r] * NXS + j] != 0;
+                    if (seen && e->P[j * NXS + j] < softctl_ekf_p0[j]) e->P[j * NXS + j] = softctl_ekf_p0[j];
+                }
+                changed = 1;
+            }
+        } else {
+            e->streak[sl] += 1;
+            e->gated[kind] += 1;
+            for (r = i; r < u; r++) e->keep[ib[r]] = 0;
+            changed = 1;
+        }
+    }
+    if (!changed) return d;
+    for (i = 0; i < d; i++) {
+        if (!e->keep[i]) continue;
+        if (n != i) {
+            e->z[n] = e->z[i];
+            e->hx[n] = e->hx[i];
+            e->rdiag[n] = e->rdiag[i];
+            e->roff[n] = e->roff[i];
+            e->slot[n] = e->slot[i];
+            memmove(e->H + n * NXS, e->H + i * NXS, NXS * sizeof(softctl_real));
+        }
+        n++;
+    }
+    if (n > 0) {
+        build_r(e, n);
+        build_s(e, n);
+    }
+    return n;
 }
 
 /* the pose rows h (every length, then every IMU's bend vector; the lengths alone when
@@ -170,6 +298,7 @@ int softctl_ekf_step(softctl_ekf *e, const softctl_ekf_meas *y, softctl_ekf_esti
             e->H[d * NXS + ch] = 1;
             e->rdiag[d] = softctl_ekf_pressure_var;
             e->roff[d] = 0;
+            e->slot[d] = ch;
             d++;
         }
     if (SOFTCTL_EKF_USE_LENGTH)
@@ -205,6 +334,7 @@ int softctl_ekf_step(softctl_ekf *e, const softctl_ekf_meas *y, softctl_ekf_esti
             for (j = 0; j < NXS; j++) e->H[d * NXS + j] = e->Jm[j * rows + r];
             e->rdiag[d] = softctl_ekf_length_var;
             e->roff[d] = 0;
+            e->slot[d] = SLOT_L + r;
             d++;
         }
         for (k = 0; k < ni_ok; k++) {
@@ -228,6 +358,7 @@ int softctl_ekf_step(softctl_ekf *e, const softctl_ekf_meas *y, softctl_ekf_esti
             e->rdiag[d + 1] = sr2 * sb * sb + st2 * cb * cb;
             e->roff[d] = (sr2 - st2) * cb * sb;
             e->roff[d + 1] = 0;
+            e->slot[d] = e->slot[d + 1] = SLOT_I + (r - NL) / 2;
             d += 2;
         }
     }
@@ -240,34 +371,24 @@ int softctl_ekf_step(softctl_ekf *e, const softctl_ekf_meas *y, softctl_ekf_esti
             for (j = 0; j < NXS; j++) e->H[d * NXS + j] = e->Jt[j * 3 + k];
             e->rdiag[d] = softctl_ekf_tip_var;
             e->roff[d] = 0;
+            e->slot[d] = SLOT_T;
             d++;
         }
     }
 #endif
     (void)has_t;
-    /* R: diagonal but for the 2 x 2 block of each IMU pair */
-    for (i = 0; i < d; i++) {
-        for (k = 0; k < d; k++) e->R[i * d + k] = 0;
-        e->R[i * d + i] = e->rdiag[i];
+    if (out)
+        for (k = 0; k < NSLOT; k++) out->accepted[k] = 0;
+    if (out) out->dim_valid = d;
+    if (d > 0) {
+        build_r(e, d);
+        build_s(e, d);   /* PHt = P H', S = H PHt + R */
+        d = gate(e, d);
     }
-    for (i = 0; i + 1 < d; i++)
-        if (e->roff[i] != 0) e->R[i * d + i + 1] = e->R[(i + 1) * d + i] = e->roff[i];
     if (d > 0) {
         softctl_real yv[SOFTCTL_EKF_NZ];
-        /* PHt = P H' (NXS x d); S = H PHt + R; K = PHt S^-1 */
-        for (i = 0; i < NXS; i++)
-            for (k = 0; k < d; k++) {
-                softctl_real s = 0;
-                for (j = 0; j < NXS; j++) s += P[i * NXS + j] * e->H[k * NXS + j];
-                e->PHt[i * d + k] = s;
-            }
-        for (i = 0; i < d; i++)
-            for (k = 0; k < d; k++) {
-                softctl_real s = e->R[i * d + k];
-                for (j = 0; j < NXS; j++) s += e->H[i * NXS + j] * e->PHt[j * d + k];
-                e->S[i * d + k] = s;
-            }
-        if (invert(e->S, e->Si, e->K, d) == 0) {
+        /* K = PHt S^-1 */
+        if (invert(e->S, e->Si, e->R, d) == 0) {   /* R is in S: its d x d the work space */
             for (i = 0; i < NXS; i++)
                 for (k = 0; k < d; k++) {
                     softctl_real s = 0;
@@ -300,6 +421,8 @@ int softctl_ekf_step(softctl_ekf *e, const softctl_ekf_meas *y, softctl_ekf_esti
                 x[IM] = 0;
             }
             e->updates += 1;
+            if (out)
+                for (k = 0; k < d; k++) out->accepted[e->slot[k]] = 1;
         }
     }
     if (out) {

@@ -13,8 +13,17 @@
  * a pressure outside softctl_ekf_p_lo .. softctl_ekf_p_hi (Pa), a length outside
  * softctl_ekf_l_lo .. softctl_ekf_l_hi (m), an IMU pair with alpha outside 0 .. pi or a
  * NaN/inf alpha or beta, a tip with a NaN/inf coordinate (the bounds are the exported
- * EKFConfig's, in softctl_ekf_data.c). After the update a negative payload mean is
- * projected onto m = 0 (estimate projection). Same equations and numbers as the Python
+ * EKFConfig's, in softctl_ekf_data.c). The innovation gate: a valid value of a kind in
+ * softctl_ekf_gate_kind (EKFConfig.gate_sensors; by default the pose sensors), from its
+ * sensor's second valid reading on, whose normalised innovation squared (its own rows, given
+ * all the other values of the step) exceeds softctl_ekf_gate[its rows] (the
+ * chi-square quantile of EKFConfig.gate_probability; INFINITY: no gate) is left out of the step
+ * and counted (softctl_ekf_gate_counters); after softctl_ekf_gate_patience gated readings in a
+ * row the sensor is believed (used) until a reading passes again, and on the first of those the
+ * variances of the slow states it sees (payload, rest-length drift, parameters; a pressure
+ * sensor: its channel) are raised to at least their initial values (a true change, not a
+ * glitch). out->accepted says which values the update used. After the update a negative payload
+ * mean is projected onto m = 0 (estimate projection). Same equations and numbers as the Python
  * class's lean path; no heap allocation at all.
  *
  * Use, every tick of softctl_ekf_dt seconds (softctl_ekf_data.h: the lag, dead time and
@@ -48,6 +57,9 @@ extern "C" {
 #define SOFTCTL_EKF_NXS (SOFTCTL_EKF_NP + 1 + SOFTCTL_EKF_REST + SOFTCTL_EKF_NPAR)   /* state size */
 #define SOFTCTL_EKF_NH (SOFTCTL_EKF_NL + 2 * SOFTCTL_EKF_NI)      /* pose rows of the model */
 #define SOFTCTL_EKF_NZ (SOFTCTL_EKF_NP + SOFTCTL_EKF_NH + 3 * SOFTCTL_EKF_TIP)   /* largest measurement */
+/* sensors of the innovation gate, in this order: the NP pressure channels (by channel), the NL
+   length encoders, the NI IMU pairs, the tip tracker (index of softctl_ekf_estimate.accepted) */
+#define SOFTCTL_EKF_NSLOT (SOFTCTL_EKF_NP + SOFTCTL_EKF_NL + SOFTCTL_EKF_NI + SOFTCTL_EKF_TIP)
 
 #if SOFTCTL_EKF_GENERAL
 typedef struct {
@@ -78,10 +90,14 @@ typedef struct {
     softctl_real rest_length_offset;        /* m (0 without SOFTCTL_EKF_REST) */
     softctl_real nis;                       /* normalised innovation squared, NaN if no update */
     int dim_z;                              /* measurements used in this step */
+    int dim_valid;                          /* valid, fresh values collected (rows), before the gate */
 #if SOFTCTL_EKF_GENERAL
     softctl_real params[SOFTCTL_EKF_NPAR_1];     /* the parameter states, SI (index list above) */
     softctl_real params_std[SOFTCTL_EKF_NPAR_1]; /* their standard deviations */
 #endif
+    int accepted[SOFTCTL_EKF_NSLOT];        /* 1: that sensor's value was used in this step's update
+                                               (0: absent, rejected or gated); index: SOFTCTL_EKF_NSLOT.
+                                               Pass only accepted pose values on to the controller */
 } softctl_ekf_estimate;
 
 typedef struct {
@@ -92,6 +108,11 @@ typedef struct {
     softctl_real command[SOFTCTL_EKF_NP];
     int has_command, initialised;
     long steps, updates, rejected_pressure, rejected_length, rejected_imu, rejected_tip;
+    long gated[4], reopened[4];               /* per kind: pressure, length, IMU, tip */
+    int streak[SOFTCTL_EKF_NSLOT];            /* readings gated in a row, per sensor (patience + 1: believed) */
+    int seen[SOFTCTL_EKF_NSLOT];              /* 1: a reading of that sensor was used (gated from then on) */
+    int slot[SOFTCTL_EKF_NZ], keep[SOFTCTL_EKF_NZ];
+    softctl_real yc[SOFTCTL_EKF_NZ];          /* the gate's S^-1 (z - hx) */
     /* work */
     softctl_real z[SOFTCTL_EKF_NZ], hx[SOFTCTL_EKF_NZ], H[SOFTCTL_EKF_NZ * SOFTCTL_EKF_NXS];
     softctl_real rdiag[SOFTCTL_EKF_NZ], roff[SOFTCTL_EKF_NZ], R[SOFTCTL_EKF_NZ * SOFTCTL_EKF_NZ];
@@ -121,8 +142,13 @@ int softctl_ekf_set_command(softctl_ekf *e, const softctl_real *u);
    Returns SOFTCTL_EKF_OK, or SOFTCTL_EKF_E_INPUT (e or y NULL: nothing changed). */
 int softctl_ekf_step(softctl_ekf *e, const softctl_ekf_meas *y, softctl_ekf_estimate *out);
 
-/* Counters into c[6]: steps, updates, rejected pressure, length, IMU and tip values. */
+/* Counters into c[6]: steps, updates, rejected pressure, length, IMU and tip values (NaN/inf or
+   out of range). */
 void softctl_ekf_counters(const softctl_ekf *e, long *c);
+
+/* Innovation-gate counters into c[8]: readings gated (pressure, length, IMU, tip), then readings
+   used after softctl_ekf_gate_patience gated ones in a row (the covariance re-opened), same order. */
+void softctl_ekf_gate_counters(const softctl_ekf *e, long *c);
 
 /* bytes of softctl_ekf */
 int softctl_ekf_sizeof(void);
