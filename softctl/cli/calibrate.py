@@ -26,9 +26,10 @@ from typer.core import TyperGroup
 from ..errors import InputError
 from ..models import model_names
 from ..units import PRESSURE_UNITS
-from .common import (CHAIN_HELP, FILE_TOML, FORCE_HELP, JSON_HELP, KEY_VALUE, MODEL_HELP, NAME_VALUE, PARAMS_HELP,
+from .common import (CHAIN_HELP, FILE_TOML, FORCE_HELP, KEY_VALUE, MODEL_HELP, NAME_VALUE,
                      PARAM_HELP, SEED_HELP, UNIT_HELP, chain_option, check_outputs, choice, emit_json, examples,
-                     load_arm, load_model, no_duplicates, no_effect, param_option, parse_kv, warn)
+                     json_option, load_arm, load_model, no_duplicates, no_effect, param_option, params_option,
+                     parse_kv, warn)
 from .hw import OPT_HELP, controller_option, safety_option, sensor_opt_option, sensor_option
 
 #: models ``calibrate`` takes (a chain with --chain)
@@ -72,7 +73,7 @@ _ANGLE_STD = typer.Option(0.0174533, "--angle-std", metavar="RAD",
                           help="weight of the bend residuals: the angle measurement's std, rad, above 0 "
                                "(default 1 deg)")
 _PARAM = typer.Option(None, "--param", metavar=NAME_VALUE, help=f"{PARAM_HELP}: the fit's start values")
-_JSON = typer.Option(False, "--json", help=f"{JSON_HELP}: the result as one object")
+_JSON = json_option("the result as one object")
 _OUT = typer.Option(None, "--out", metavar=FILE_TOML,
                     help="write the calibrated parameter file (TOML), only if it passes validation and is "
                          "plausible (default: none, the report only)")
@@ -118,9 +119,8 @@ def fit_cmd(
     out: Optional[str] = _OUT,
     force: bool = typer.Option(False, "--force", help=_FORCE_HELP % "--out"),
     param: Optional[List[str]] = _PARAM,
-    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
-                                         help=f"{PARAMS_HELP}: the fit's start values; its [wiring] table is "
-                                              "carried over to --out"),
+    params: Optional[str] = params_option(": the fit's start values; its [wiring] table is "
+                                          "carried over to --out"),
     chain: Optional[str] = _CHAIN,
     json: bool = _JSON,
 ):
@@ -230,11 +230,11 @@ def plan_cmd(
                                                     "plan stays inside them (default: the safety layer's "
                                                     "defaults and the model's limits)"),
     param: Optional[List[str]] = param_option(),
-    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML, help=PARAMS_HELP),
+    params: Optional[str] = params_option(),
     chain: Optional[str] = chain_option(),
     force: bool = typer.Option(False, "--force", help=f"{FORCE_HELP} (--out); without it an existing file is an "
                                "error"),
-    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: the plan's summary as one object"),
+    json: bool = json_option("the plan's summary as one object"),
 ):
     """Write an excitation plan for calibrate run --plan.
 
@@ -328,9 +328,8 @@ def run_cmd(
     out: Optional[str] = _OUT,
     force: bool = typer.Option(False, "--force", help=_FORCE_HELP % "--out, --log"),
     param: Optional[List[str]] = _PARAM,
-    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
-                                         help=f"{PARAMS_HELP}: the fit's start values; its [wiring] table is the "
-                                              "channel map (carried over to --out)"),
+    params: Optional[str] = params_option(": the fit's start values; its [wiring] table is the "
+                                          "channel map (carried over to --out)"),
     chain: Optional[str] = _CHAIN,
     json: bool = _JSON,
 ):

@@ -59,6 +59,22 @@ def param_option():
     return typer.Option(None, "--param", metavar=NAME_VALUE, help=PARAM_HELP)
 
 
+def params_option(detail: str | None = None, help: str | None = None):
+    """``--params FILE.toml``: the model parameter file; ``detail`` follows the common help
+    (:data:`PARAMS_HELP`), ``help`` replaces it (a command that reads only part of the file)."""
+    import typer
+
+    text = help if help is not None else (PARAMS_HELP + (detail or ""))
+    return typer.Option(None, "--params", metavar=FILE_TOML, help=text)
+
+
+def json_option(what: str):
+    """``--json``: the command's output as JSON on stdout; ``what`` says what it is."""
+    import typer
+
+    return typer.Option(False, "--json", help=f"{JSON_HELP}: {what}")
+
+
 def chain_option():
     """``--chain FILE.toml``: the chain file of the model ``chain``."""
     import typer

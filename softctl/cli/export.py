@@ -5,8 +5,8 @@ from typing import List, Optional
 
 import typer
 
-from .common import (FILE_TOML, FORCE_HELP, JSON_HELP, MODEL_HELP, PARAMS_HELP, chain_option, choice, emit_json,
-                     examples, load_arm, no_effect, number, param_option)
+from .common import (FORCE_HELP, MODEL_HELP, chain_option, choice, emit_json, examples, json_option, load_arm,
+                     no_effect, number, param_option, params_option)
 
 export_app = typer.Typer(help="Export the controller as code for an embedded target.",
                          epilog=examples("softctl export c extensa --out c_extensa"),
@@ -88,10 +88,9 @@ def export_c_cmd(
                                        "yes for extensa, for a chain only with --ekf: every segment's length "
                                        "encoder; the other models have no payload)"),
     param: Optional[List[str]] = param_option(),
-    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
-                                         help=f"{PARAMS_HELP}, e.g. a calibrated one"),
+    params: Optional[str] = params_option(", e.g. a calibrated one"),
     chain: Optional[str] = chain_option(),
-    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: what was written, as one object"),
+    json: bool = json_option("what was written, as one object"),
 ):
     """Write the MPC step as a C library with a Makefile.
 

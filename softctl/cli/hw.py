@@ -9,9 +9,9 @@ import typer
 
 from ..models import MODELS
 from ..units import PRESSURE_UNITS
-from .common import (FILE_TOML, FORCE_HELP, JSON_HELP, KEY_VALUE, MODEL_HELP, PARAMS_HELP, UNIT_HELP,
+from .common import (FILE_TOML, FORCE_HELP, KEY_VALUE, MODEL_HELP, UNIT_HELP,
                      check_outputs, choice, emit_json, examples, no_duplicates, no_effect, number, option_files,
-                     param_option, parse_kv)
+                     json_option, param_option, params_option, parse_kv)
 
 hw_app = typer.Typer(name="hw", no_args_is_help=True, rich_markup_mode=None,
                      help="Pressure controllers and sensors: list, check, identify wiring.",
@@ -36,7 +36,7 @@ def register(app: typer.Typer) -> None:
 def list_cmd(
     kind: Optional[choice(("controller", "sensor"))] = typer.Option(None, "--kind",
                                                                    help="list only this kind (default: both)"),
-    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: one object per plug-in, one a line"),
+    json: bool = json_option("one object per plug-in, one a line"),
 ):
     """List the installed pressure controllers and sensors.
 
@@ -236,10 +236,9 @@ def check_cmd(
     tolerance: Optional[float] = typer.Option(None, "--tolerance", metavar="P",
                                               help="allowed read-back error, in --unit, >= 0 and below the test "
                                                    "pressure (default: 25 % of the test pressure, at least 2 kPa)"),
-    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: the report as one object"),
-    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
-                                         help="model parameter file (TOML); only its [wiring] table is used: the "
-                                              "channel map (default: none, or --opt channel_map)"),
+    json: bool = json_option("the report as one object"),
+    params: Optional[str] = params_option(help="model parameter file (TOML); only its [wiring] table is used: "
+                                               "the channel map (default: none, or --opt channel_map)"),
     sensor_health: Optional[List[str]] = typer.Option(None, "--sensor-health", metavar=KEY_VALUE,
                                                       help=SENSOR_HEALTH_HELP),
 ):
@@ -370,8 +369,7 @@ def identify_cmd(
     sensor_opt: Optional[List[str]] = sensor_opt_option(),
     safety: Optional[List[str]] = safety_option(),
     param: Optional[List[str]] = param_option(),
-    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
-                                         help=f"{PARAMS_HELP}; its [wiring] table is the map believed so far"),
+    params: Optional[str] = params_option("; its [wiring] table is the map believed so far"),
     pressure: Optional[float] = typer.Option(None, "--pressure", metavar="P",
                                              help="test pressure, in --unit, within the channels' limits "
                                                   "(default: 10 % of each channel's upper limit, at most 10 kPa)"),
@@ -384,7 +382,7 @@ def identify_cmd(
                                            "only when the map is complete (default: none)"),
     force: bool = typer.Option(False, "--force", help=f"{FORCE_HELP} (--out: only its [wiring] table is "
                                "replaced, its other tables are kept); without it an existing file is an error"),
-    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: the report as one object"),
+    json: bool = json_option("the report as one object"),
     sensor_health: Optional[List[str]] = typer.Option(None, "--sensor-health", metavar=KEY_VALUE,
                                                       help=SENSOR_HEALTH_HELP),
 ):

@@ -9,9 +9,9 @@ import typer
 from ..io import PLOT_SUFFIXES
 from ..models import MODELS
 from ..units import PRESSURE_UNITS
-from .common import (FILE_TOML, FORCE_HELP, JSON_HELP, MODEL_HELP, PARAMS_HELP, PLOT_HELP, SEED_HELP, UNIT_HELP,
+from .common import (FORCE_HELP, MODEL_HELP, PLOT_HELP, SEED_HELP, UNIT_HELP,
                      chain_option, check_outputs, choice, emit_json, examples, load_arm, no_effect, number,
-                     param_option, parse_floats)
+                     json_option, param_option, params_option, parse_floats)
 
 #: model names of the commands that take any model
 ModelName = choice(MODELS)
@@ -32,7 +32,7 @@ def register(app: typer.Typer) -> None:
         "softctl workspace extensa --json"))(workspace_cmd)
 
 
-def models_cmd(json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: one object per model, one a line")):
+def models_cmd(json: bool = json_option("one object per model, one a line")):
     """List the models and their default parameters with units.
 
     A chain (the model 'chain') has no defaults of its own: its entry shows the chain file's
@@ -99,9 +99,9 @@ def pose_cmd(
         None, "--payload-model", help="payload equations: exact (eq. 19, the default) or approx (eqs. 20-21); "
                                       "extensa with --payload"),
     param: Optional[List[str]] = param_option(),
-    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML, help=PARAMS_HELP),
+    params: Optional[str] = params_option(),
     chain: Optional[str] = chain_option(),
-    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: one object per pressure row, one a line"),
+    json: bool = json_option("one object per pressure row, one a line"),
 ):
     """Print the pose and tip for given channel pressures.
 
@@ -276,9 +276,9 @@ def workspace_cmd(
     force: bool = typer.Option(False, "--force", help=f"{FORCE_HELP} (--plot); without it an existing file is "
                                "an error"),
     param: Optional[List[str]] = param_option(),
-    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML, help=PARAMS_HELP),
+    params: Optional[str] = params_option(),
     chain: Optional[str] = chain_option(),
-    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: the summary as one object"),
+    json: bool = json_option("the summary as one object"),
 ):
     """Sample the tip workspace: bounding box, reach, and a plot.
 

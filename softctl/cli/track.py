@@ -11,9 +11,9 @@ from ..io import PLOT_SUFFIXES
 
 #: valve dead time of the tracking controller's prediction, s
 DEAD_TIME = 0.01
-from .common import (FILE_TOML, FORCE_HELP, JSON_HELP, KEY_VALUE, MODEL_HELP, PARAMS_HELP, PLOT_HELP,
+from .common import (FORCE_HELP, KEY_VALUE, MODEL_HELP, PLOT_HELP,
                      chain_option, check_outputs, choice, emit_json, examples, load_arm, no_duplicates, no_effect,
-                     number, option_files, param_option, parse_kv, warn)
+                     number, option_files, json_option, param_option, params_option, parse_kv, warn)
 from .hw import OPT_HELP, SENSOR_HEALTH_HELP, controller_option, safety_option, sensor_opt_option, sensor_option
 
 #: models ``track`` drives (every model with a tip; a chain with --chain)
@@ -83,10 +83,9 @@ def track_cmd(
         None, "--wait", help="how a wall-clock step waits for its tick: auto (the default: spin at 500 Hz and "
                              "up, else sleep), sleep, or spin (a busy core, the tick on time)"),
     param: Optional[List[str]] = param_option(),
-    params: Optional[str] = typer.Option(None, "--params", metavar=FILE_TOML,
-                                         help=f"{PARAMS_HELP}; its [wiring] table is the channel map"),
+    params: Optional[str] = params_option("; its [wiring] table is the channel map"),
     chain: Optional[str] = chain_option(),
-    json: bool = typer.Option(False, "--json", help=f"{JSON_HELP}: the summary as one object"),
+    json: bool = json_option("the summary as one object"),
     backend: choice(BACKENDS) = typer.Option(
         "python", "--backend", help="RTI step in python (QP: DAQP or OSQP) or c (the generated C library; "
                                     "needs a C compiler)"),
