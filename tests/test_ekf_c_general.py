@@ -32,7 +32,7 @@ DT = 0.02
 #: missing, and a maximum age for the stamps
 CFG = EKFConfig(dt=DT, tau=0.1, dead_time=1.5 * DT, sensors=("pressures", "length", "imu", "tip"),
                 pressure_channels=tuple(c for c in range(12) if c != 7), param_states=("s2.mass",),
-                param_process_noise=(0.02,), max_age=0.05)
+                param_process_noise=(0.02,), max_age=0.05, gate_sensors=("length", "imu", "tip"))
 M_TRUE, MASS2_TRUE = 0.8, 1.1
 
 

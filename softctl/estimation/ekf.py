@@ -60,13 +60,18 @@ are all out of range is an :class:`~softctl.errors.InputError` instead (a length
 in mm, an IMU in degrees: every reading would be dropped and the estimate would stay at
 its start without a word).
 
-Innovation gate (outliers). Every pose sensor's reading is tested on its own before the
-update: a length encoder (1 row), an IMU pair (2 rows), the tip tracker (3 rows); with
-``"pressures"`` in :attr:`EKFConfig.gate_sensors` each pressure channel too (1 row). The
-pressure sensors are not gated by default: they measure a state directly, and a large
-pressure innovation is far more often a valve model that is off (lag, dead time) than a
-glitch, which would then drop good readings; their glitches (NaN, out of range) are caught
-by the range check.
+Innovation gate (outliers). The readings of the sensors in :attr:`EKFConfig.gate_sensors` are
+tested one sensor at a time before the update: a length encoder (1 row), an IMU pair (2 rows),
+and when listed the tip tracker (3 rows) and each pressure channel (1 row). The default gates the
+cheap pose sensors, length encoders and IMUs. The tip tracker is not gated by default: it is a
+precise lab instrument, and where it disagrees with the other sensors it is the model that is
+off; on the two-module horizontal chain with its hidden per-segment offsets
+(``tests/test_chain_control.py``) its honest readings failed even the 10-sigma gate given the
+segment encoders 80 times in a 5 s run, and the re-openings (below) that followed moved the
+payload estimate enough to raise the worst tracking error from 1.7 mm to 11 mm. The pressure
+sensors are not gated by default either: they measure a state directly, and a large pressure
+innovation is far more often a valve model that is off (lag, dead time) than a glitch, which
+would then drop good readings; their glitches (NaN, out of range) are caught by the range check.
 
 A reading is tested against its prediction given all the other readings of the step (its
 deletion residual): with ``y = z - h(x)``, ``S = H P H^T + R`` of all the step's rows and
@@ -204,7 +209,7 @@ class EKFConfig:
     #: re-opened once) until a reading passes the gate again: a true change; module docstring
     gate_patience: int = 10
     #: measurement groups the gate tests (any subset of :data:`SENSORS`); module docstring
-    gate_sensors: tuple = ("length", "imu", "tip")
+    gate_sensors: tuple = ("length", "imu")
 
     def __post_init__(self):
         for name in ("dt", "tau", "pressure_noise", "length_resolution", "alpha_noise",
