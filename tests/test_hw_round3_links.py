@@ -5,38 +5,27 @@ start on the same port with empty registers) is a power-cycled terminal whose ou
 """
 from __future__ import annotations
 
-import logging
-
 import numpy as np
 import pytest
 
-from _modbus_peer import started
 from softctl.errors import HardwareError
-from test_hw_modbus import LoopbackTerminal
 import test_hw_reconnect as reconnect
-from test_hw_reconnect import _restart_empty
+from test_hw_reconnect import _restart_empty, restartable  # noqa: F401 - the terminal fixture
 
 pytest.importorskip("pymodbus")
 SLEW = 2e6
-
-
-@pytest.fixture
-def terminal():
-    logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
-    with started(LoopbackTerminal) as make:
-        yield make(n=3)
 
 
 def _pressurised(t):
     return reconnect._pressurised(t, retries=1, backoff=0.0)
 
 
-def test_a_write_after_a_failed_call_is_a_reconnection_and_sends_zero(terminal):
+def test_a_write_after_a_failed_call_is_a_reconnection_and_sends_zero(restartable):
     # the link is lost for longer than one call's retry budget: that call fails; the terminal
     # then comes back power-cycled (outputs 0). The next write connects on its first try, so
     # within that call nothing looks like a reconnect, yet the terminal's state is unknown:
     # it must not get the old ramp's next step (150 kPa + 20 kPa from 0 Pa in one request)
-    t = terminal
+    t = restartable
     safe, drv, clock = _pressurised(t)
     t.stop()
     clock.advance(0.01)
@@ -54,8 +43,8 @@ def test_a_write_after_a_failed_call_is_a_reconnection_and_sends_zero(terminal):
     safe.close()
 
 
-def test_a_read_after_a_failed_call_is_a_reconnection_and_the_layer_ramps_from_zero(terminal):
-    t = terminal
+def test_a_read_after_a_failed_call_is_a_reconnection_and_the_layer_ramps_from_zero(restartable):
+    t = restartable
     safe, drv, clock = _pressurised(t)
     t.stop()
     with pytest.raises(HardwareError, match="read failed after 2 attempt"):
@@ -68,10 +57,10 @@ def test_a_read_after_a_failed_call_is_a_reconnection_and_the_layer_ramps_from_z
     safe.close()
 
 
-def test_a_refused_write_whose_fail_safe_vent_went_through_makes_the_next_write_ramp_from_zero(terminal):
+def test_a_refused_write_whose_fail_safe_vent_went_through_makes_the_next_write_ramp_from_zero(restartable):
     # the terminal refuses one request (exception 3) and the driver's fail-safe vent zeroes it:
     # the layer's reference (150 kPa) is then wrong, so the next write must not be 150 kPa + a step
-    t = terminal
+    t = restartable
     safe, drv, clock = _pressurised(t)
     t.reject_above = 1600                             # mbar: the terminal's own range check
     clock.advance(0.01)

@@ -15,6 +15,7 @@ from softctl.errors import LimitError
 from softctl.hardware.sim import SimRig
 from softctl.models import get_model
 from softctl.models.extensa import BellowsArmParams, bellows_angles, equilibrium
+from test_hw_sim import quiet_rig as quiet
 
 P0 = BellowsArmParams()
 ARM = get_model("extensa")
@@ -23,14 +24,6 @@ REVIEW_P = np.array([-99026.68002412019, 102379.11931944844, 196454.30674129067,
                      76575.6753553465, -50973.12897673384, -95571.40263516872])
 #: the limit with the default parameters, written out: N k (length_max - l0 - A p_min / k) / g
 LIMIT = 6 * 1900.0 * (0.50 - 0.25 + 2.8e-3 * 100e3 / 1900.0) / 9.81
-
-
-def quiet(**kw):
-    base = dict(pressure_noise=0.0, pressure_resolution=0.0, offset_scale=0.0, rest_length_offset=0.0)
-    base.update(kw)
-    rig = SimRig(**base)
-    rig.open()
-    return rig
 
 
 def settle(rig, P, seconds=3.0):
