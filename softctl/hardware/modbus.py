@@ -5,7 +5,7 @@ multiple registers), measured pressures come from input registers (function 4; o
 holding registers, function 3, with ``inputs=holding``). Both are **signed int16 in
 mbar** by default (two's complement in the 16-bit register; a negative value is vacuum), so
 the resolution is 100 Pa. A board whose registers count another unit is set with
-``pressure_unit`` (:data:`PRESSURE_UNITS`): ``kPa`` (resolution 1 kPa, range +-32.7 MPa),
+``pressure_unit`` (:data:`REGISTER_UNITS`): ``kPa`` (resolution 1 kPa, range +-32.7 MPa),
 ``mbar`` (the default) or ``Pa`` (resolution 1 Pa, but int16 then spans only
 -32768 .. 32767 Pa, so ``p_min``/``p_max`` must narrow the limits to that, else the driver
 refuses to start). The scale applies to set-points and readings alike; a wrong one is a
@@ -106,16 +106,18 @@ import numpy as np
 
 from .. import stopping
 from ..errors import HardwareError, LimitError, ParameterError
+from ..units import pressure_scale
 from .protocols import VentOnExit
 from .options import check_setpoints, number as _opt_number, rated_limits
 
 #: operator messages (reconnects, retries, side vents): ``softctl -v``
 _log = logging.getLogger(__name__)
 
+#: what one register count may be (option ``pressure_unit`` of the generic driver): units of
+#: :data:`softctl.units.PRESSURE_UNITS`, whose Pa per unit is the Pa per count
+REGISTER_UNITS = ("mbar", "kPa", "Pa")
 #: Pa per register count (1 mbar): the vendor maps' unit and the generic driver's default
-PA_PER_COUNT = 100.0
-#: ``pressure_unit`` of the generic driver: Pa per register count
-PRESSURE_UNITS = {"mbar": 100.0, "kPa": 1000.0, "Pa": 1.0}
+PA_PER_COUNT = pressure_scale("mbar")
 INT16_MIN, INT16_MAX = -32768, 32767
 #: rated range of the generic driver, Pa gauge: full vacuum .. 7 bar (see the module docstring)
 RATED = (-100e3, 700e3)
@@ -144,16 +146,16 @@ def check_unit(driver: str, unit) -> int:
 
 
 def check_pressure_unit(driver: str, value) -> str:
-    """``pressure_unit`` as a key of :data:`PRESSURE_UNITS` (case does not matter: ``kpa`` is
+    """``pressure_unit`` as one of :data:`REGISTER_UNITS` (case does not matter: ``kpa`` is
     ``kPa``); anything else raises :class:`ParameterError` naming the value and the allowed ones."""
     text = str(value).strip()
-    for name in PRESSURE_UNITS:
+    for name in REGISTER_UNITS:
         if text.casefold() == name.casefold():
             return name
     why = (" (a whole-bar count resolves only 100 kPa; a board in 0.01 bar counts is kPa, "
            "one in 0.001 bar counts is mbar)" if text.casefold() == "bar" else "")
     raise ParameterError(f"{driver}: option pressure_unit={value!r} is not allowed{why}; "
-                         f"allowed: {', '.join(PRESSURE_UNITS)}")
+                         f"allowed: {', '.join(REGISTER_UNITS)}")
 
 
 def pa_to_registers(pressures, pa_per_count: float = PA_PER_COUNT, unit: str = "mbar") -> list[int]:
@@ -272,7 +274,7 @@ class ModbusController(VentOnExit):
                  pressure_unit: str = "mbar", **unknown):
         self._setup_link(host, port, unit, device_id, timeout, retries, backoff, backoff_max, unknown)
         self.pressure_unit = check_pressure_unit(self.NAME, pressure_unit)
-        self.pa_per_count = PRESSURE_UNITS[self.pressure_unit]
+        self.pa_per_count = pressure_scale(self.pressure_unit)
         self._setup_map(n_channels, output_start, output_stride, input_start, input_stride, inputs)
         self._setup_limits(RATED, p_min, p_max)
 
