@@ -194,6 +194,14 @@ def eq20_scale(c1, kload, l_free):
     return c1 / (c1 + 0.5 * kload * l_free)
 
 
+def eq19_length(ops, l_free, wl, y):
+    """Eq. 19's loaded length ``l_free + (m g / (N k)) cos^2(alpha' / 2)`` with ``wl = m g / (N k)``
+    and ``y = alpha'^2`` (the loaded bend squared): the exact payload model's length, the
+    Newton residual of :func:`_exact_scale` and the start of :func:`equilibrium`. Floats, arrays
+    or SX."""
+    return l_free + wl * kin.cos_sq(ops, y)
+
+
 def _exact_scale(ops, c1, kload, l_free, a2, wl):
     """Solve eq. 19 for ``s = alpha'/alpha`` by unrolled Newton (smooth in alpha**2).
 
@@ -205,7 +213,7 @@ def _exact_scale(ops, c1, kload, l_free, a2, wl):
         y = s * s * a2
         f = kin.cosc_sq(ops, y)
         df = kin.dcosc_sq(ops, y)
-        lp = l_free + wl * kin.cos_sq(ops, y)
+        lp = eq19_length(ops, l_free, wl, y)
         dlp = -wl * (f + y * df) * 2 * s * a2          # d cos_sq/dy = -(cosc + y dcosc)
         g = s * (c1 + kload * lp * f) - c1
         dg = c1 + kload * lp * f + s * kload * (dlp * f + lp * df * 2 * s * a2)
@@ -247,7 +255,7 @@ def extensa_equations(ops, pressures, p, payload=0.0, payload_model="exact"):
         kload = w / (p.area * p.radius)
         wl = w / (n * p.stiffness)
         s = _exact_scale(ops, c1, kload, l_free, a2, wl)
-        length = l_free + wl * kin.cos_sq(ops, s * s * a2)
+        length = eq19_length(ops, l_free, wl, s * s * a2)
     bx, by = s * bx0, s * by0
     alpha, beta = kin.bend_angles(ops, bx, by)
     th = bellows_angles(p)
@@ -595,8 +603,7 @@ def equilibrium(params: BellowsArmParams, pressures, payload: float = 0.0,
         # (eq. 21's cos of the unloaded alpha would shorten a strongly bent arm: a poor start)
         s = eq20_scale(bending_constant(params), mg / (params.area * params.radius), u[:, 0])
         y = s * s * (u[:, 1] ** 2 + u[:, 2] ** 2)
-        u = np.stack([u[:, 0] + mg * kin.cos_sq(ops, y) / (n * params.stiffness), s * u[:, 1], s * u[:, 2]],
-                     axis=1)
+        u = np.stack([eq19_length(ops, u[:, 0], mg / (n * params.stiffness), y), s * u[:, 1], s * u[:, 2]], axis=1)
 
     def residual(u):
         return np.stack(balance_residual(ops, (u[:, 0], u[:, 1], u[:, 2]), b0.T, M, mg), axis=1)
