@@ -160,8 +160,8 @@ def test_cli_ekf_opt_sets_the_ekf_noise_figures(capsys):
 
 @pytest.mark.parametrize("item, says", [
     ("lenght_noise=0.001", "--ekf-opt lenght_noise: unknown EKF option; allowed: tau, "),
-    ("length_noise=abc", "--ekf-opt length_noise=abc: not a finite number"),
-    ("length_noise=nan", "--ekf-opt length_noise=nan: not a finite number"),
+    ("length_noise=abc", "--ekf-opt length_noise 'abc' is not a number"),
+    ("length_noise=nan", "--ekf-opt length_noise 'nan' is not finite"),
     ("length_noise=-1", "--ekf-opt length_noise=-1: EKFConfig.length_noise = -1.0 must be finite and >= 0"),
     ("dt=0.1", "--ekf-opt dt: set by --rate"),
     ("length_noise", "--ekf-opt 'length_noise' is not of the form KEY=VALUE"),

@@ -269,13 +269,7 @@ def ekf_options(items) -> dict:
                                  f"{', '.join(names)}")
         if name not in names:
             raise ParameterError(f"--ekf-opt {name}: unknown EKF option; allowed: {', '.join(names)}")
-        try:
-            value = float(text)
-        except ValueError:
-            value = math.nan
-        if not math.isfinite(value):
-            raise ParameterError(f"--ekf-opt {name}={text}: not a finite number (SI units); allowed names: "
-                                 f"{', '.join(names)}")
+        value = number(f"--ekf-opt {name}", text)
         try:
             EKFConfig(**{name: value})
         except ParameterError as e:
