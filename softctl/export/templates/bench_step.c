@@ -126,7 +126,14 @@ int main(int argc, char **argv) {
     }
     report("mpc step", tm, steps);
 #if SOFTCTL_WITH_EKF
-    printf("ekf step: %d measurement rows (pressures and every sensor it was exported with)\n", ekf_rows);
+    {
+        /* the constant readings disagree with the model as the pressures move: say how many the
+           innovation gate held back (those steps update on the pressures alone) */
+        long g[8];
+        softctl_ekf_gate_counters(&ekf, g);
+        printf("ekf step: %d measurement rows (pressures and every sensor it was exported with); "
+               "readings gated %ld, re-opened %ld\n", ekf_rows, g[0] + g[1] + g[2] + g[3], g[4] + g[5] + g[6] + g[7]);
+    }
     report("ekf step", te, steps);
 #endif
     free(tm);
