@@ -620,21 +620,16 @@ def _consumed_keys(controller, estimator, reported=None) -> set[str]:
     ``measurement_keys`` (an estimator without them passes all sensors to the controller),
     and the metrics' tip tracker.
 
-    ``reported``: the keys the sensors report (None: not known). The controller reads the keys
-    its model reconstructs the tip from (:meth:`~softctl.models.base.ArmModel.measured_tip_keys`:
-    a chain's ``s<i>.length``, ``s<i>.alpha``, ``s<i>.beta``) only as a complete set
-    (:meth:`~softctl.models.base.ArmModel.measured_tip` is None without one of them): unless
-    every one of them is reported, none of them counts as read by the controller (an IMU-only
-    chain's ``s<i>.alpha``, ``s<i>.beta`` are then unused, unless the estimator reads them)."""
+    ``reported``: the keys the sensors report (None: not known). A controller with
+    ``keys_read(reported)`` (the MPC's :meth:`~softctl.control.mpc.base.MPCBase.keys_read`: a
+    chain's pose keys only as a complete set) says which of its ``measurement_keys`` it reads
+    then; one without it reads them all (an IMU-only chain's ``s<i>.alpha``, ``s<i>.beta`` are
+    unused by the MPC, unless the estimator reads them)."""
     used = set(METRIC_KEYS)
     keys = getattr(controller, "measurement_keys", None)       # the MPC's: what it reads, per model
     if keys is not None:
-        keys = set(keys)
-        tip_fn = getattr(getattr(controller, "model", None), "measured_tip_keys", None)
-        needed = set(tip_fn() or ()) if callable(tip_fn) else set()
-        if reported is not None and needed and needed <= keys and not needed <= set(reported):
-            keys -= needed - set(METRIC_KEYS)
-        used.update(keys)
+        read = getattr(controller, "keys_read", None)
+        used.update(read(reported) if callable(read) and reported is not None else keys)
     elif getattr(controller, "uses_pose_sensors", True):
         used.update(("length", "alpha", "beta"))
     keys = getattr(estimator, "measurement_keys", None)

@@ -334,6 +334,20 @@ class MPCBase:
         pose = ("length", "alpha", "beta") if self._tip_ok else tuple(self.model.measured_tip_keys())
         return self.TIP_KEYS + pose
 
+    def keys_read(self, reported) -> tuple:
+        """The keys of :attr:`measurement_keys` the offset-free correction reads when the sensors
+        report the keys ``reported``: a model's tip-reconstruction keys
+        (:meth:`~softctl.models.base.ArmModel.measured_tip_keys`, a chain's ``s<i>.length``,
+        ``s<i>.alpha``, ``s<i>.beta``) only as a complete set, since :meth:`measured_tip` is None
+        without one of them (an IMU-only chain's angles are read by nothing here)."""
+        keys = self.measurement_keys
+        if self._tip_ok:
+            return keys
+        needed = set(self.model.measured_tip_keys())
+        if needed <= set(reported):
+            return keys
+        return tuple(k for k in keys if k not in needed or k in self.TIP_KEYS)
+
     def measured_tip(self, sensors):
         """The tip (3,) m that ``sensors`` measure directly: a tip tracker (``x, y, z``), else a
         complete set of the model's pose readings it reconstructs the tip from
